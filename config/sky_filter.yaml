@@ -1,0 +1,29 @@
+# Default parameters of the sky_filter node (loaded by launch/sky_filter.launch.py).
+# sky_threshold is not set here: its default is the operating threshold recorded in the model
+# file. Set it to override (0..1; higher removes fewer keypoints).
+sky_filter:
+  ros__parameters:
+    model_path: ""            # empty = the model shipped with the package
+    orb:
+      n_features: 2000
+      scale_factor: 1.2
+      n_levels: 8
+      edge_threshold: 31
+      first_level: 0
+      fast_threshold: 20
+      patch_size: 31
+      score_type: harris
+    fov:
+      mode: auto              # auto | circle | file | none
+      center_x: 0.0
+      center_y: 0.0
+      radius: 0.0
+      mask_file: ""
+      margin: 8.0
+    publish_sky_keypoints: false
+    max_image_pixels: 16000000
+    qos:
+      reliable: false         # false = sensor-data QoS (best effort)
+      depth: 5
+    input:
+      compressed: false       # true = subscribe to image/compressed instead of image

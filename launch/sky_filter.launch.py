@@ -1,0 +1,29 @@
+"""ros2 launch sky_filter_ros sky_filter.launch.py image:=/camera/image_raw [params_file:=...]"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description() -> LaunchDescription:
+    share = get_package_share_directory("sky_filter_ros")
+    return LaunchDescription([
+        DeclareLaunchArgument("image", default_value="image",
+                              description="input sensor_msgs/Image topic"),
+        DeclareLaunchArgument("params_file",
+                              default_value=os.path.join(share, "config", "sky_filter.yaml"),
+                              description="parameter YAML"),
+        Node(
+            package="sky_filter_ros",
+            executable="sky_filter_node",
+            name="sky_filter",
+            output="screen",
+            parameters=[LaunchConfiguration("params_file")],
+            remappings=[("image", LaunchConfiguration("image")),
+                        ("image/compressed", [LaunchConfiguration("image"), "/compressed"])],
+        ),
+    ])

@@ -1,0 +1,32 @@
+"""ament_python build of sky_filter_ros: `colcon build` on a ROS 2 Jazzy robot, or pip here."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "sky_filter_ros"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(include=[package_name, f"{package_name}.*"]),
+    package_data={package_name: ["models/*.joblib", "models/*.md"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
+        (f"share/{package_name}", ["package.xml"]),
+        (f"share/{package_name}/launch", glob("launch/*.launch.py")),
+        (f"share/{package_name}/config", glob("config/*.yaml") + glob("config/*.xml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="sky_filter_ros maintainers",
+    maintainer_email="maintainers@sky-filter-ros.invalid",
+    description="Sky keypoint filter for fisheye vSLAM front ends (ROS 2 node).",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "sky_filter_node = sky_filter_ros.node:main",
+            "sky-filter = sky_filter_ros.cli:main",
+        ],
+    },
+)

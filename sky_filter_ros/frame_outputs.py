@@ -1,0 +1,44 @@
+"""The messages one processed frame produces, built one way for the live node and the bag tools.
+
+Message classes are passed in (rclpy's from sensor_msgs.msg, or rosbags' generated types), so a
+bag written offline holds byte-for-byte what the live node publishes for the same input.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from . import image_conversion, keypoint_cloud, overlay
+from .pipeline import FilterResult
+
+
+@dataclass(frozen=True)
+class MessageTypes:
+    image: type
+    point_cloud2: type
+    point_field: type
+
+
+def keypoint_clouds(types: MessageTypes, header: Any, result: FilterResult,
+                    with_sky: bool) -> tuple[Any, Any | None]:
+    """(non-sky cloud, sky cloud or None), both with the input header."""
+    kept = ~result.is_sky
+    cloud = keypoint_cloud.fill_cloud(types.point_cloud2(), types.point_field, header,
+                                      result.keypoints.subset(kept), result.sky_probability[kept])
+    sky = None
+    if with_sky:
+        sky = keypoint_cloud.fill_cloud(types.point_cloud2(), types.point_field, header,
+                                        result.keypoints.subset(result.is_sky),
+                                        result.sky_probability[result.is_sky])
+    return cloud, sky
+
+
+def debug_image(types: MessageTypes, header: Any, image: Any, result: FilterResult,
+                ms: float) -> Any:
+    """The bgr8 overlay: sky blue, kept red, FoV circle, one-line legend."""
+    drawn = overlay.draw(image, result.points, result.is_sky, result.fov,
+                         overlay.legend_text(result.n_kept, result.n_sky, ms))
+    msg = image_conversion.fill_image(types.image(), drawn, "bgr8")
+    msg.header = header
+    return msg

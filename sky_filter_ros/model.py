@@ -1,0 +1,274 @@
+"""The model file: tree-ensemble node arrays plus metadata, written, verified and evaluated here.
+
+Why not a pickled scikit-learn estimator: it does not survive a change of scikit-learn version
+(the robot has 1.4 from apt, a workstation may have 1.6), and unpickling it runs code named by the
+file. The file holds only plain data: a dict of str, int, float, bytes, lists and dicts, written
+with ``joblib.dump``. :func:`load` reads it with an unpickler that refuses every global, so no
+file can make it import or call anything; a SHA-256 over the canonical content, stored beside it
+in the file, catches a truncated, corrupted or edited file.
+
+Inference runs all trees at once in numpy, level by level, with no per-call overhead beyond a few
+array operations per tree level; it reproduces scikit-learn's ``predict_proba`` exactly, because
+thresholds are stored rounded down to float32 (``x <= t64`` equals ``x <= floor32(t64)`` for a
+float32 ``x``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import pickle
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import joblib
+import numpy as np
+
+FILE_FORMAT = "sky_filter_ros.model"
+FILE_FORMAT_VERSION = 1
+KINDS = ("mean_probability", "logit_sum")
+
+
+class ModelError(ValueError):
+    """A model file that cannot be used, with the reason."""
+
+
+@dataclass
+class TreeEnsemble:
+    """All trees of a forest or a boosted ensemble in one set of flat node arrays.
+
+    Nodes are laid out so that a node's right child is ``left + 1``; a leaf is its own left
+    child with a threshold of +inf, so walking ``depth`` levels from every root lands each
+    sample on its leaf without any per-level masking.
+    """
+
+    kind: str
+    feature: np.ndarray  # (M,) int32
+    threshold: np.ndarray  # (M,) float32
+    left: np.ndarray  # (M,) int32
+    value: np.ndarray  # (M,) float64, leaf outputs
+    roots: np.ndarray  # (T,) int32
+    depth: int
+    baseline: float = 0.0
+    n_features: int = 0
+
+    def predict_proba(self, x: np.ndarray) -> np.ndarray:
+        """P(sky) per row of ``x`` (N, n_features)."""
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        n = len(x)
+        if n == 0:
+            return np.zeros(0, np.float32)
+        if x.ndim != 2 or x.shape[1] != self.n_features:
+            raise ModelError(f"model reads {self.n_features} features, got shape {x.shape}")
+        flat = x.ravel()
+        row_base = (np.arange(n, dtype=np.int64) * self.n_features)[None, :]
+        idx = np.repeat(self.roots[:, None], n, axis=1)
+        feature, threshold, left = self.feature, self.threshold, self.left
+        for _ in range(self.depth):
+            go_right = flat[row_base + feature[idx]] > threshold[idx]
+            idx = left[idx] + go_right
+        leaves = self.value[idx]
+        if self.kind == "mean_probability":
+            p = leaves.mean(axis=0)
+        else:
+            p = 1.0 / (1.0 + np.exp(-(leaves.sum(axis=0) + self.baseline)))
+        return p.astype(np.float32)
+
+    @property
+    def n_trees(self) -> int:
+        return len(self.roots)
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.feature)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"feature": self.feature, "threshold": self.threshold, "left": self.left,
+                "value": self.value, "roots": self.roots}
+
+
+def floor_float32(values: np.ndarray) -> np.ndarray:
+    """Largest float32 <= each float64 value: keeps ``x <= t`` exact for float32 inputs."""
+    values = np.asarray(values, np.float64)
+    out = values.astype(np.float32)
+    above = out.astype(np.float64) > values
+    out[above] = np.nextafter(out[above], np.float32(-np.inf))
+    return out
+
+
+def from_trees(kind: str, trees: list[dict[str, np.ndarray]], n_features: int,
+               baseline: float = 0.0) -> TreeEnsemble:
+    """Build the flat layout from per-tree arrays.
+
+    Each tree is a dict with ``feature``, ``threshold`` (float64), ``left``, ``right`` (-1 at
+    leaves) and ``value`` (the leaf output), indexed by the tree's own node ids.
+    """
+    if kind not in KINDS:
+        raise ModelError(f"unknown ensemble kind {kind!r}")
+    feats, thrs, lefts, vals, roots = [], [], [], [], []
+    offset, depth = 0, 0
+    for tree in trees:
+        order: list[int] = []  # new position -> old node id, children placed side by side
+        position = {0: 0}
+        order.append(0)
+        queue, depths = [0], {0: 0}
+        while queue:
+            node = queue.pop(0)
+            if tree["left"][node] >= 0:
+                for child in (int(tree["left"][node]), int(tree["right"][node])):
+                    position[child] = len(order)
+                    order.append(child)
+                    depths[child] = depths[node] + 1
+                    queue.append(child)
+        depth = max(depth, max(depths.values()))
+        old = np.array(order)
+        is_leaf = tree["left"][old] < 0
+        new_left = np.where(is_leaf, np.arange(len(old)),
+                            [position.get(int(c), 0) for c in tree["left"][old]])
+        feats.append(np.where(is_leaf, 0, tree["feature"][old]).astype(np.int32))
+        thr = floor_float32(tree["threshold"][old])
+        thr[is_leaf] = np.inf
+        thrs.append(thr)
+        lefts.append((new_left + offset).astype(np.int32))
+        vals.append(np.where(is_leaf, tree["value"][old], 0.0).astype(np.float64))
+        roots.append(offset)
+        offset += len(old)
+    return TreeEnsemble(kind, np.concatenate(feats), np.concatenate(thrs), np.concatenate(lefts),
+                        np.concatenate(vals), np.array(roots, np.int32), depth, float(baseline),
+                        int(n_features))
+
+
+@dataclass
+class ModelFile:
+    """A model as the node uses it: the ensemble plus everything needed to reproduce its inputs."""
+
+    ensemble: TreeEnsemble
+    metadata: dict[str, Any] = field(default_factory=dict)
+    sha256: str = ""
+
+    @property
+    def feature_names(self) -> list[str]:
+        return list(self.metadata["feature_names"])
+
+    @property
+    def model_id(self) -> str:
+        return f"{self.metadata.get('name', 'model')}@{self.sha256[:12]}"
+
+
+def _encode_array(a: np.ndarray) -> dict[str, Any]:
+    a = np.ascontiguousarray(a)
+    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
+
+
+def _decode_array(name: str, spec: Any) -> np.ndarray:
+    try:
+        a = np.frombuffer(spec["data"], dtype=np.dtype(spec["dtype"]))
+        return a.reshape(spec["shape"]).copy()
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelError(f"array {name!r} in the model file is malformed: {exc}") from exc
+
+
+def _digest(metadata_json: str, arrays: dict[str, dict[str, Any]]) -> str:
+    h = hashlib.sha256(metadata_json.encode())
+    for name in sorted(arrays):
+        spec = arrays[name]
+        h.update(f"{name}|{spec['dtype']}|{spec['shape']}|".encode())
+        h.update(spec["data"])
+    return h.hexdigest()
+
+
+def save(path: str | os.PathLike[str], ensemble: TreeEnsemble, metadata: dict[str, Any]) -> str:
+    """Write the model file atomically; return its content SHA-256."""
+    meta = dict(metadata)
+    meta.update(kind=ensemble.kind, depth=ensemble.depth, baseline=ensemble.baseline,
+                n_model_features=ensemble.n_features, n_trees=ensemble.n_trees,
+                n_nodes=ensemble.n_nodes)
+    meta_json = json.dumps(meta, sort_keys=True)
+    arrays = {k: _encode_array(v) for k, v in ensemble.arrays().items()}
+    digest = _digest(meta_json, arrays)
+    payload = {"format": FILE_FORMAT, "format_version": FILE_FORMAT_VERSION,
+               "metadata": meta_json, "arrays": arrays, "sha256": digest}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        joblib.dump(payload, tmp, protocol=4)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return digest
+
+
+class _PlainDataUnpickler(pickle.Unpickler):
+    """Unpickles plain containers and scalars only; any class or function reference is refused."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        raise ModelError(f"model file refers to {module}.{name}; a model file holds plain data "
+                         "only, so it is refused (it could run code)")
+
+
+def load(path: str | os.PathLike[str]) -> ModelFile:
+    """Read and verify a model file; ModelError with the reason for any file that cannot be used."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ModelError(f"cannot read model file {path}: {exc.strerror or exc}") from exc
+    try:
+        payload = _PlainDataUnpickler(io.BytesIO(raw)).load()
+    except ModelError as exc:
+        raise ModelError(f"{path}: {exc}") from exc
+    except Exception as exc:  # any unpickling failure means a broken file
+        raise ModelError(f"{path} is not a readable model file (truncated or corrupted?): "
+                         f"{type(exc).__name__}: {exc}") from exc
+    if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:
+        raise ModelError(f"{path} is not a sky_filter_ros model file")
+    if payload.get("format_version") != FILE_FORMAT_VERSION:
+        raise ModelError(f"{path} has model file format {payload.get('format_version')}, "
+                         f"this version reads {FILE_FORMAT_VERSION}")
+    meta_json, arrays = payload.get("metadata"), payload.get("arrays")
+    if not isinstance(meta_json, str) or not isinstance(arrays, dict):
+        raise ModelError(f"{path} is missing its metadata or arrays")
+    try:
+        digest = _digest(meta_json, arrays)
+    except (KeyError, TypeError) as exc:
+        raise ModelError(f"{path} has malformed arrays: {exc}") from exc
+    if digest != payload.get("sha256"):
+        raise ModelError(f"{path} fails its SHA-256 check: the file was changed after it was "
+                         "written")
+    meta = json.loads(meta_json)
+    a = {name: _decode_array(name, spec) for name, spec in arrays.items()}
+    try:
+        ensemble = TreeEnsemble(meta["kind"], a["feature"].astype(np.int32),
+                                a["threshold"].astype(np.float32), a["left"].astype(np.int32),
+                                a["value"].astype(np.float64), a["roots"].astype(np.int32),
+                                int(meta["depth"]), float(meta["baseline"]),
+                                int(meta["n_model_features"]))
+    except KeyError as exc:
+        raise ModelError(f"{path} lacks {exc}") from exc
+    _check_structure(path, ensemble)
+    return ModelFile(ensemble, meta, digest)
+
+
+def _check_structure(path: Path, e: TreeEnsemble) -> None:
+    """Refuse arrays that would index out of bounds (a file can be consistent yet wrong)."""
+    m = e.n_nodes
+    if e.kind not in KINDS:
+        raise ModelError(f"{path}: unknown ensemble kind {e.kind!r}")
+    sizes = {len(e.threshold), len(e.left), len(e.value)}
+    if sizes != {m} or m == 0 or len(e.roots) == 0:
+        raise ModelError(f"{path}: node arrays have inconsistent sizes")
+    internal = np.isfinite(e.threshold)
+    if (e.left.min() < 0 or e.left.max() >= m or np.any(e.left[internal] + 1 >= m)
+            or e.roots.min() < 0 or e.roots.max() >= m):
+        raise ModelError(f"{path}: node indices out of range")
+    if e.feature.min() < 0 or e.feature.max() >= max(e.n_features, 1):
+        raise ModelError(f"{path}: feature indices out of range")
+    if not 0 < e.depth <= 64:
+        raise ModelError(f"{path}: tree depth {e.depth} out of range")

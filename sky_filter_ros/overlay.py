@@ -1,0 +1,38 @@
+"""The debug drawing: sky keypoints blue, the others red, as in the source paper's figure."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .features import FieldOfView, to_bgr
+
+SKY_BGR = (255, 0, 0)
+KEPT_BGR = (0, 0, 255)
+FOV_BGR = (0, 255, 255)
+
+
+def draw(image: np.ndarray, points: np.ndarray, is_sky: np.ndarray,
+         fov: FieldOfView | None = None, legend: str | None = None) -> np.ndarray:
+    """A BGR copy of ``image`` with each keypoint as a small dot coloured by its class."""
+    canvas = to_bgr(image).copy()
+    scale = max(canvas.shape[:2]) / 1000.0
+    radius = max(2, int(round(3 * scale)))
+    if fov is not None and fov.is_circle:
+        cv2.circle(canvas, (int(round(fov.center_x)), int(round(fov.center_y))),
+                   int(round(fov.radius)), FOV_BGR, max(1, int(round(2 * scale))), cv2.LINE_AA)
+    pts = np.round(points).astype(np.int32)
+    for (x, y), sky in zip(pts, is_sky):
+        cv2.circle(canvas, (int(x), int(y)), radius, SKY_BGR if sky else KEPT_BGR, -1, cv2.LINE_AA)
+    if legend:
+        font_scale = max(0.4, 0.6 * scale)
+        thickness = max(1, int(round(1.5 * scale)))
+        (w, h), base = cv2.getTextSize(legend, cv2.FONT_HERSHEY_SIMPLEX, font_scale, thickness)
+        cv2.rectangle(canvas, (0, 0), (w + 10, h + base + 10), (0, 0, 0), -1)
+        cv2.putText(canvas, legend, (5, h + 5), cv2.FONT_HERSHEY_SIMPLEX, font_scale,
+                    (255, 255, 255), thickness, cv2.LINE_AA)
+    return canvas
+
+
+def legend_text(n_kept: int, n_sky: int, ms: float) -> str:
+    return f"kept (red) {n_kept}  removed (blue) {n_sky}  {ms:.1f} ms"

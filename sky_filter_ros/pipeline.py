@@ -1,0 +1,202 @@
+"""SkyFilter: ORB features plus the model plus a threshold, as plain Python (no ROS).
+
+The node, the bag tools, the benchmark and the evaluation all call :meth:`SkyFilter.process`;
+none of them classifies keypoints any other way. A SkyFilter is immutable: changing a setting
+makes a new one (:meth:`SkyFilter.reconfigure`), so a node can swap its whole configuration
+between two frames and never run half of one.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import features, model
+from .features import FieldOfView, FovSettings, Keypoints, OrbSettings
+
+DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "models" / "sky_filter_default.joblib"
+DEFAULT_MAX_IMAGE_PIXELS = 16_000_000
+
+
+class IncompatibleModel(model.ModelError):
+    """A model whose features this code cannot reproduce."""
+
+
+def check_compatible(m: model.ModelFile, orb: OrbSettings) -> np.ndarray:
+    """Column indices of the model's features; IncompatibleModel when it cannot be reproduced.
+
+    ORB settings that change what a feature means must match the training run: WTA_K and the
+    patch size define the descriptor bits, the score type the response. The others (number of
+    keypoints, pyramid, FAST threshold) only change which keypoints are found and stay free to tune.
+    """
+    schema = m.metadata.get("feature_schema")
+    if schema != features.FEATURE_SCHEMA:
+        raise IncompatibleModel(f"model uses feature schema {schema!r}; this sky_filter_ros "
+                                f"computes {features.FEATURE_SCHEMA!r}: retrain it or update")
+    try:
+        columns = features.column_indices(m.feature_names)
+    except (features.FeatureError, KeyError) as exc:
+        raise IncompatibleModel(f"model features cannot be computed: {exc}") from exc
+    if len(columns) != m.ensemble.n_features:
+        raise IncompatibleModel("model feature list does not match its trees")
+    trained = m.metadata.get("orb", {})
+    names = set(m.feature_names)
+    must_match = ["wta_k"]
+    if any(n.startswith("bit_") for n in names):
+        must_match.append("patch_size")
+    if "kp_response" in names:
+        must_match.append("score_type")
+    for key in must_match:
+        if key in trained and trained[key] != getattr(orb, key):
+            raise IncompatibleModel(f"orb.{key}={getattr(orb, key)!r} differs from the model's "
+                                    f"training value {trained[key]!r}, which its features need")
+    return columns
+
+
+@dataclass
+class FilterResult:
+    """Every ORB keypoint of one frame with its sky probability and decision."""
+
+    keypoints: Keypoints
+    sky_probability: np.ndarray  # (N,) float32
+    is_sky: np.ndarray  # (N,) bool
+    fov: FieldOfView
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def points(self) -> np.ndarray:
+        return self.keypoints.points
+
+    @property
+    def descriptors(self) -> np.ndarray:
+        return self.keypoints.descriptors
+
+    @property
+    def size(self) -> np.ndarray:
+        return self.keypoints.size
+
+    @property
+    def angle(self) -> np.ndarray:
+        return self.keypoints.angle
+
+    @property
+    def response(self) -> np.ndarray:
+        return self.keypoints.response
+
+    @property
+    def octave(self) -> np.ndarray:
+        return self.keypoints.octave
+
+    @property
+    def n_sky(self) -> int:
+        return int(self.is_sky.sum())
+
+    @property
+    def n_kept(self) -> int:
+        return len(self.is_sky) - self.n_sky
+
+
+@dataclass(frozen=True)
+class FilterSettings:
+    orb: OrbSettings = OrbSettings()
+    fov: FovSettings = FovSettings()
+    sky_threshold: float = 0.5
+    max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS
+
+    def validate(self) -> None:
+        self.orb.validate()
+        self.fov.validate()
+        if not 0.0 <= self.sky_threshold <= 1.0:
+            raise features.FeatureError("sky_threshold must be in [0, 1]")
+        if self.max_image_pixels < 1:
+            raise features.FeatureError("max_image_pixels must be >= 1")
+
+
+class SkyFilter:
+    """Classifies the ORB keypoints of an image as sky or not."""
+
+    def __init__(self, model_file: model.ModelFile, settings: FilterSettings,
+                 model_path: str = "") -> None:
+        settings.validate()
+        self.model = model_file
+        self.settings = settings
+        self.model_path = model_path
+        self._columns = check_compatible(model_file, settings.orb)
+        self._orb = settings.orb.create()
+        self._fov_cache: dict[tuple[int, int], FieldOfView] = {}
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, sky_threshold: float | None = None,
+             fov: FovSettings | None = None, max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS,
+             **orb_settings: Any) -> SkyFilter:
+        """Load a model file (the shipped one when ``path`` is empty) with these settings.
+
+        ``sky_threshold`` defaults to the operating threshold recorded in the model file.
+        """
+        path = Path(path) if path else DEFAULT_MODEL_PATH
+        m = model.load(path)
+        threshold = m.metadata.get("operating_threshold", 0.5) if sky_threshold is None \
+            else sky_threshold
+        settings = FilterSettings(OrbSettings(**orb_settings), fov or FovSettings(),
+                                  float(threshold), max_image_pixels)
+        return cls(m, settings, str(path))
+
+    def reconfigure(self, settings: FilterSettings | None = None,
+                    model_file: model.ModelFile | None = None, model_path: str | None = None,
+                    **changes: Any) -> SkyFilter:
+        """A new SkyFilter with other settings (and optionally another model); raises, and
+        changes nothing, if they are invalid. The FoV cache carries over unless FoV settings
+        change."""
+        settings = replace(settings or self.settings, **changes)
+        new = SkyFilter(model_file or self.model, settings,
+                        self.model_path if model_path is None else model_path)
+        if settings.fov == self.settings.fov:
+            new._fov_cache = self._fov_cache
+        return new
+
+    def field_of_view(self, bgr: np.ndarray) -> FieldOfView:
+        """The lens circle for frames of this size: detected once per frame size, then reused."""
+        key = bgr.shape[:2]
+        fov = self._fov_cache.get(key)
+        if fov is None:
+            fov = features.fov_from_settings(self.settings.fov, bgr)
+            self._fov_cache = {**self._fov_cache, key: fov}
+        return fov
+
+    def classify(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
+                 timings: dict[str, float] | None = None) -> np.ndarray:
+        t0 = time.perf_counter()
+        x = features.feature_matrix(bgr, keypoints, fov, self._columns)
+        t1 = time.perf_counter()
+        p = self.model.ensemble.predict_proba(x)
+        if timings is not None:
+            timings["features"] = (t1 - t0) * 1e3
+            timings["classify"] = (time.perf_counter() - t1) * 1e3
+        return p
+
+    def process(self, image: np.ndarray) -> FilterResult:
+        """Keypoints, sky probabilities and decisions for one uint8 image (mono or BGR)."""
+        if isinstance(image, np.ndarray) and image.size > self.settings.max_image_pixels * 3:
+            raise features.FeatureError(f"image of {image.shape} exceeds max_image_pixels")
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        bgr = features.to_bgr(image)
+        if bgr.shape[0] * bgr.shape[1] > self.settings.max_image_pixels:
+            raise features.FeatureError(
+                f"image of {bgr.shape[1]}x{bgr.shape[0]} exceeds max_image_pixels="
+                f"{self.settings.max_image_pixels}")
+        if bgr.shape[0] < 2 or bgr.shape[1] < 2:
+            raise features.FeatureError(f"image of {bgr.shape[1]}x{bgr.shape[0]} is too small")
+        fov = self.field_of_view(bgr)
+        t1 = time.perf_counter()
+        keypoints = features.detect(self._orb, bgr, fov)
+        t2 = time.perf_counter()
+        p = self.classify(bgr, keypoints, fov, timings)
+        timings["fov"] = (t1 - t0) * 1e3
+        timings["orb"] = (t2 - t1) * 1e3
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        return FilterResult(keypoints, p, p >= self.settings.sky_threshold, fov, timings)

@@ -1,0 +1,115 @@
+"""Test-side DDS helpers: a publisher of frames, collectors of the node's outputs, parameters."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image, PointCloud2
+
+from sky_filter_ros import image_conversion
+
+NODE = "/test/sky_filter"
+
+
+class Collector:
+    """Keeps every message of a topic; waits for one that satisfies a predicate."""
+
+    def __init__(self, node, msg_type, topic: str) -> None:
+        self.messages: list[Any] = []
+        self._lock = threading.Lock()
+        qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+        self.sub = node.create_subscription(msg_type, topic, self._on, qos)
+
+    def _on(self, msg) -> None:
+        with self._lock:
+            self.messages.append(msg)
+
+    def find(self, predicate) -> Any | None:
+        with self._lock:
+            for m in self.messages:
+                if predicate(m):
+                    return m
+        return None
+
+    def wait(self, predicate, timeout: float = 10.0) -> Any | None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = self.find(predicate)
+            if m is not None:
+                return m
+            time.sleep(0.02)
+        return None
+
+
+def stamped(msg, sec: int, frame_id: str = "fisheye_optical"):
+    msg.header.stamp.sec = sec
+    msg.header.stamp.nanosec = 123
+    msg.header.frame_id = frame_id
+    return msg
+
+
+def image_msg(image: np.ndarray, sec: int, encoding: str | None = None) -> Image:
+    return stamped(image_conversion.fill_image(Image(), image, encoding), sec)
+
+
+class FrameSender:
+    """Publishes frames to /test/image and waits until the node's output for that stamp is seen.
+
+    Sensor-data QoS is best effort, so a frame is sent again until its output arrives.
+    """
+
+    def __init__(self, node) -> None:
+        self.pub = node.create_publisher(Image, "/test/image", QoSProfile(depth=5))
+        self.keypoints = Collector(node, PointCloud2, f"{NODE}/keypoints")
+
+    def wait_connected(self, timeout: float = 15.0) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.pub.get_subscription_count() > 0:
+                return True
+            time.sleep(0.05)
+        return False
+
+    def send(self, msg: Image, timeout: float = 15.0, collectors: tuple = ()) -> PointCloud2:
+        sec = msg.header.stamp.sec
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.pub.publish(msg)
+            got = self.keypoints.wait(lambda m: m.header.stamp.sec == sec, timeout=1.0)
+            if got is not None and all(c.wait(lambda m: m.header.stamp.sec == sec, 2.0)
+                                       for c in collectors):
+                return got
+        raise AssertionError(f"no keypoints for the frame stamped {sec}")
+
+
+def _value(v) -> ParameterValue:
+    if isinstance(v, bool):
+        return ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=v)
+    if isinstance(v, int):
+        return ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=v)
+    if isinstance(v, float):
+        return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=v)
+    return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(v))
+
+
+def set_parameters(node, values: dict[str, Any], timeout: float = 10.0) -> list[Any]:
+    """Call the node's standard SetParameters service; returns the SetParametersResult list."""
+    client = node.create_client(SetParameters, f"{NODE}/set_parameters")
+    try:
+        assert client.wait_for_service(timeout_sec=timeout), "set_parameters service not found"
+        request = SetParameters.Request(parameters=[Parameter(name=k, value=_value(v))
+                                                    for k, v in values.items()])
+        future = client.call_async(request)
+        end = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < end:
+            time.sleep(0.01)
+        assert future.done(), "set_parameters did not answer"
+        return list(future.result().results)
+    finally:
+        node.destroy_client(client)

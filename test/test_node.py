@@ -1,0 +1,134 @@
+"""The node as a separate process over real DDS, fed the committed fisheye samples."""
+
+from __future__ import annotations
+
+import signal
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import Image
+
+from ros_helpers import NODE, Collector, FrameSender, image_msg, set_parameters
+from sky_filter_ros import image_conversion, keypoint_cloud
+from sky_filter_ros.pipeline import SkyFilter
+
+
+@pytest.fixture(scope="module")
+def reference() -> SkyFilter:
+    return SkyFilter.load()
+
+
+def _sky_share(points: np.ndarray, sky: np.ndarray) -> float:
+    xs, ys = points[:, 0].astype(int), points[:, 1].astype(int)
+    return float(sky[ys, xs].mean())
+
+
+def test_node_outputs_match_pipeline(ros, start_node, fisheye_frames, reference):
+    node = start_node()
+    sender = FrameSender(ros)
+    debug = Collector(ros, Image, f"{NODE}/debug_image")
+    assert sender.wait_connected(), node.output()
+    shares_all, shares_kept = [], []
+    for i, (image, sky) in enumerate(fisheye_frames):
+        cloud = sender.send(image_msg(image, 1000 + i), collectors=(debug,))
+        assert cloud.header.frame_id == "fisheye_optical"
+        assert cloud.header.stamp.nanosec == 123
+        assert cloud.height == 1 and cloud.is_dense and not cloud.is_bigendian
+        assert cloud.point_step == 60 and cloud.row_step == 60 * cloud.width
+        assert [f.name for f in cloud.fields] == ["x", "y", "size", "angle", "response", "octave",
+                                                  "sky_probability", "descriptor"]
+        points = keypoint_cloud.decode(cloud)
+        expected = reference.process(image)
+        kept = ~expected.is_sky
+        np.testing.assert_array_equal(points["x"], expected.points[kept, 0])
+        np.testing.assert_array_equal(points["y"], expected.points[kept, 1])
+        np.testing.assert_array_equal(points["descriptor"], expected.descriptors[kept])
+        np.testing.assert_array_equal(points["octave"], expected.octave[kept])
+        np.testing.assert_allclose(points["sky_probability"], expected.sky_probability[kept])
+        assert np.all(points["sky_probability"] < reference.settings.sky_threshold)
+        shares_all.append(_sky_share(expected.points, sky))
+        shares_kept.append(_sky_share(expected.points[kept], sky))
+        overlay = debug.find(lambda m, s=1000 + i: m.header.stamp.sec == s)
+        assert overlay.encoding == "bgr8" and (overlay.height, overlay.width) == image.shape[:2]
+        drawn = image_conversion.image_to_array(overlay)
+        assert drawn.shape == image.shape and not np.array_equal(drawn, image)
+    # the kept keypoints have a clearly lower sky share than all keypoints
+    assert np.mean(shares_kept) < 0.5 * np.mean(shares_all), (shares_all, shares_kept)
+
+
+def test_parameters_change_at_run_time(ros, start_node, fisheye_frames, reference):
+    node = start_node()
+    sender = FrameSender(ros)
+    assert sender.wait_connected(), node.output()
+    image, _ = fisheye_frames[0]
+    before = keypoint_cloud.decode(sender.send(image_msg(image, 2000)))
+    result = set_parameters(ros, {"sky_threshold": 0.95})
+    assert result[0].successful, result[0].reason
+    after = keypoint_cloud.decode(sender.send(image_msg(image, 2001)))
+    expected = reference.reconfigure(sky_threshold=0.95).process(image)
+    assert len(after) == expected.n_kept > len(before)
+
+    assert set_parameters(ros, {"orb.n_features": 300})[0].successful
+    fewer = keypoint_cloud.decode(sender.send(image_msg(image, 2002)))
+    expected = reference.reconfigure(sky_threshold=0.95, orb=reference.settings.orb.__class__(
+        n_features=300)).process(image)
+    assert len(fewer) == expected.n_kept and len(expected.points) <= 300
+
+    for bad in ({"sky_threshold": 1.5}, {"orb.n_features": 0}, {"orb.scale_factor": "big"},
+                {"fov.mode": "square"}, {"qos.reliable": True}):
+        r = set_parameters(ros, bad)[0]
+        assert not r.successful, bad
+    r = set_parameters(ros, {"sky_threshold": 1.5})[0]
+    assert "sky_threshold" in r.reason or "range" in r.reason.lower() or r.reason
+    # the refused values left the old configuration running
+    same = keypoint_cloud.decode(sender.send(image_msg(image, 2003)))
+    assert len(same) == len(fewer)
+
+
+def test_malformed_frames_are_counted_and_survived(ros, start_node, fisheye_frames, reference):
+    node = start_node()
+    sender = FrameSender(ros)
+    diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
+    assert sender.wait_connected(), node.output()
+    image, _ = fisheye_frames[1]
+    bad = image_msg(image, 3000)
+    bad.encoding = "yuv_weird"
+    short = image_msg(image, 3001)
+    short.data = bytes(100)
+    empty = image_msg(np.zeros((1, 1, 3), np.uint8), 3002)
+    empty.height = 0
+    padded_wrong = image_msg(image, 3003)
+    padded_wrong.step = 10
+    # one at a time: the node keeps only the newest unprocessed frame (older ones are counted
+    # as dropped_backlog), so each bad frame is sent until its warning shows
+    for m, kind in ((bad, "unknown_encoding"), (short, "short_data"), (empty, "zero_size"),
+                    (padded_wrong, "bad_step")):
+        for _ in range(20):
+            sender.pub.publish(m)
+            if node.wait_for_line(f"frame dropped ({kind})", timeout=0.5):
+                break
+    good = keypoint_cloud.decode(sender.send(image_msg(image, 3010)))
+    assert len(good) == reference.process(image).n_kept
+
+    def counted(msg) -> bool:
+        values = {kv.key: kv.value for s in msg.status for kv in s.values}
+        return all(int(values.get(f"dropped_{k}", 0)) >= 1 for k in
+                   ("unknown_encoding", "short_data", "zero_size", "bad_step"))
+    assert diagnostics.wait(counted, timeout=5.0) is not None, node.output()
+    assert node.wait_for_line("frame dropped (unknown_encoding)")
+    assert sum("frame dropped (unknown_encoding)" in line for line in node.lines) == 1
+
+
+def test_sigterm_shuts_down_cleanly(start_node):
+    node = start_node()
+    assert node.stop(signal.SIGTERM) == 0, node.output()
+    assert "Traceback" not in node.output()
+
+
+def test_broken_model_file_refuses_to_start(start_node, tmp_path):
+    broken = tmp_path / "broken.joblib"
+    broken.write_bytes(b"not a model")
+    node = start_node(["-p", f"model_path:={broken}"], ready=False)
+    assert node.proc.wait(20) == 1
+    assert "cannot start" in node.output() and "broken.joblib" in node.output()

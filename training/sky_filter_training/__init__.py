@@ -1,0 +1,1 @@
+"""sky_filter_training: labelled images -> the model file that the sky_filter_ros node loads."""

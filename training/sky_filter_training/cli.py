@@ -1,0 +1,219 @@
+"""``sky-filter-train``: labelled images -> sample store -> model file + report, in one command.
+
+    sky-filter-train run ../shared/data --out work/train --model-out model.joblib
+    sky-filter-train extract DATA --out DIR        # step 1 only (resumable)
+    sky-filter-train fit --out DIR --model-out M   # steps 2-5 on an existing store
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # HistGradientBoosting stalls with 2 busy threads
+
+import numpy as np  # noqa: E402
+
+from sky_filter_ros.features import OrbSettings, column_indices  # noqa: E402
+
+from . import datasets, extract, fit, metrics, report, samples  # noqa: E402
+
+
+def _orb_from_args(args) -> OrbSettings:
+    return OrbSettings(n_features=args.n_features, fast_threshold=args.fast_threshold)
+
+
+def cmd_extract(args) -> dict:
+    if args.woodscape:
+        col = datasets.woodscape(args.data)
+    elif args.labels:
+        col = datasets.semantic_labels(args.data, args.labels, args.sky_class,
+                                       tuple(args.void_class or ()))
+    else:
+        col = datasets.open_any(args.data)
+    col.check_not_empty(str(args.data))
+    for f, reason in col.skipped:
+        print(f"skipped {f}: {reason}", file=sys.stderr)
+    items = col.items
+    if args.limit_per_source:
+        items = [i for s in datasets.iter_sources(items)
+                 for i in [j for j in items if j.source == s][:args.limit_per_source]]
+    summary = extract.run(items, _orb_from_args(args), Path(args.out), jobs=args.jobs,
+                          progress=not args.quiet)
+    summary["skipped_at_read"] = col.skipped
+    summary["image_ids"] = [i.image_id for i in items]
+    return summary
+
+
+def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
+    out = Path(args.out)
+    store = samples.load_store(out, image_ids)
+    names = list(args.features.split(",")) if args.features else list(fit.DEFAULT_FEATURES)
+    columns = column_indices(names)
+    train, val = (samples.group_split(store, seed=args.seed) if args.split == "group"
+                  else samples.random_split(store, seed=args.seed))
+    train_bal = samples.balance(store, train, args.per_class, per_source=not args.global_balance,
+                                seed=args.seed)
+    print(f"{len(store)} keypoints, {len(train_bal)} balanced training rows, {len(val)} "
+          f"validation rows ({args.split} split)", file=sys.stderr)
+    result = fit.search_and_fit(store, train_bal, columns, args.model, n_iter=args.n_iter,
+                                seed=args.seed, jobs=args.jobs, verbose=not args.quiet)
+    src, lab = store.source[val], store.label[val]
+    p = result.ensemble.predict_proba(store.x[val][:, columns])
+    bd = store.boundary_distance[val]
+    val_bal = samples.balance(store, val, per_source=True, seed=args.seed)
+    pb = result.ensemble.predict_proba(store.x[val_bal][:, columns])
+    balanced_block = {"pooled": metrics.scores(store.label[val_bal], pb, 0.5)}
+    for s in np.unique(store.source[val_bal]):
+        j = store.source[val_bal] == s
+        balanced_block[str(s)] = metrics.scores(store.label[val_bal][j], pb[j], 0.5)
+    validation = {
+        "split": args.split,
+        "threshold_0.5": metrics.breakdown(lab, p, src, bd, 0.5),
+        "operating": metrics.breakdown(lab, p, src, bd, result.operating_threshold),
+        "patch_label": metrics.breakdown(store.sky_share[val] >= 0.5, p, src, bd, 0.5),
+        "balanced": balanced_block,
+        "thresholds": metrics.threshold_table(lab, p, src),
+    }
+    summary_validation = {args.split: validation}
+    if args.split == "group" and args.compare_random:
+        rtrain, rval = samples.random_split(store, seed=args.seed)
+        rbal = samples.balance(store, rtrain, args.per_class, seed=args.seed)
+        est = result.estimator.__class__(**result.estimator.get_params())
+        est.fit(store.x[rbal][:, columns], store.label[rbal])
+        rp = est.predict_proba(store.x[rval][:, columns])[:, 1]
+        summary_validation["random"] = metrics.breakdown(
+            store.label[rval], rp, store.source[rval], store.boundary_distance[rval], 0.5)
+    model_out = Path(args.model_out)
+    predict_ms = fit.predict_ms_per_2000(result.ensemble, store.x[val][:, columns])
+    headline = validation["threshold_0.5"]["all"]
+    data_summary = {
+        "data": data or str(args.data or out), "images": len(store.image_ids),
+        "keypoints": int(len(store)), "sources": sorted(set(store.sources)),
+        "per_source_keypoints": {s: int((store.source == s).sum()) for s in set(store.sources)},
+        "balanced_training_rows": int(len(train_bal)), "split": args.split, "seed": args.seed,
+        "terms": args.terms,
+    }
+    val_meta = {"mean_per_source_balanced_accuracy": headline["mean_per_source_balanced_accuracy"],
+                "per_source_balanced_accuracy": {k: v["balanced_accuracy"] for k, v in
+                                                 headline.items() if isinstance(v, dict)},
+                "predict_ms_per_2000": predict_ms, "threshold": 0.5}
+    digest = fit.write_model(model_out, result, names, OrbSettings(**_orb_args(args)),
+                             data_summary, val_meta, args.name)
+    report_dir = Path(args.report_dir) if args.report_dir else out / "report"
+    report_dir.mkdir(parents=True, exist_ok=True)
+    where = f"{args.split} validation ({len(np.unique(store.image[val]))} images)"
+    figures = {}
+    report.curves_figure(report_dir / "curves.png", lab, p, src, f"{where}, all keypoints")
+    figures["curves.png"] = f"ROC and precision-recall, {where}, all keypoints, centre label"
+    ranked = report.importance_figure(report_dir / "importance.png", result.estimator, names,
+                                      "impurity importance (training part)")
+    if ranked:
+        figures["importance.png"] = "feature importance (impurity, training part)"
+    for name in report.overlay_figures(report_dir, store, p, val, 0.5):
+        figures[name] = (f"{where}: model overlay at threshold 0.5 (sky blue, kept red) beside the "
+                         "sky mask (orange = sky)")
+    summary = {
+        "name": args.name, "data": data_summary["data"], "images": len(store.image_ids),
+        "keypoints": int(len(store)), "sources": data_summary["sources"],
+        "estimator": type(result.estimator).__name__, "best_params": result.best_params,
+        "n_trees": result.ensemble.n_trees, "depth": result.ensemble.depth,
+        "n_nodes": result.ensemble.n_nodes, "model_bytes": model_out.stat().st_size,
+        "feature_names": names, "orb": OrbSettings(**_orb_args(args)).to_dict(),
+        "operating_threshold": result.operating_threshold, "predict_ms_per_2000": predict_ms,
+        "predict_budget_ms": fit.PREDICT_BUDGET_MS, "validation": summary_validation,
+        "validation_groups": sorted(set(store.group[val])) if args.split == "group" else ["random"],
+        "label_disagreement": float(np.mean(lab != (store.sky_share[val] >= 0.5))),
+        "sky_near_boundary": float(np.mean(bd[lab] <= metrics.BOUNDARY_BAND_PX)) if lab.any()
+        else float("nan"),
+        "search": result.search_results,
+        "importances": ranked, "sha256": digest, "model_file": str(model_out),
+    }
+    path = report.write(report_dir, summary, figures)
+    print(f"model {model_out} ({summary['model_bytes']} bytes, sha256 {digest[:12]}), report "
+          f"{path}", file=sys.stderr)
+    print(f"grouped validation: mean per-source balanced accuracy "
+          f"{headline['mean_per_source_balanced_accuracy']:.3f}; " +
+          ", ".join(f"{k} {v['balanced_accuracy']:.3f}" for k, v in headline.items()
+                    if isinstance(v, dict) and k != "pooled") +
+          f"; predict {predict_ms:.2f} ms per 2000 keypoints")
+    return 0
+
+
+def _orb_args(args) -> dict:
+    return {"n_features": args.n_features, "fast_threshold": args.fast_threshold}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sky-filter-train", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def data_args(p):
+        p.add_argument("data", help="manifest.tsv, a folder with one, a mask folder "
+                       "(images/ + sky_masks/), a folder of those, or a WoodScape folder")
+        p.add_argument("--labels", help="folder of semantic label images (with --sky-class)")
+        p.add_argument("--sky-class", type=int, default=23, help="sky class id (Cityscapes 23)")
+        p.add_argument("--void-class", type=int, action="append", help="class ids to ignore")
+        p.add_argument("--woodscape", action="store_true", help="read the WoodScape layout")
+        p.add_argument("--limit-per-source", type=int, default=0,
+                       help="use only the first N images of each source (quick runs)")
+
+    def common(p):
+        p.add_argument("--out", required=True, help="work folder: samples/ and report/")
+        p.add_argument("--jobs", type=int, default=2)
+        p.add_argument("--n-features", type=int, default=OrbSettings().n_features)
+        p.add_argument("--fast-threshold", type=int, default=OrbSettings().fast_threshold)
+        p.add_argument("--quiet", action="store_true")
+
+    def fit_args(p):
+        p.add_argument("--model-out", required=True, help="model file to write (.joblib)")
+        p.add_argument("--report-dir", help="default OUT/report")
+        p.add_argument("--model", choices=["rf", "extratrees", "hgb"], default="rf")
+        p.add_argument("--n-iter", type=int, default=8, help="random search candidates")
+        p.add_argument("--split", choices=["group", "random"], default="group")
+        p.add_argument("--compare-random", action="store_true",
+                       help="also fit on the random 80/20 split and report it side by side")
+        p.add_argument("--per-class", type=int, default=None,
+                       help="rows per class per source (default: as many as the smaller allows)")
+        p.add_argument("--global-balance", action="store_true",
+                       help="balance the pooled set instead of each source")
+        p.add_argument("--features", help="comma-separated feature names (default: context)")
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--name", default="sky_filter")
+        p.add_argument("--terms", default="", help="licence / terms of the training data")
+
+    p = sub.add_parser("extract", help="step 1: keypoints, features, labels per image")
+    data_args(p)
+    common(p)
+    p = sub.add_parser("fit", help="steps 2-5 on an existing sample store")
+    common(p)
+    fit_args(p)
+    p.set_defaults(data=None)
+    p = sub.add_parser("run", help="extract, then fit, write the model and the report")
+    data_args(p)
+    common(p)
+    fit_args(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "extract":
+            cmd_extract(args)
+            return 0
+        if args.command == "fit":
+            return cmd_fit(args)
+        summary = cmd_extract(args)
+        return cmd_fit(args, summary["image_ids"], str(args.data))
+    except (datasets.DatasetError, FileNotFoundError, ValueError) as exc:
+        print(f"sky-filter-train: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+

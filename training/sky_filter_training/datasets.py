@@ -1,0 +1,233 @@
+"""Readers that turn labelled image collections into (image, sky mask, void mask) items.
+
+Three layouts are read: a mask folder (``images/`` + ``sky_masks/`` [+ ``void_masks/``], with an
+optional ``manifest.tsv`` naming a source and a group per image, as in ``shared/data``),
+semantic label images with a configurable sky class id (Cityscapes, CamVid), and WoodScape
+(``rgb_images/`` + ``instance_annotations/*.json``), whose released label images have no sky
+class, so its sky polygons are rasterised here.
+
+A reader yields every item it can and names every one it skips, with the reason; an empty set
+is an error, not an empty model.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+class DatasetError(ValueError):
+    """A data set that cannot be read, with the reason."""
+
+
+@dataclass(frozen=True)
+class LabelledImage:
+    """One image with how to load its labels; loading is deferred so extraction can stream."""
+
+    image_id: str
+    source: str
+    group: str
+    image_path: Path
+    load_labels: Callable[[tuple[int, int]], tuple[np.ndarray, np.ndarray | None]] = field(
+        compare=False, repr=False)
+
+    def load(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """BGR image, boolean sky mask, boolean void mask (or None); DatasetError if unusable."""
+        image = cv2.imread(str(self.image_path), cv2.IMREAD_COLOR)
+        if image is None:
+            raise DatasetError(f"{self.image_path}: unreadable image")
+        sky, void = self.load_labels(image.shape[:2])
+        return image, sky, void
+
+
+@dataclass
+class Collection:
+    items: list[LabelledImage]
+    skipped: list[tuple[str, str]]  # (file, reason)
+
+    def check_not_empty(self, where: str) -> None:
+        if not self.items:
+            reasons = "; ".join(f"{f}: {r}" for f, r in self.skipped[:5])
+            raise DatasetError(f"no usable labelled images in {where}" +
+                               (f" (skipped: {reasons})" if reasons else ""))
+
+
+def _read_mask(path: Path, shape: tuple[int, int], what: str) -> np.ndarray:
+    mask = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if mask is None:
+        raise DatasetError(f"{path}: unreadable {what}")
+    if mask.ndim == 3:
+        mask = mask[:, :, 0]
+    if mask.shape != shape:
+        raise DatasetError(f"{path}: {what} is {mask.shape[1]}x{mask.shape[0]}, the image "
+                           f"{shape[1]}x{shape[0]}")
+    return mask
+
+
+def _find_by_stem(folder: Path, stem: str) -> Path | None:
+    for suffix in IMAGE_SUFFIXES:
+        candidate = folder / f"{stem}{suffix}"
+        if candidate.exists():
+            return candidate
+    return None
+
+
+def _group_from_name(stem: str) -> str:
+    """A fallback group when there is no manifest: the stem without its trailing frame number."""
+    base = re.sub(r"[_-]?\d+$", "", stem)
+    return base or "all"
+
+
+def mask_folder(root: str | Path, source: str | None = None) -> Collection:
+    """One folder with images/ and sky_masks/ (255 = sky) and optional void_masks/."""
+    root = Path(root)
+    images_dir, sky_dir, void_dir = root / "images", root / "sky_masks", root / "void_masks"
+    if not images_dir.is_dir() or not sky_dir.is_dir():
+        raise DatasetError(f"{root} needs images/ and sky_masks/ folders")
+    source = source or root.name
+    items, skipped = [], []
+    for image_path in sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
+        sky_path = _find_by_stem(sky_dir, image_path.stem)
+        if sky_path is None:
+            skipped.append((str(image_path), "no sky mask"))
+            continue
+        void_path = _find_by_stem(void_dir, image_path.stem) if void_dir.is_dir() else None
+        items.append(LabelledImage(f"{source}/{image_path.stem}", source,
+                                   _group_from_name(image_path.stem), image_path,
+                                   _mask_loader(sky_path, void_path)))
+    return Collection(items, skipped)
+
+
+def _mask_loader(sky_path: Path, void_path: Path | None):
+    def load(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray | None]:
+        sky = _read_mask(sky_path, shape, "sky mask") > 127
+        void = None if void_path is None else _read_mask(void_path, shape, "void mask") > 127
+        return sky, void
+    return load
+
+
+def manifest(path: str | Path) -> Collection:
+    """A manifest.tsv (source, stem, image, sky_mask, void_mask, camera, group) and its files."""
+    path = Path(path)
+    root = path.parent
+    items, skipped = [], []
+    with path.open(newline="") as f:
+        for row in csv.DictReader(f, delimiter="\t"):
+            try:
+                image_path = root / row["image"]
+                sky_path = root / row["sky_mask"]
+            except KeyError as exc:
+                raise DatasetError(f"{path}: manifest lacks column {exc}") from exc
+            if not image_path.exists():
+                skipped.append((str(image_path), "image file missing"))
+                continue
+            if not sky_path.exists():
+                skipped.append((str(image_path), "sky mask missing"))
+                continue
+            void_path = root / row["void_mask"] if row.get("void_mask") else None
+            items.append(LabelledImage(f"{row['source']}/{row['stem']}", row["source"],
+                                       row.get("group") or _group_from_name(row["stem"]),
+                                       image_path, _mask_loader(sky_path, void_path)))
+    return Collection(items, skipped)
+
+
+def semantic_labels(images_dir: str | Path, labels_dir: str | Path, sky_class: int,
+                    void_classes: tuple[int, ...] = (), source: str = "semantic") -> Collection:
+    """Images with per-pixel class-id label images (same stem), e.g. Cityscapes sky = 23."""
+    images_dir, labels_dir = Path(images_dir), Path(labels_dir)
+    items, skipped = [], []
+    for image_path in sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
+        label_path = _find_by_stem(labels_dir, image_path.stem)
+        if label_path is None:
+            skipped.append((str(image_path), "no label image"))
+            continue
+
+        def load(shape, label_path=label_path):
+            labels = _read_mask(label_path, shape, "label image")
+            void = np.isin(labels, void_classes) if void_classes else None
+            return labels == sky_class, void
+        items.append(LabelledImage(f"{source}/{image_path.stem}", source,
+                                   _group_from_name(image_path.stem), image_path, load))
+    return Collection(items, skipped)
+
+
+def rasterise_woodscape_sky(annotation: dict, shape: tuple[int, int]) -> np.ndarray:
+    """The sky mask of one WoodScape instance annotation, objects painted in z-order.
+
+    Every object's polygon is painted in ascending ``z``-order (later = in front); an object in
+    front of the sky overwrites it, so the mask is sky exactly where sky is the front-most class.
+    """
+    try:
+        objects = annotation[next(iter(annotation))]["annotation"]
+    except (StopIteration, KeyError, TypeError) as exc:
+        raise DatasetError(f"not a WoodScape instance annotation: {exc}") from exc
+    canvas = np.zeros(shape, np.uint8)
+    ordered = sorted(enumerate(objects), key=lambda io: (io[1].get("z-order", 0), io[0]))
+    for _, obj in ordered:
+        tags = obj.get("tags") or []
+        points = np.asarray(obj.get("segmentation") or [], np.float64)
+        if points.ndim != 2 or len(points) < 3:
+            continue
+        polygon = np.round(points).astype(np.int32).reshape(-1, 1, 2)
+        cv2.fillPoly(canvas, [polygon], 255 if "sky" in tags else 0)
+    return canvas > 0
+
+
+def woodscape(root: str | Path, source: str = "woodscape") -> Collection:
+    """WoodScape: rgb_images/<name>.png with instance_annotations/<name>.json."""
+    root = Path(root)
+    images_dir, ann_dir = root / "rgb_images", root / "instance_annotations"
+    if not images_dir.is_dir() or not ann_dir.is_dir():
+        raise DatasetError(f"{root} needs rgb_images/ and instance_annotations/")
+    items, skipped = [], []
+    for image_path in sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
+        ann_path = ann_dir / f"{image_path.stem}.json"
+        if not ann_path.exists():
+            skipped.append((str(image_path), "no instance annotation"))
+            continue
+
+        def load(shape, ann_path=ann_path):
+            try:
+                annotation = json.loads(ann_path.read_text())
+            except (OSError, json.JSONDecodeError) as exc:
+                raise DatasetError(f"{ann_path}: unreadable annotation: {exc}") from exc
+            return rasterise_woodscape_sky(annotation, shape), None
+        # WoodScape names are <frame>_<camera>.png: the camera (FV, MVL, ...) is the group
+        group = image_path.stem.rsplit("_", 1)[-1] if "_" in image_path.stem else "all"
+        items.append(LabelledImage(f"{source}/{image_path.stem}", source, group, image_path, load))
+    return Collection(items, skipped)
+
+
+def open_any(path: str | Path) -> Collection:
+    """Pick the reader from what is at ``path``: a manifest file, a folder with one, a mask
+    folder, a WoodScape folder, or a folder of mask folders."""
+    path = Path(path)
+    if path.is_file() and path.suffix == ".tsv":
+        col = manifest(path)
+    elif (path / "manifest.tsv").exists():
+        col = manifest(path / "manifest.tsv")
+    elif (path / "images").is_dir():
+        col = mask_folder(path)
+    elif (path / "rgb_images").is_dir():
+        col = woodscape(path)
+    elif path.is_dir():
+        parts = [mask_folder(p) for p in sorted(path.iterdir()) if (p / "images").is_dir()]
+        col = Collection([i for c in parts for i in c.items], [s for c in parts for s in c.skipped])
+    else:
+        raise DatasetError(f"{path}: no labelled data found (want a manifest.tsv, images/ + "
+                           "sky_masks/, or rgb_images/ + instance_annotations/)")
+    col.check_not_empty(str(path))
+    return col
+
+
+def iter_sources(items: list[LabelledImage]) -> Iterator[str]:
+    yield from sorted({i.source for i in items})

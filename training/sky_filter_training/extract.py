@@ -1,0 +1,122 @@
+"""Step 1: keypoints, features and labels for every image, one sample file per image.
+
+Features come from :func:`sky_filter_ros.features.extract`, the node's own code. Each keypoint
+gets two labels: the mask at its centre pixel (the source method's label) and the share of sky
+in its 31x31 patch; its distance to the nearest mask boundary is kept too, so metrics can leave
+out the boundary band where the centre label is a coin toss. Void keypoints are dropped here.
+
+Sample files are written per image and atomically, so an interrupted run resumes where it
+stopped, and memory does not grow with the number of images.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from joblib import Parallel, delayed
+
+from sky_filter_ros import features
+from sky_filter_ros.features import OrbSettings
+
+from .datasets import DatasetError, LabelledImage
+
+PATCH_RADIUS = 15  # the 31x31 patch of the patch-share label
+
+
+@dataclass
+class KeypointLabels:
+    is_sky: np.ndarray  # centre-pixel label, bool
+    sky_share: np.ndarray  # share of sky pixels in the 31x31 patch, float32
+    boundary_distance: np.ndarray  # pixels to the nearest sky/non-sky boundary, float32
+    keep: np.ndarray  # not void
+
+
+def label_keypoints(points: np.ndarray, sky: np.ndarray, void: np.ndarray | None) -> KeypointLabels:
+    """Labels for keypoints at ``points`` from a boolean sky mask (and void mask)."""
+    height, width = sky.shape
+    xs = np.clip(points[:, 0].astype(np.intp), 0, width - 1)
+    ys = np.clip(points[:, 1].astype(np.intp), 0, height - 1)
+    sky_u8 = sky.astype(np.uint8)
+    integral = cv2.integral(sky_u8, sdepth=cv2.CV_32S)
+    x0, x1 = np.maximum(xs - PATCH_RADIUS, 0), np.minimum(xs + PATCH_RADIUS + 1, width)
+    y0, y1 = np.maximum(ys - PATCH_RADIUS, 0), np.minimum(ys + PATCH_RADIUS + 1, height)
+    count = (x1 - x0) * (y1 - y0)
+    total = integral[y1, x1] - integral[y0, x1] - integral[y1, x0] + integral[y0, x0]
+    to_non_sky = cv2.distanceTransform(sky_u8, cv2.DIST_L2, 3)
+    to_sky = cv2.distanceTransform(1 - sky_u8, cv2.DIST_L2, 3)
+    distance = np.where(sky, to_non_sky, to_sky)
+    if not sky.any() or sky.all():
+        distance = np.full(sky.shape, np.float32(max(height, width)))
+    keep = np.ones(len(points), bool) if void is None else ~void[ys, xs]
+    return KeypointLabels(sky[ys, xs], (total / count).astype(np.float32),
+                          distance[ys, xs].astype(np.float32), keep)
+
+
+def sample_path(out_dir: Path, item: LabelledImage) -> Path:
+    return out_dir / "samples" / (item.image_id.replace("/", "__") + ".npz")
+
+
+def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path) -> dict:
+    """Extract one image into its sample file; returns counts or the reason it was skipped."""
+    target = sample_path(out_dir, item)
+    if target.exists():
+        with np.load(target) as done:
+            return {"image_id": item.image_id, "keypoints": int(len(done["label"])),
+                    "resumed": True}
+    try:
+        image, sky, void = item.load()
+    except DatasetError as exc:
+        return {"image_id": item.image_id, "skipped": str(exc)}
+    keypoints, x, fov = features.extract(image, orb)
+    labels = label_keypoints(keypoints.points, sky, void)
+    k = labels.keep
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, suffix=".tmp.npz")
+    os.close(fd)
+    np.savez_compressed(
+        tmp, x=x[k], label=labels.is_sky[k], sky_share=labels.sky_share[k],
+        boundary_distance=labels.boundary_distance[k], points=keypoints.points[k],
+        descriptors=keypoints.descriptors[k], image_id=item.image_id, source=item.source,
+        group=item.group, image_path=str(item.image_path),
+        fov=np.array([fov.center_x, fov.center_y, fov.radius, float(fov.is_circle)]))
+    os.replace(tmp, target)
+    return {"image_id": item.image_id, "keypoints": int(k.sum()), "void_dropped": int((~k).sum())}
+
+
+def run(items: list[LabelledImage], orb: OrbSettings, out_dir: Path, jobs: int = 1,
+        progress: bool = True) -> dict:
+    """Extract every item (in parallel over images); print keypoints/s and peak memory."""
+    from tqdm import tqdm
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    results = []
+    tasks = (delayed(extract_one)(item, orb, out_dir) for item in items)
+    runner = Parallel(n_jobs=jobs, return_as="generator", batch_size=1)
+    for r in tqdm(runner(tasks), total=len(items), desc="extract", unit="img",
+                  disable=not progress, file=sys.stderr):
+        results.append(r)
+    seconds = time.perf_counter() - start
+    skipped = [(r["image_id"], r["skipped"]) for r in results if "skipped" in r]
+    n_kp = sum(r.get("keypoints", 0) for r in results if not r.get("resumed"))
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    summary = {"images": len(items), "skipped": skipped, "keypoints_new": n_kp,
+               "resumed": sum(1 for r in results if r.get("resumed")),
+               "void_dropped": sum(r.get("void_dropped", 0) for r in results),
+               "seconds": round(seconds, 1), "keypoints_per_s": round(n_kp / max(seconds, 1e-9)),
+               "peak_rss_mb": round(peak_mb)}
+    for image_id, reason in skipped:
+        print(f"skipped {image_id}: {reason}", file=sys.stderr)
+    print(f"extracted {n_kp} keypoints from {len(items) - len(skipped) - summary['resumed']} "
+          f"images ({summary['resumed']} resumed, {len(skipped)} skipped) in {seconds:.1f} s: "
+          f"{summary['keypoints_per_s']} keypoints/s, peak memory {peak_mb:.0f} MB "
+          "(this process)", file=sys.stderr)
+    return summary

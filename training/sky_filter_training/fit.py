@@ -1,0 +1,131 @@
+"""Steps 4 and 5: randomized hyperparameter search with grouped folds, the final fit, the file.
+
+The search space is capped so that the forest classifies 2000 keypoints well inside a frame
+budget: at most MAX_TREES trees of depth at most MAX_DEPTH (the node's numpy traversal costs about
+trees x depth x keypoints; 20 trees of depth 10 take about 5 ms for 2000 keypoints here).
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import joblib
+import numpy as np
+import sklearn
+from scipy.stats import randint, uniform
+from sklearn.ensemble import (
+    ExtraTreesClassifier,
+    HistGradientBoostingClassifier,
+    RandomForestClassifier,
+)
+from sklearn.model_selection import GroupKFold, RandomizedSearchCV
+
+import sky_filter_ros
+from sky_filter_ros import features, model
+from sky_filter_ros.features import OrbSettings
+
+from . import metrics
+from .convert import to_ensemble
+from .samples import Samples
+
+MAX_TREES = 24
+MAX_DEPTH = 10
+PREDICT_BUDGET_MS = 10.0  # per 2000 keypoints, one core
+
+#: The features the shipped model reads: colour and keypoint context, no raw position, no bits.
+#: Position means something else on every camera; descriptor bits alone score about 0.6.
+DEFAULT_FEATURES: tuple[str, ...] = tuple(n for n in features.CONTEXT_FEATURES
+                                          if n != "radius_norm")
+
+
+def estimator_and_space(kind: str, seed: int):
+    if kind in ("rf", "extratrees"):
+        cls = RandomForestClassifier if kind == "rf" else ExtraTreesClassifier
+        space = {"n_estimators": randint(8, MAX_TREES + 1), "max_depth": randint(6, MAX_DEPTH + 1),
+                 "min_samples_leaf": randint(1, 40), "max_features": ["sqrt", 0.3, 0.5]}
+        return cls(random_state=seed, n_jobs=1), space
+    if kind == "hgb":
+        space = {"max_iter": randint(20, 61), "max_depth": randint(3, 7),
+                 "learning_rate": uniform(0.05, 0.25), "min_samples_leaf": randint(20, 200)}
+        return HistGradientBoostingClassifier(random_state=seed, early_stopping=False), space
+    raise ValueError(f"unknown model kind {kind!r} (rf, extratrees, hgb)")
+
+
+@dataclass
+class FitResult:
+    estimator: object
+    ensemble: model.TreeEnsemble
+    best_params: dict
+    search_score: float
+    operating_threshold: float
+    fit_seconds: float
+    search_results: list[dict] = field(default_factory=list)
+
+
+def predict_ms_per_2000(ensemble: model.TreeEnsemble, x: np.ndarray, repeats: int = 20) -> float:
+    """Median ms for the node's numpy traversal to classify 2000 rows."""
+    rows = x[np.resize(np.arange(len(x)), 2000)]
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        ensemble.predict_proba(rows)
+        times.append((time.perf_counter() - t) * 1e3)
+    return float(np.median(times))
+
+
+def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray, kind: str = "rf",
+                   n_iter: int = 8, folds: int = 3, seed: int = 0, jobs: int = 1,
+                   verbose: bool = True) -> FitResult:
+    """RandomizedSearchCV over the capped space with GroupKFold, then the final fit on all of
+    ``train_rows``; the operating threshold comes from grouped out-of-fold predictions."""
+    x, y = samples.x[train_rows][:, columns], samples.label[train_rows]
+    groups = samples.group[train_rows]
+    estimator, space = estimator_and_space(kind, seed)
+    n_groups = len(np.unique(groups))
+    cv = GroupKFold(n_splits=min(folds, n_groups))
+    t0 = time.perf_counter()
+    search = RandomizedSearchCV(estimator, space, n_iter=n_iter, cv=cv, scoring="balanced_accuracy",
+                                random_state=seed, n_jobs=jobs, refit=False,
+                                verbose=1 if verbose else 0)
+    search.fit(x, y, groups=groups)
+    best = search.best_params_
+    # grouped out-of-fold probabilities of the chosen settings: the threshold is picked on them
+    oof = np.zeros(len(y), np.float32)
+    for tr, va in cv.split(x, y, groups):
+        m = estimator.__class__(**{**estimator.get_params(), **best}).fit(x[tr], y[tr])
+        oof[va] = m.predict_proba(x[va])[:, 1]
+    threshold = metrics.best_threshold(y, oof, samples.source[train_rows])
+    final = estimator.__class__(**{**estimator.get_params(), **best}).fit(x, y)
+    seconds = time.perf_counter() - t0
+    results = [{"params": {k: (v if isinstance(v, (int, float, str)) else str(v))
+                           for k, v in p.items()},
+                "mean_balanced_accuracy": float(s)}
+               for p, s in zip(search.cv_results_["params"], search.cv_results_["mean_test_score"])]
+    return FitResult(final, to_ensemble(final), {k: (v.item() if hasattr(v, "item") else v)
+                                                 for k, v in best.items()},
+                     float(search.best_score_), threshold, seconds, results)
+
+
+def write_model(path, result: FitResult, feature_names: list[str], orb: OrbSettings,
+                data_summary: dict, validation: dict, name: str) -> str:
+    """Write the node's model file with the metadata it and its users need."""
+    metadata = {
+        "name": name,
+        "feature_schema": features.FEATURE_SCHEMA,
+        "feature_names": list(feature_names),
+        "orb": orb.to_dict(),
+        "operating_threshold": result.operating_threshold,
+        "estimator": type(result.estimator).__name__,
+        "hyperparameters": result.best_params,
+        "training_data": data_summary,
+        "validation": validation,
+        "library_versions": {"sky_filter_ros": sky_filter_ros.__version__,
+                             "scikit-learn": sklearn.__version__, "numpy": np.__version__,
+                             "opencv": cv2.__version__, "joblib": joblib.__version__,
+                             "python": platform.python_version()},
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    return model.save(path, result.ensemble, metadata)

@@ -1,0 +1,194 @@
+"""The training report: Markdown with PNG figures, every figure saying its data and split."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sky_filter_ros import overlay
+
+from . import metrics
+
+
+def _fmt(v) -> str:
+    return "n/a" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{v:.3f}"
+
+
+def _table(block: dict) -> list[str]:
+    keys = ["accuracy", "balanced_accuracy", "sky_precision", "sky_recall", "sky_f1", "roc_auc"]
+    lines = ["| source | keypoints | sky share | " + " | ".join(keys) + " | confusion (tn fp fn tp) |",
+             "|---" * (len(keys) + 4) + "|"]
+    for name, s in block.items():
+        if not isinstance(s, dict):
+            continue
+        c = s["confusion"]
+        lines.append(f"| {name} | {s['keypoints']} | {_fmt(s['sky_share'])} | " +
+                     " | ".join(_fmt(s[k]) for k in keys) +
+                     f" | {c['tn']} {c['fp']} {c['fn']} {c['tp']} |")
+    return lines
+
+
+def curves_figure(path: Path, label, probability, source, title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from sklearn.metrics import precision_recall_curve, roc_curve
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4.2))
+    for s in ["pooled", *map(str, np.unique(source))]:
+        j = np.ones(len(label), bool) if s == "pooled" else source == s
+        if not 0 < label[j].sum() < j.sum():
+            continue
+        fpr, tpr, _ = roc_curve(label[j], probability[j])
+        prec, rec, _ = precision_recall_curve(label[j], probability[j])
+        a.plot(fpr, tpr, label=s)
+        b.plot(rec, prec, label=s)
+    a.plot([0, 1], [0, 1], "k:", lw=0.8)
+    a.set(xlabel="false positive rate (non-sky called sky)", ylabel="sky recall", title="ROC")
+    b.set(xlabel="sky recall", ylabel="sky precision", title="precision-recall")
+    a.legend(fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def importance_figure(path: Path, estimator, names: list[str], title: str) -> list[tuple[str, float]]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    imp = getattr(estimator, "feature_importances_", None)
+    if imp is None:
+        return []
+    order = np.argsort(imp)[::-1][:20]
+    ranked = [(names[i], float(imp[i])) for i in order]
+    fig, ax = plt.subplots(figsize=(7, 5))
+    ax.barh([n for n, _ in ranked][::-1], [v for _, v in ranked][::-1])
+    ax.set(xlabel="impurity importance", title=title)
+    ax.tick_params(labelsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return ranked
+
+
+def overlay_figures(out_dir: Path, samples, probability_by_row, rows, threshold: float,
+                    n_images: int = 4, seed: int = 0) -> list[str]:
+    """A few validation images: the model's overlay beside the sky mask, one per source first."""
+    rng = np.random.default_rng(seed)
+    images = np.unique(samples.image[rows])
+    by_source: dict[str, list[int]] = {}
+    for i in images:
+        by_source.setdefault(samples.sources[i], []).append(int(i))
+    chosen = [int(rng.choice(v)) for v in by_source.values()][:n_images]
+    names = []
+    for i in chosen:
+        image = cv2.imread(samples.image_paths[i])
+        r = rows[samples.image[rows] == i]
+        p = probability_by_row[np.searchsorted(rows, r)]
+        with np.load(Path(out_dir).parent / "samples" /
+                     (samples.image_ids[i].replace("/", "__") + ".npz")) as d:
+            points = d["points"]
+        drawn = overlay.draw(image, points, p >= threshold, legend=f"{samples.image_ids[i]}")
+        mask_panel = _mask_panel(image, samples.image_paths[i])
+        name = f"overlay_{i:04d}.png"
+        cv2.imwrite(str(out_dir / name), np.hstack([drawn, mask_panel]))
+        names.append(name)
+    return names
+
+
+def _mask_panel(image: np.ndarray, image_path: str) -> np.ndarray:
+    p = Path(image_path)
+    for suffix in (".png", ".jpg"):
+        m = p.parent.parent / "sky_masks" / (p.stem + suffix)
+        if m.exists():
+            mask = cv2.imread(str(m), cv2.IMREAD_GRAYSCALE)
+            if mask is not None and mask.shape == image.shape[:2]:
+                panel = image.copy() // 3
+                panel[mask > 127] = (255, 160, 60)
+                return panel
+    return np.zeros_like(image)
+
+
+def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
+    """report.md and report.json in ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "report.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
+    v = summary["validation"]["group"]
+    lines = [
+        f"# Training report: {summary['name']}",
+        "",
+        f"Data: {summary['data']} ({summary['images']} images, {summary['keypoints']} labelled "
+        f"keypoints after dropping void; sources: {', '.join(summary['sources'])}).",
+        f"Model: {summary['estimator']} {summary['best_params']}, {summary['n_trees']} trees, "
+        f"depth {summary['depth']}, {summary['n_nodes']} nodes, file {summary['model_bytes']} bytes.",
+        f"Features ({len(summary['feature_names'])}): {', '.join(summary['feature_names'])}.",
+        f"ORB: {summary['orb']}.",
+        f"Operating threshold (from grouped out-of-fold predictions on the training part): "
+        f"{summary['operating_threshold']:.2f}.",
+        f"Predict time per 2000 keypoints (numpy traversal, one thread): "
+        f"{summary['predict_ms_per_2000']:.2f} ms (budget {summary['predict_budget_ms']} ms).",
+        "",
+        "## Grouped validation (no group in both train and validation)",
+        f"Validation groups: {', '.join(summary['validation_groups'])}. Training was balanced "
+        "per source by undersampling; validation keypoints are all of those images, unbalanced.",
+        "",
+        f"**Mean of per-source balanced accuracy, all keypoints, centre-pixel label, threshold "
+        f"0.5: {v['threshold_0.5']['all']['mean_per_source_balanced_accuracy']:.3f}** "
+        f"(lowest source {v['threshold_0.5']['all']['min_per_source_balanced_accuracy']:.3f}).",
+        "",
+    ]
+    for key, title in (("threshold_0.5", "threshold 0.5"),
+                       ("operating", f"operating threshold {summary['operating_threshold']:.2f}")):
+        for subset in ("all", "outside_boundary_band"):
+            what = "all keypoints" if subset == "all" else \
+                f"keypoints more than {metrics.BOUNDARY_BAND_PX:.0f} px from a mask boundary"
+            block = v[key][subset]
+            lines += [f"### {title}, {what}, centre-pixel label",
+                      f"Mean per-source balanced accuracy "
+                      f"{block['mean_per_source_balanced_accuracy']:.3f}.", "", *_table(block), ""]
+    lines += ["### Patch-share label (sky if at least half of the 31x31 patch is sky), "
+              "threshold 0.5, all keypoints", "", *_table(v["patch_label"]["all"]), "",
+              f"The centre-pixel and patch-share labels disagree on "
+              f"{summary['label_disagreement']:.1%} of validation keypoints; "
+              f"{summary['sky_near_boundary']:.1%} of sky-centre validation keypoints lie within "
+              f"{metrics.BOUNDARY_BAND_PX:.0f} px of a mask boundary.", "",
+              "### Balanced validation set (as in the source method: equal sky and non-sky, "
+              "per source, threshold 0.5)", "", *_table(v["balanced"]), "",
+              "### Sky precision / recall over thresholds (grouped validation, all keypoints)", "",
+              "| source | threshold | sky precision | sky recall | balanced accuracy |",
+              "|---|---|---|---|---|"]
+    for s, rows in v["thresholds"].items():
+        for t, r in rows.items():
+            lines.append(f"| {s} | {t} | {_fmt(r['sky_precision'])} | {_fmt(r['sky_recall'])} | "
+                         f"{_fmt(r['balanced_accuracy'])} |")
+    rnd = summary["validation"].get("random")
+    if rnd:
+        g = v["threshold_0.5"]["all"]
+        lines += ["", "## Grouped split vs the source method's random 80/20 keypoint split",
+                  "Same settings, threshold 0.5, all keypoints. The random split puts neighbouring "
+                  "frames of the same scene on both sides and so overstates accuracy.", "",
+                  "| source | grouped balanced accuracy | random balanced accuracy |", "|---|---|---|"]
+        for s in [k for k in g if isinstance(g[k], dict)]:
+            lines.append(f"| {s} | {_fmt(g[s]['balanced_accuracy'])} | "
+                         f"{_fmt(rnd['all'][s]['balanced_accuracy'])} |")
+        lines.append(f"| mean per source | {g['mean_per_source_balanced_accuracy']:.3f} | "
+                     f"{rnd['all']['mean_per_source_balanced_accuracy']:.3f} |")
+    lines += ["", "## Hyperparameter search (RandomizedSearchCV, GroupKFold on the training part, "
+              "balanced accuracy)", "", "| params | mean balanced accuracy |", "|---|---|"]
+    for r in sorted(summary["search"], key=lambda r: -r["mean_balanced_accuracy"]):
+        lines.append(f"| {r['params']} | {r['mean_balanced_accuracy']:.3f} |")
+    lines += ["", "## Figures", ""]
+    for name, caption in figures.items():
+        lines += [f"![{caption}]({name})", "", f"*{caption}*", ""]
+    if summary.get("importances"):
+        lines += ["## Most important features", "", "| feature | importance |", "|---|---|"]
+        lines += [f"| {n} | {v:.3f} |" for n, v in summary["importances"]]
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+

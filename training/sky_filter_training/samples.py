@@ -1,0 +1,123 @@
+"""Steps 2 and 3: the sample store read back, balanced by undersampling, and split.
+
+Balancing is per source by default: balancing the pooled set takes its sky examples mostly from
+the all-sky camera and its non-sky ones from the car camera, and the model then learns the camera
+instead of the sky. The default split is by group (a recording, a run of frames): neighbouring
+frames are near-duplicates, so a random keypoint split leaks the validation scenes into training.
+``random`` reproduces the source method's 80/20 keypoint split for comparison only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class Samples:
+    """One row per keypoint, every column of the store."""
+
+    x: np.ndarray  # (N, n_all_features) float32, columns of FEATURE_NAMES
+    label: np.ndarray  # bool, centre pixel
+    sky_share: np.ndarray  # float32
+    boundary_distance: np.ndarray  # float32
+    image: np.ndarray  # int32 index into image_ids
+    image_ids: list[str]
+    sources: list[str]  # per image
+    groups: list[str]  # per image, "source/group"
+    image_paths: list[str]
+
+    def __len__(self) -> int:
+        return len(self.label)
+
+    @property
+    def source(self) -> np.ndarray:
+        return np.asarray(self.sources)[self.image]
+
+    @property
+    def group(self) -> np.ndarray:
+        return np.asarray(self.groups)[self.image]
+
+
+def load_store(out_dir: Path, image_ids: list[str] | None = None) -> Samples:
+    """Read the per-image sample files (only ``image_ids`` when given, in that order)."""
+    files = sorted((out_dir / "samples").glob("*.npz"))
+    if image_ids is not None:
+        wanted = {i.replace("/", "__") for i in image_ids}
+        files = [f for f in files if f.stem in wanted]
+    if not files:
+        raise FileNotFoundError(f"no sample files in {out_dir / 'samples'}: run extract first")
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in
+                                          ("x", "label", "sky_share", "boundary_distance", "image")}
+    ids, sources, groups, paths = [], [], [], []
+    for i, f in enumerate(files):
+        with np.load(f) as d:
+            for k in ("x", "label", "sky_share", "boundary_distance"):
+                parts[k].append(d[k])
+            parts["image"].append(np.full(len(d["label"]), i, np.int32))
+            ids.append(str(d["image_id"]))
+            sources.append(str(d["source"]))
+            groups.append(f"{d['source']}/{d['group']}")
+            paths.append(str(d["image_path"]))
+    cat = {k: np.concatenate(v) for k, v in parts.items()}
+    return Samples(cat["x"], cat["label"].astype(bool), cat["sky_share"],
+                   cat["boundary_distance"], cat["image"], ids, sources, groups, paths)
+
+
+def balance(samples: Samples, rows: np.ndarray, per_class: int | None = None,
+            per_source: bool = True, seed: int = 0) -> np.ndarray:
+    """Row indices with equal sky and non-sky counts (per source by default), undersampled.
+
+    ``per_class``: rows per class (per source when ``per_source``); default as many as the
+    smaller class allows, capped at 1,000,000.
+    """
+    rng = np.random.default_rng(seed)
+    rows = np.asarray(rows)
+    strata = samples.source[rows] if per_source else np.zeros(len(rows), dtype="<U1")
+    picked = []
+    for stratum in np.unique(strata):
+        r = rows[strata == stratum]
+        sky, ground = r[samples.label[r]], r[~samples.label[r]]
+        k = min(len(sky), len(ground), per_class or 1_000_000)
+        if k == 0:
+            continue
+        picked += [rng.choice(sky, k, replace=False), rng.choice(ground, k, replace=False)]
+    if not picked:
+        raise ValueError("no class has examples to balance")
+    return np.sort(np.concatenate(picked))
+
+
+def group_split(samples: Samples, validation_share: float = 0.34,
+                seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Train / validation rows with no group on both sides: per source, whole groups are held
+    out until about ``validation_share`` of its images are in validation (at least one group)."""
+    rng = np.random.default_rng(seed)
+    validation_groups: set[str] = set()
+    sources = np.asarray(samples.sources)
+    groups = np.asarray(samples.groups)
+    for source in np.unique(sources):
+        names, counts = np.unique(groups[sources == source], return_counts=True)
+        if len(names) < 2:
+            raise ValueError(f"source {source} has one group only: it cannot be split by group")
+        order = rng.permutation(len(names))
+        taken = 0
+        for j in order:
+            if taken and (taken + counts[j]) / counts.sum() > validation_share + 1e-9:
+                break
+            validation_groups.add(str(names[j]))
+            taken += counts[j]
+            if taken / counts.sum() >= validation_share:
+                break
+    in_validation = np.isin(samples.group, list(validation_groups))
+    return np.flatnonzero(~in_validation), np.flatnonzero(in_validation)
+
+
+def random_split(samples: Samples, validation_share: float = 0.2,
+                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The source method's random keypoint split (leaks scenes; for comparison only)."""
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(samples))
+    n_val = int(round(len(samples) * validation_share))
+    return np.sort(order[n_val:]), np.sort(order[:n_val])
