@@ -24,14 +24,17 @@ class ImageError(ValueError):
 
 
 # encoding -> (channels, bytes per channel, conversion of the raw array to mono/BGR uint8)
+# OpenCV names a Bayer pattern by the second row's first two pixels, ROS by the first row's:
+# ROS rggb is OpenCV's BayerBG (as in cv_bridge)
 _BAYER = {
-    "bayer_rggb8": cv2.COLOR_BayerRG2BGR, "bayer_bggr8": cv2.COLOR_BayerBG2BGR,
-    "bayer_gbrg8": cv2.COLOR_BayerGB2BGR, "bayer_grbg8": cv2.COLOR_BayerGR2BGR,
+    "bayer_rggb8": cv2.COLOR_BayerBG2BGR, "bayer_bggr8": cv2.COLOR_BayerRG2BGR,
+    "bayer_gbrg8": cv2.COLOR_BayerGR2BGR, "bayer_grbg8": cv2.COLOR_BayerGB2BGR,
 }
 _BAYER16 = {k.replace("8", "16"): v for k, v in _BAYER.items()}
 _LAYOUT: dict[str, tuple[int, int]] = {
     "mono8": (1, 1), "8UC1": (1, 1), "mono16": (1, 2), "16UC1": (1, 2),
-    "bgr8": (3, 1), "rgb8": (3, 1), "8UC3": (3, 1), "bgra8": (4, 1), "rgba8": (4, 1), "8UC4": (4, 1),
+    "bgr8": (3, 1), "rgb8": (3, 1), "8UC3": (3, 1),
+    "bgra8": (4, 1), "rgba8": (4, 1), "8UC4": (4, 1),
     **{k: (1, 1) for k in _BAYER}, **{k: (1, 2) for k in _BAYER16},
 }
 ENCODINGS = tuple(sorted(_LAYOUT))

@@ -87,6 +87,7 @@ class TreeEnsemble:
         return len(self.feature)
 
     def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays the file stores (the rest of the ensemble is metadata)."""
         return {"feature": self.feature, "threshold": self.threshold, "left": self.left,
                 "value": self.value, "roots": self.roots}
 
@@ -181,14 +182,26 @@ def _digest(metadata_json: str, arrays: dict[str, dict[str, Any]]) -> str:
     return h.hexdigest()
 
 
-def save(path: str | os.PathLike[str], ensemble: TreeEnsemble, metadata: dict[str, Any]) -> str:
-    """Write the model file atomically; return its content SHA-256."""
+SELF_CHECK_TOLERANCE = 1e-6
+
+
+def save(path: str | os.PathLike[str], ensemble: TreeEnsemble, metadata: dict[str, Any],
+         check_x: np.ndarray | None = None, check_p: np.ndarray | None = None) -> str:
+    """Write the model file atomically; return its content SHA-256.
+
+    ``check_x`` / ``check_p``: feature rows and the probabilities the training library gave
+    for them; :func:`load` recomputes them with the numpy traversal and refuses a file where
+    they differ, so every load proves the arrays still mean what the estimator meant.
+    """
     meta = dict(metadata)
     meta.update(kind=ensemble.kind, depth=ensemble.depth, baseline=ensemble.baseline,
                 n_model_features=ensemble.n_features, n_trees=ensemble.n_trees,
                 n_nodes=ensemble.n_nodes)
     meta_json = json.dumps(meta, sort_keys=True)
     arrays = {k: _encode_array(v) for k, v in ensemble.arrays().items()}
+    if check_x is not None and check_p is not None:
+        arrays["check_x"] = _encode_array(np.asarray(check_x, np.float32))
+        arrays["check_p"] = _encode_array(np.asarray(check_p, np.float64))
     digest = _digest(meta_json, arrays)
     payload = {"format": FILE_FORMAT, "format_version": FILE_FORMAT_VERSION,
                "metadata": meta_json, "arrays": arrays, "sha256": digest}
@@ -253,6 +266,12 @@ def load(path: str | os.PathLike[str]) -> ModelFile:
     except KeyError as exc:
         raise ModelError(f"{path} lacks {exc}") from exc
     _check_structure(path, ensemble)
+    if "check_x" in a and "check_p" in a:
+        got = ensemble.predict_proba(a["check_x"]).astype(np.float64)
+        worst = float(np.max(np.abs(got - a["check_p"]), initial=0.0))
+        if not worst <= SELF_CHECK_TOLERANCE:
+            raise ModelError(f"{path}: self-check failed, probabilities differ from the "
+                             f"training library's by {worst:.2e}")
     return ModelFile(ensemble, meta, digest)
 
 

@@ -22,7 +22,7 @@ def draw(image: np.ndarray, points: np.ndarray, is_sky: np.ndarray,
         cv2.circle(canvas, (int(round(fov.center_x)), int(round(fov.center_y))),
                    int(round(fov.radius)), FOV_BGR, max(1, int(round(2 * scale))), cv2.LINE_AA)
     pts = np.round(points).astype(np.int32)
-    for (x, y), sky in zip(pts, is_sky):
+    for (x, y), sky in zip(pts, is_sky, strict=False):
         cv2.circle(canvas, (int(x), int(y)), radius, SKY_BGR if sky else KEPT_BGR, -1, cv2.LINE_AA)
     if legend:
         font_scale = max(0.4, 0.6 * scale)

@@ -28,7 +28,7 @@ local_dds.apply(DOMAIN_ID)
 def sample_rows() -> list[dict[str, str]]:
     lines = (SAMPLES / "manifest.tsv").read_text().splitlines()
     header = lines[0].split("\t")
-    return [dict(zip(header, line.split("\t"))) for line in lines[1:]]
+    return [dict(zip(header, line.split("\t"), strict=False)) for line in lines[1:]]
 
 
 def load_sample(row: dict[str, str]) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:

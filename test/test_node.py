@@ -7,9 +7,9 @@ import signal
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from ros_helpers import NODE, Collector, FrameSender, image_msg, set_parameters
 from sensor_msgs.msg import Image
 
-from ros_helpers import NODE, Collector, FrameSender, image_msg, set_parameters
 from sky_filter_ros import image_conversion, keypoint_cloud
 from sky_filter_ros.pipeline import SkyFilter
 

@@ -101,7 +101,8 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
                                                  headline.items() if isinstance(v, dict)},
                 "predict_ms_per_2000": predict_ms, "threshold": 0.5}
     digest = fit.write_model(model_out, result, names, OrbSettings(**_orb_args(args)),
-                             data_summary, val_meta, args.name)
+                             data_summary, val_meta, args.name,
+                             store.x[val[:: max(len(val) // 500, 1)]][:, columns])
     report_dir = Path(args.report_dir) if args.report_dir else out / "report"
     report_dir.mkdir(parents=True, exist_ok=True)
     where = f"{args.split} validation ({len(np.unique(store.image[val]))} images)"

@@ -103,15 +103,17 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
     results = [{"params": {k: (v if isinstance(v, (int, float, str)) else str(v))
                            for k, v in p.items()},
                 "mean_balanced_accuracy": float(s)}
-               for p, s in zip(search.cv_results_["params"], search.cv_results_["mean_test_score"])]
+               for p, s in zip(search.cv_results_["params"],
+                               search.cv_results_["mean_test_score"], strict=True)]
     return FitResult(final, to_ensemble(final), {k: (v.item() if hasattr(v, "item") else v)
                                                  for k, v in best.items()},
                      float(search.best_score_), threshold, seconds, results)
 
 
 def write_model(path, result: FitResult, feature_names: list[str], orb: OrbSettings,
-                data_summary: dict, validation: dict, name: str) -> str:
-    """Write the node's model file with the metadata it and its users need."""
+                data_summary: dict, validation: dict, name: str, check_x: np.ndarray) -> str:
+    """Write the node's model file with the metadata it and its users need, and self-check rows:
+    ``check_x`` with scikit-learn's own ``predict_proba`` for them."""
     metadata = {
         "name": name,
         "feature_schema": features.FEATURE_SCHEMA,
@@ -128,4 +130,5 @@ def write_model(path, result: FitResult, feature_names: list[str], orb: OrbSetti
                              "python": platform.python_version()},
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    return model.save(path, result.ensemble, metadata)
+    check_p = result.estimator.predict_proba(check_x)[:, 1]
+    return model.save(path, result.ensemble, metadata, check_x, check_p)

@@ -19,7 +19,8 @@ def _fmt(v) -> str:
 
 def _table(block: dict) -> list[str]:
     keys = ["accuracy", "balanced_accuracy", "sky_precision", "sky_recall", "sky_f1", "roc_auc"]
-    lines = ["| source | keypoints | sky share | " + " | ".join(keys) + " | confusion (tn fp fn tp) |",
+    lines = ["| source | keypoints | sky share | " + " | ".join(keys) +
+             " | confusion (tn fp fn tp) |",
              "|---" * (len(keys) + 4) + "|"]
     for name, s in block.items():
         if not isinstance(s, dict):
@@ -56,7 +57,8 @@ def curves_figure(path: Path, label, probability, source, title: str) -> None:
     plt.close(fig)
 
 
-def importance_figure(path: Path, estimator, names: list[str], title: str) -> list[tuple[str, float]]:
+def importance_figure(path: Path, estimator, names: list[str],
+                      title: str) -> list[tuple[str, float]]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -125,7 +127,8 @@ def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
         f"Data: {summary['data']} ({summary['images']} images, {summary['keypoints']} labelled "
         f"keypoints after dropping void; sources: {', '.join(summary['sources'])}).",
         f"Model: {summary['estimator']} {summary['best_params']}, {summary['n_trees']} trees, "
-        f"depth {summary['depth']}, {summary['n_nodes']} nodes, file {summary['model_bytes']} bytes.",
+        f"depth {summary['depth']}, {summary['n_nodes']} nodes, "
+        f"file {summary['model_bytes']} bytes.",
         f"Features ({len(summary['feature_names'])}): {', '.join(summary['feature_names'])}.",
         f"ORB: {summary['orb']}.",
         f"Operating threshold (from grouped out-of-fold predictions on the training part): "
@@ -172,7 +175,8 @@ def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
         lines += ["", "## Grouped split vs the source method's random 80/20 keypoint split",
                   "Same settings, threshold 0.5, all keypoints. The random split puts neighbouring "
                   "frames of the same scene on both sides and so overstates accuracy.", "",
-                  "| source | grouped balanced accuracy | random balanced accuracy |", "|---|---|---|"]
+                  "| source | grouped balanced accuracy | random balanced accuracy |",
+                  "|---|---|---|"]
         for s in [k for k in g if isinstance(g[k], dict)]:
             lines.append(f"| {s} | {_fmt(g[s]['balanced_accuracy'])} | "
                          f"{_fmt(rnd['all'][s]['balanced_accuracy'])} |")

@@ -1,0 +1,164 @@
+"""The model file: exact inference from node arrays, and refusal of every kind of bad file."""
+
+from __future__ import annotations
+
+import pickle
+
+import joblib
+import numpy as np
+import pytest
+from sklearn.ensemble import (
+    ExtraTreesClassifier,
+    HistGradientBoostingClassifier,
+    RandomForestClassifier,
+)
+
+from sky_filter_ros import model
+from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH, SkyFilter
+from sky_filter_training.convert import to_ensemble
+
+
+def data(n=3000, seed=0):
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(n, 8)).astype(np.float32)
+    x[:, 3] = np.round(x[:, 3] * 4)  # ties at thresholds
+    y = (x[:, 0] + x[:, 1] * x[:, 2] + 0.3 * rng.normal(size=n)) > 0
+    return x, y
+
+
+@pytest.mark.parametrize("estimator", [
+    RandomForestClassifier(n_estimators=15, max_depth=9, random_state=0),
+    RandomForestClassifier(n_estimators=5, random_state=0),  # unlimited depth
+    ExtraTreesClassifier(n_estimators=10, max_depth=8, random_state=0),
+    HistGradientBoostingClassifier(max_iter=30, max_depth=5, random_state=0),
+])
+def test_numpy_traversal_equals_scikit_learn(estimator):
+    x, y = data()
+    estimator.fit(x[:2000], y[:2000])
+    ensemble = to_ensemble(estimator)
+    expected = estimator.predict_proba(x[2000:])[:, 1]
+    np.testing.assert_allclose(ensemble.predict_proba(x[2000:]), expected, atol=1e-6, rtol=0)
+    # thresholds themselves: values exactly at a split go left, as in scikit-learn
+    at = np.repeat(x[2000:2100], 1, axis=0)
+    np.testing.assert_allclose(ensemble.predict_proba(at), estimator.predict_proba(at)[:, 1],
+                               atol=1e-6, rtol=0)
+
+
+def test_shipped_model_reproduces_scikit_learn():
+    """The shipped file carries rows and scikit-learn's own probabilities for them."""
+    raw = joblib.load(DEFAULT_MODEL_PATH)
+    assert {"check_x", "check_p"} <= set(raw["arrays"])
+    m = model.load(DEFAULT_MODEL_PATH)
+    spec_x, spec_p = raw["arrays"]["check_x"], raw["arrays"]["check_p"]
+    x = np.frombuffer(spec_x["data"], spec_x["dtype"]).reshape(spec_x["shape"])
+    p = np.frombuffer(spec_p["data"], spec_p["dtype"]).reshape(spec_p["shape"])
+    assert len(x) >= 200
+    np.testing.assert_allclose(m.ensemble.predict_proba(x), p, atol=1e-6, rtol=0)
+    for key in ("feature_schema", "feature_names", "orb", "training_data", "validation",
+                "library_versions", "operating_threshold"):
+        assert key in m.metadata
+
+
+@pytest.fixture
+def saved(tmp_path):
+    x, y = data()
+    est = RandomForestClassifier(n_estimators=4, max_depth=5, random_state=0).fit(x, y)
+    path = tmp_path / "m.joblib"
+    model.save(path, to_ensemble(est), {"name": "t"}, x[:50], est.predict_proba(x[:50])[:, 1])
+    return path, est, x
+
+
+def test_save_load_round_trip(saved):
+    path, est, x = saved
+    m = model.load(path)
+    np.testing.assert_allclose(m.ensemble.predict_proba(x), est.predict_proba(x)[:, 1], atol=1e-6)
+    assert m.metadata["name"] == "t" and len(m.sha256) == 64
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(model.ModelError, match="cannot read"):
+        model.load(tmp_path / "none.joblib")
+
+
+def test_truncated_file(saved):
+    path, _, _ = saved
+    path.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+    with pytest.raises(model.ModelError, match="truncated or corrupted"):
+        model.load(path)
+
+
+def test_tampered_bytes_fail_the_checksum(saved):
+    path, _, _ = saved
+    raw = bytearray(path.read_bytes())
+    payload = joblib.load(path)
+    # change one byte inside the threshold array's data, keeping the pickle well formed
+    data_bytes = payload["arrays"]["threshold"]["data"]
+    at = bytes(raw).index(data_bytes) + 5
+    raw[at] ^= 0x40
+    path.write_bytes(bytes(raw))
+    with pytest.raises(model.ModelError, match="SHA-256"):
+        model.load(path)
+
+
+def test_corrupted_random_bytes(saved):
+    path, _, _ = saved
+    raw = bytearray(path.read_bytes())
+    rng = np.random.default_rng(0)
+    for i in rng.integers(0, len(raw), 40):
+        raw[i] = rng.integers(0, 256)
+    path.write_bytes(bytes(raw))
+    with pytest.raises(model.ModelError):
+        model.load(path)
+
+
+class _Exploit:
+    def __reduce__(self):
+        import pathlib
+        return (pathlib.Path.touch, (pathlib.Path(self.target),))
+
+
+def test_a_file_that_would_run_code_is_refused_unexecuted(tmp_path):
+    marker = tmp_path / "pwned"
+    exploit = _Exploit()
+    exploit.target = str(marker)
+    path = tmp_path / "evil.joblib"
+    path.write_bytes(pickle.dumps({"format": model.FILE_FORMAT, "x": exploit}))
+    with pytest.raises(model.ModelError, match="refused"):
+        model.load(path)
+    assert not marker.exists()
+
+
+def test_a_pickled_sklearn_estimator_is_refused(tmp_path):
+    x, y = data(200)
+    path = tmp_path / "sk.joblib"
+    joblib.dump(RandomForestClassifier(n_estimators=2).fit(x, y), path)
+    with pytest.raises(model.ModelError, match="refused"):
+        model.load(path)
+
+
+def test_self_check_catches_arrays_that_disagree(tmp_path, saved):
+    _, est, x = saved
+    ensemble = to_ensemble(est)
+    path = tmp_path / "bad.joblib"
+    model.save(path, ensemble, {"name": "t"}, x[:20], np.zeros(20))
+    with pytest.raises(model.ModelError, match="self-check"):
+        model.load(path)
+
+
+def test_out_of_range_node_indices_are_refused(tmp_path, saved):
+    _, est, _ = saved
+    ensemble = to_ensemble(est)
+    ensemble.left[0] = 10**6
+    path = tmp_path / "idx.joblib"
+    model.save(path, ensemble, {"name": "t"})
+    with pytest.raises(model.ModelError, match="out of range"):
+        model.load(path)
+
+
+def test_pipeline_refuses_a_model_of_another_feature_set(tmp_path, saved):
+    _, est, _ = saved
+    path = tmp_path / "other.joblib"
+    model.save(path, to_ensemble(est), {"name": "t", "feature_schema": "woodscape-bits-only",
+                                       "feature_names": [f"bit_{i:03d}" for i in range(8)]})
+    with pytest.raises(model.ModelError, match="feature schema"):
+        SkyFilter.load(path)

@@ -1,0 +1,181 @@
+"""SkyFilter and the feature code, without DDS."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+import sky_filter_ros.features as features
+from sky_filter_ros.features import FeatureError, FovSettings, OrbSettings
+from sky_filter_ros.pipeline import IncompatibleModel, SkyFilter
+
+
+@pytest.fixture(scope="module")
+def sky_filter() -> SkyFilter:
+    return SkyFilter.load()
+
+
+def synthetic_fisheye(border: int = 0) -> np.ndarray:
+    """A textured disc of radius 150 at (210, 160) on a flat border of value ``border``."""
+    rng = np.random.default_rng(1)
+    image = np.full((320, 420, 3), border, np.uint8)
+    texture = cv2.resize(rng.integers(0, 255, (40, 50, 3), dtype=np.uint8), (420, 320),
+                         interpolation=cv2.INTER_NEAREST)
+    disc = np.zeros((320, 420), np.uint8)
+    cv2.circle(disc, (210, 160), 150, 255, -1)
+    image[disc > 0] = texture[disc > 0]
+    return image
+
+
+@pytest.mark.parametrize("border", [0, 128, 255])
+def test_fov_circle_is_detected_on_any_flat_border(border):
+    fov = features.detect_fov(synthetic_fisheye(border))
+    assert fov.is_circle
+    assert abs(fov.center_x - 210) <= 3 and abs(fov.center_y - 160) <= 3
+    assert abs(fov.radius - 150) <= 4
+
+
+def test_no_circle_on_a_perspective_frame():
+    rng = np.random.default_rng(2)
+    image = rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    fov = features.detect_fov(image)
+    assert not fov.is_circle
+    assert fov.inside(np.array([[0, 0], [319, 239]], np.float32)).all()
+
+
+def test_keypoints_lie_inside_the_fov_only(sky_filter, fisheye_frames):
+    for image, _ in fisheye_frames:
+        r = sky_filter.process(image)
+        assert len(r.points) > 100
+        d = np.hypot(r.points[:, 0] - r.fov.center_x, r.points[:, 1] - r.fov.center_y)
+        assert r.fov.is_circle and np.all(d <= r.fov.radius - r.fov.margin)
+    r = sky_filter.process(synthetic_fisheye(0))
+    d = np.hypot(r.points[:, 0] - 210, r.points[:, 1] - 160)
+    assert len(d) > 50 and d.max() <= 150 - 8 + 4
+
+
+def test_result_shapes_and_ranges(sky_filter, fisheye_frames):
+    r = sky_filter.process(fisheye_frames[0][0])
+    n = len(r.points)
+    assert r.points.shape == (n, 2) and r.points.dtype == np.float32
+    assert r.descriptors.shape == (n, 32) and r.descriptors.dtype == np.uint8
+    assert r.sky_probability.shape == (n,) and r.sky_probability.dtype == np.float32
+    assert np.all((r.sky_probability >= 0) & (r.sky_probability <= 1))
+    np.testing.assert_array_equal(r.is_sky, r.sky_probability >= sky_filter.settings.sky_threshold)
+    assert r.size.shape == r.angle.shape == r.response.shape == r.octave.shape == (n,)
+
+
+def test_same_image_same_result(sky_filter, fisheye_frames):
+    image = fisheye_frames[1][0]
+    a, b = sky_filter.process(image), sky_filter.process(image.copy())
+    np.testing.assert_array_equal(a.points, b.points)
+    np.testing.assert_array_equal(a.sky_probability, b.sky_probability)
+
+
+def test_threshold_is_monotonic(sky_filter, fisheye_frames):
+    image = fisheye_frames[2][0]
+    removed = [sky_filter.reconfigure(sky_threshold=t).process(image).n_sky
+               for t in np.linspace(0, 1, 11)]
+    assert removed[0] == len(sky_filter.process(image).points)
+    assert all(a >= b for a, b in zip(removed, removed[1:]))
+    assert removed[0] > removed[-1]
+
+
+def test_sky_keypoints_are_found_on_labelled_frames(sky_filter, fisheye_frames):
+    for image, sky in fisheye_frames:
+        r = sky_filter.process(image)
+        labels = sky[r.points[:, 1].astype(int), r.points[:, 0].astype(int)]
+        # at least 80% of the classified keypoints agree with the mask on these frames
+        assert np.mean(labels == r.is_sky) > 0.8
+
+
+def test_mono_image_is_accepted(sky_filter, fisheye_frames):
+    grey = cv2.cvtColor(fisheye_frames[0][0], cv2.COLOR_BGR2GRAY)
+    r = sky_filter.process(grey)
+    assert len(r.points) > 100
+
+
+@pytest.mark.parametrize("bad", [np.zeros((10, 10), np.float32), np.zeros((10, 10, 4), np.uint8),
+                                 np.zeros((1, 1, 3), np.uint8), "not an image"])
+def test_bad_images_raise_feature_error(sky_filter, bad):
+    with pytest.raises(FeatureError):
+        sky_filter.process(bad)
+
+
+def test_max_image_pixels(sky_filter):
+    small = sky_filter.reconfigure(max_image_pixels=1000)
+    with pytest.raises(FeatureError, match="max_image_pixels"):
+        small.process(np.zeros((100, 100, 3), np.uint8))
+
+
+def test_fov_modes(sky_filter, fisheye_frames, tmp_path):
+    image = fisheye_frames[0][0]
+    circle = sky_filter.reconfigure(fov=FovSettings(mode="circle", center_x=463, center_y=463,
+                                                    radius=200, margin=0))
+    r = circle.process(image)
+    assert np.all(np.hypot(r.points[:, 0] - 463, r.points[:, 1] - 463) <= 200)
+    mask = np.zeros(image.shape[:2], np.uint8)
+    mask[:, :400] = 255
+    cv2.imwrite(str(tmp_path / "mask.png"), mask)
+    r = sky_filter.reconfigure(fov=FovSettings(mode="file", mask_file=str(tmp_path / "mask.png"),
+                                               margin=5)).process(image)
+    assert len(r.points) > 0 and r.points[:, 0].max() < 400
+    r = sky_filter.reconfigure(fov=FovSettings(mode="none")).process(image)
+    assert not r.fov.is_circle
+    with pytest.raises(FeatureError, match="radius"):
+        sky_filter.reconfigure(fov=FovSettings(mode="circle"))
+    with pytest.raises(FeatureError, match="cannot read"):
+        sky_filter.reconfigure(fov=FovSettings(mode="file", mask_file="/nonexistent.png")).process(
+            image)
+
+
+def test_invalid_orb_settings_are_refused(sky_filter):
+    for bad in (dict(n_features=0), dict(scale_factor=1.0), dict(n_levels=0), dict(wta_k=3),
+                dict(score_type="best"), dict(first_level=8)):
+        with pytest.raises(FeatureError):
+            sky_filter.reconfigure(orb=OrbSettings(**bad))
+    with pytest.raises(FeatureError):
+        sky_filter.reconfigure(sky_threshold=1.5)
+
+
+def test_training_uses_the_same_feature_code():
+    from sky_filter_training import extract
+
+    assert extract.features is features
+    assert extract.features.extract is features.extract
+
+
+def test_model_with_unknown_feature_schema_is_refused(sky_filter):
+    m = sky_filter.model
+    other = type(m)(m.ensemble, {**m.metadata, "feature_schema": "sky-features-99"}, m.sha256)
+    with pytest.raises(IncompatibleModel, match="sky-features-99"):
+        SkyFilter(other, sky_filter.settings)
+    renamed = type(m)(m.ensemble, {**m.metadata, "feature_names": ["no_such"] *
+                                   m.ensemble.n_features}, m.sha256)
+    with pytest.raises(IncompatibleModel, match="no_such"):
+        SkyFilter(renamed, sky_filter.settings)
+
+
+def test_orb_setting_that_changes_a_feature_must_match_the_model(sky_filter):
+    m = sky_filter.model
+    names = m.feature_names
+    assert "kp_response" in names
+    with pytest.raises(IncompatibleModel, match="score_type"):
+        sky_filter.reconfigure(orb=OrbSettings(score_type="fast"))
+    # settings that only change which keypoints are found stay free
+    sky_filter.reconfigure(orb=OrbSettings(n_features=500, fast_threshold=10, n_levels=4))
+
+
+def test_feature_matrix_columns_follow_the_schema(fisheye_frames):
+    image = fisheye_frames[0][0]
+    keypoints, x_all, fov = features.extract(image, OrbSettings(n_features=300))
+    assert x_all.shape == (len(keypoints), len(features.FEATURE_NAMES))
+    bits = x_all[:, features.column_indices(features.DESCRIPTOR_BITS)]
+    np.testing.assert_array_equal(
+        np.packbits(bits.astype(np.uint8), axis=1, bitorder="little"), keypoints.descriptors)
+    cols = features.column_indices(["centre_b", "centre_g", "centre_r"])
+    xs, ys = keypoints.points[:, 0].astype(int), keypoints.points[:, 1].astype(int)
+    np.testing.assert_array_equal(x_all[:, cols], image[ys, xs].astype(np.float32))
+    _, x_some, _ = features.extract(image, OrbSettings(n_features=300), fov, cols)
+    np.testing.assert_array_equal(x_some, x_all[:, cols])
