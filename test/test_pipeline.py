@@ -78,7 +78,7 @@ def test_threshold_is_monotonic(sky_filter, fisheye_frames):
     removed = [sky_filter.reconfigure(sky_threshold=t).process(image).n_sky
                for t in np.linspace(0, 1, 11)]
     assert removed[0] == len(sky_filter.process(image).points)
-    assert all(a >= b for a, b in zip(removed, removed[1:]))
+    assert all(a >= b for a, b in zip(removed, removed[1:], strict=False))
     assert removed[0] > removed[-1]
 
 

@@ -16,9 +16,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # HistGradientBoosting stalls wit
 
 import numpy as np  # noqa: E402
 
+from sky_filter_ros import datasets
+from sky_filter_ros import scoring as metrics
 from sky_filter_ros.features import OrbSettings, column_indices  # noqa: E402
 
-from . import datasets, extract, fit, metrics, report, samples  # noqa: E402
+from . import extract, fit, report, samples  # noqa: E402
 
 
 def _orb_from_args(args) -> OrbSettings:
@@ -113,7 +115,7 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
                                       "impurity importance (training part)")
     if ranked:
         figures["importance.png"] = "feature importance (impurity, training part)"
-    for name in report.overlay_figures(report_dir, store, p, val, 0.5):
+    for name in report.overlay_figures(report_dir, out, store, p, val, 0.5):
         figures[name] = (f"{where}: model overlay at threshold 0.5 (sky blue, kept red) beside the "
                          "sky mask (orange = sky)")
     summary = {

@@ -16,48 +16,15 @@ import resource
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 from joblib import Parallel, delayed
 
 from sky_filter_ros import features
+from sky_filter_ros.datasets import DatasetError, LabelledImage
 from sky_filter_ros.features import OrbSettings
-
-from .datasets import DatasetError, LabelledImage
-
-PATCH_RADIUS = 15  # the 31x31 patch of the patch-share label
-
-
-@dataclass
-class KeypointLabels:
-    is_sky: np.ndarray  # centre-pixel label, bool
-    sky_share: np.ndarray  # share of sky pixels in the 31x31 patch, float32
-    boundary_distance: np.ndarray  # pixels to the nearest sky/non-sky boundary, float32
-    keep: np.ndarray  # not void
-
-
-def label_keypoints(points: np.ndarray, sky: np.ndarray, void: np.ndarray | None) -> KeypointLabels:
-    """Labels for keypoints at ``points`` from a boolean sky mask (and void mask)."""
-    height, width = sky.shape
-    xs = np.clip(points[:, 0].astype(np.intp), 0, width - 1)
-    ys = np.clip(points[:, 1].astype(np.intp), 0, height - 1)
-    sky_u8 = sky.astype(np.uint8)
-    integral = cv2.integral(sky_u8, sdepth=cv2.CV_32S)
-    x0, x1 = np.maximum(xs - PATCH_RADIUS, 0), np.minimum(xs + PATCH_RADIUS + 1, width)
-    y0, y1 = np.maximum(ys - PATCH_RADIUS, 0), np.minimum(ys + PATCH_RADIUS + 1, height)
-    count = (x1 - x0) * (y1 - y0)
-    total = integral[y1, x1] - integral[y0, x1] - integral[y1, x0] + integral[y0, x0]
-    to_non_sky = cv2.distanceTransform(sky_u8, cv2.DIST_L2, 3)
-    to_sky = cv2.distanceTransform(1 - sky_u8, cv2.DIST_L2, 3)
-    distance = np.where(sky, to_non_sky, to_sky)
-    if not sky.any() or sky.all():
-        distance = np.full(sky.shape, np.float32(max(height, width)))
-    keep = np.ones(len(points), bool) if void is None else ~void[ys, xs]
-    return KeypointLabels(sky[ys, xs], (total / count).astype(np.float32),
-                          distance[ys, xs].astype(np.float32), keep)
+from sky_filter_ros.labels import label_keypoints
 
 
 def sample_path(out_dir: Path, item: LabelledImage) -> Path:

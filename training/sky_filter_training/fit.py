@@ -25,9 +25,9 @@ from sklearn.model_selection import GroupKFold, RandomizedSearchCV
 
 import sky_filter_ros
 from sky_filter_ros import features, model
+from sky_filter_ros import scoring as metrics
 from sky_filter_ros.features import OrbSettings
 
-from . import metrics
 from .convert import to_ensemble
 from .samples import Samples
 

@@ -9,8 +9,7 @@ import cv2
 import numpy as np
 
 from sky_filter_ros import overlay
-
-from . import metrics
+from sky_filter_ros import scoring as metrics
 
 
 def _fmt(v) -> str:
@@ -78,8 +77,8 @@ def importance_figure(path: Path, estimator, names: list[str],
     return ranked
 
 
-def overlay_figures(out_dir: Path, samples, probability_by_row, rows, threshold: float,
-                    n_images: int = 4, seed: int = 0) -> list[str]:
+def overlay_figures(out_dir: Path, store_dir: Path, samples, probability_by_row, rows,
+                    threshold: float, n_images: int = 4, seed: int = 0) -> list[str]:
     """A few validation images: the model's overlay beside the sky mask, one per source first."""
     rng = np.random.default_rng(seed)
     images = np.unique(samples.image[rows])
@@ -92,7 +91,7 @@ def overlay_figures(out_dir: Path, samples, probability_by_row, rows, threshold:
         image = cv2.imread(samples.image_paths[i])
         r = rows[samples.image[rows] == i]
         p = probability_by_row[np.searchsorted(rows, r)]
-        with np.load(Path(out_dir).parent / "samples" /
+        with np.load(Path(store_dir) / "samples" /
                      (samples.image_ids[i].replace("/", "__") + ".npz")) as d:
             points = d["points"]
         drawn = overlay.draw(image, points, p >= threshold, legend=f"{samples.image_ids[i]}")

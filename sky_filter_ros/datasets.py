@@ -231,3 +231,36 @@ def open_any(path: str | Path) -> Collection:
 
 def iter_sources(items: list[LabelledImage]) -> Iterator[str]:
     yield from sorted({i.source for i in items})
+
+
+class _BagFrame:
+    """One frame of a bag with its sky mask file: the interface evaluation reads from items."""
+
+    def __init__(self, image_id: str, source: str, image: np.ndarray, mask_path: Path) -> None:
+        self.image_id, self.source, self.group = image_id, source, source
+        self._image, self._mask_path = image, mask_path
+
+    def load(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        return self._image, _read_mask(self._mask_path, self._image.shape[:2], "sky mask") > 127, \
+            None
+
+
+def bag_frames(bag: str | Path, masks: str | Path, topic: str | None = None) -> list:
+    """Frames of a bag that have a sky mask in ``masks`` named <stamp ns>.png or <index>.png
+    (index counted from 0, zero-padded to 6 digits or not); frames without one are skipped."""
+    from .bag import decode_frame, frames
+
+    masks = Path(masks)
+    items = []
+    for i, (stamp, msg, compressed) in enumerate(frames(bag, topic)):
+        for name in (f"{stamp}.png", f"{i:06d}.png", f"{i}.png"):
+            if (masks / name).exists():
+                image = decode_frame(msg, compressed, 100_000_000)
+                if image.ndim == 2:
+                    image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+                items.append(_BagFrame(f"{Path(bag).name}/{stamp}", Path(bag).name, image,
+                                       masks / name))
+                break
+    if not items:
+        raise DatasetError(f"no frame of {bag} has a mask in {masks}")
+    return items

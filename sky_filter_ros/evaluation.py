@@ -1,0 +1,158 @@
+"""``sky-filter evaluate``: what the filter does to labelled images, beside baselines.
+
+Every keypoint the pipeline finds is scored against the sky mask (centre pixel; void dropped),
+for the model and, on the same keypoints, for (a) no filtering, (b) a static mask as vSLAM
+stacks use today (a centre disc for an upward fisheye, the upper part for a forward camera, its
+size chosen per source on the fit data) and (c) the classical Shen-Wang sky detector.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from . import overlay, scoring, sky_detector
+from .datasets import LabelledImage
+from .features import FieldOfView
+from .labels import label_keypoints
+from .pipeline import SkyFilter
+
+STATIC_FRACTIONS = np.round(np.arange(0.05, 0.96, 0.05), 2)
+
+
+@dataclass
+class ImageScore:
+    image_id: str
+    source: str
+    points: np.ndarray
+    label: np.ndarray
+    boundary_distance: np.ndarray
+    model: np.ndarray
+    shen_wang: np.ndarray
+    radius_norm: np.ndarray
+    y_norm: np.ndarray
+    is_circle: bool
+    model_ms: float
+    shen_wang_ms: float
+
+
+def score_image(sky_filter: SkyFilter, item: LabelledImage) -> tuple[ImageScore, np.ndarray,
+                                                                     FieldOfView]:
+    image, sky, void = item.load()
+    t0 = time.perf_counter()
+    result = sky_filter.process(image)
+    t1 = time.perf_counter()
+    shen_wang = sky_detector.classify(image, result.points, result.fov)
+    t2 = time.perf_counter()
+    labels = label_keypoints(result.points, sky, void)
+    k = labels.keep
+    fov = result.fov
+    return ImageScore(
+        item.image_id, item.source, result.points[k], labels.is_sky[k],
+        labels.boundary_distance[k], result.is_sky[k], shen_wang[k],
+        fov.radius_norm(result.points[k]), result.points[k, 1] / image.shape[0], fov.is_circle,
+        (t1 - t0) * 1e3, (t2 - t1) * 1e3), image, fov
+
+
+def static_mask(score: ImageScore, fraction: float) -> np.ndarray:
+    """The static region called sky: centre disc (fisheye) or upper part (forward camera)."""
+    return score.radius_norm < fraction if score.is_circle else score.y_norm < fraction
+
+
+def fit_static_fractions(scores: list[ImageScore]) -> dict[str, float]:
+    """Per source, the region size that maximises balanced accuracy on ``scores``."""
+    chosen = {}
+    for source in sorted({s.source for s in scores}):
+        part = [s for s in scores if s.source == source]
+        label = np.concatenate([s.label for s in part])
+
+        def bacc(f: float, part=part, label=label) -> float:
+            pred = np.concatenate([static_mask(s, f) for s in part]).astype(np.float32)
+            v = scoring.scores(label, pred, 0.5)["balanced_accuracy"]
+            return -1.0 if np.isnan(v) else v
+        chosen[source] = float(max(STATIC_FRACTIONS, key=bacc))
+    return chosen
+
+
+def _method_scores(label, predicted, distance) -> dict:
+    out = {}
+    for subset, keep in (("all", np.ones(len(label), bool)),
+                         ("outside_boundary_band", distance > scoring.BOUNDARY_BAND_PX)):
+        s = scoring.scores(label[keep], predicted[keep].astype(np.float32), 0.5)
+        s["sky_removed_share"] = s.pop("sky_recall")
+        c = s["confusion"]
+        s["non_sky_kept_share"] = c["tn"] / (c["tn"] + c["fp"]) if c["tn"] + c["fp"] else \
+            float("nan")
+        s.pop("roc_auc")
+        out[subset] = s
+    return out
+
+
+def summarise(scores: list[ImageScore], fractions: dict[str, float]) -> dict:
+    def methods(part: list[ImageScore]) -> dict:
+        label = np.concatenate([s.label for s in part])
+        distance = np.concatenate([s.boundary_distance for s in part])
+        preds = {
+            "model": np.concatenate([s.model for s in part]),
+            "no_filter": np.zeros(len(label), bool),
+            "static_mask": np.concatenate([static_mask(s, fractions[s.source]) for s in part]),
+            "shen_wang": np.concatenate([s.shen_wang for s in part]),
+        }
+        return {name: _method_scores(label, p, distance) for name, p in preds.items()}
+
+    out = {"total": methods(scores), "per_source": {}, "per_image": {},
+           "static_mask_fractions": fractions,
+           "ms_per_frame": {"model_pipeline": float(np.mean([s.model_ms for s in scores])),
+                            "shen_wang": float(np.mean([s.shen_wang_ms for s in scores]))}}
+    for source in sorted({s.source for s in scores}):
+        out["per_source"][source] = methods([s for s in scores if s.source == source])
+    for s in scores:
+        out["per_image"][s.image_id] = methods([s])["model"]["all"]
+    return out
+
+
+def evaluate(sky_filter: SkyFilter, items: list[LabelledImage], out_dir: Path | None,
+             fit_items: list[LabelledImage] | None = None) -> dict:
+    """Score every item; write summary.json and overlays (beside the masks' names) to out_dir."""
+    scores = []
+    for item in items:
+        score, image, fov = score_image(sky_filter, item)
+        scores.append(score)
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            result_points, is_sky = score.points, score.model
+            drawn = overlay.draw(image, result_points, is_sky, fov,
+                                 f"{item.image_id}: removed {int(is_sky.sum())} of "
+                                 f"{len(is_sky)}")
+            cv2.imwrite(str(out_dir / (item.image_id.replace("/", "__") + "_overlay.png")), drawn)
+    fit_scores = scores if fit_items is None else [score_image(sky_filter, i)[0]
+                                                    for i in fit_items]
+    fractions = fit_static_fractions(fit_scores)
+    summary = summarise(scores, fractions)
+    summary["model_id"] = sky_filter.model.model_id
+    summary["sky_threshold"] = sky_filter.settings.sky_threshold
+    summary["images"] = len(items)
+    summary["static_mask_fit_on"] = "the evaluated images (optimistic for the static mask)" \
+        if fit_items is None else f"{len(fit_items)} separate images"
+    if out_dir is not None:
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
+    return summary
+
+
+def table(summary: dict) -> str:
+    """A plain-text comparison of the methods, total and per source."""
+    lines = [f"{'':28s} {'bal.acc':>8s} {'sky prec':>8s} {'sky removed':>11s} "
+             f"{'non-sky kept':>12s}"]
+    blocks = [("total", summary["total"])] + list(summary["per_source"].items())
+    for name, block in blocks:
+        for method, s in block.items():
+            a = s["all"]
+            lines.append(f"{name + ' / ' + method:28s} {a['balanced_accuracy']:8.3f} "
+                         f"{a['sky_precision']:8.3f} {a['sky_removed_share']:11.3f} "
+                         f"{a['non_sky_kept_share']:12.3f}")
+    return "\n".join(lines)

@@ -1,0 +1,60 @@
+"""A small rosbag2 of the committed fisheye sample frames, for the demo and the tests.
+
+The frames are real photographs from shared/data (see samples/README.md for their sources and
+research-only terms); nothing is synthetic.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import cv2
+
+from . import image_conversion
+
+SAMPLES = Path(__file__).resolve().parent.parent / "samples"
+TOPIC = "/camera/fisheye/image_raw"
+FRAME_ID = "fisheye_optical"
+
+
+def sample_images(sources: tuple[str, ...] = ("fisheye_gnss_sky", "wsiseg_allsky")) -> list:
+    """(stem, BGR image, sky mask path) of the committed fisheye samples."""
+    out = []
+    with (SAMPLES / "manifest.tsv").open(newline="") as f:
+        for row in csv.DictReader(f, delimiter="\t"):
+            if row["source"] in sources:
+                out.append((row["stem"], cv2.imread(str(SAMPLES / row["image"])),
+                            SAMPLES / row["sky_mask"]))
+    return out
+
+
+def write(path: Path, storage: str = "mcap", rate_hz: float = 5.0, repeat: int = 1,
+          compressed: bool = False, topic: str = TOPIC) -> Path:
+    """Write the sample frames as sensor_msgs/Image (or CompressedImage JPEG) at ``rate_hz``."""
+    from rclpy.serialization import serialize_message
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    from sensor_msgs.msg import CompressedImage, Image
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    msgtype = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
+    start_ns = 1_700_000_000 * 10**9
+    with Writer(path, version=9, storage_plugin=plugin) as writer:
+        conn = writer.add_connection(topic + ("/compressed" if compressed else ""), msgtype,
+                                     typestore=typestore)
+        i = 0
+        for _ in range(repeat):
+            for _, image, _ in sample_images():
+                stamp = start_ns + int(i * 1e9 / rate_hz)
+                if compressed:
+                    msg = CompressedImage(format="jpeg",
+                                          data=cv2.imencode(".jpg", image)[1].tobytes())
+                else:
+                    msg = image_conversion.fill_image(Image(), image, "bgr8")
+                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10**9)
+                msg.header.frame_id = FRAME_ID
+                writer.write(conn, stamp, serialize_message(msg))
+                i += 1
+    return path

@@ -1,0 +1,167 @@
+"""Bag process / play on real rosbag2 files written with rosbags."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from conftest import DOMAIN_ID, console_script
+from rclpy.serialization import deserialize_message, serialize_message
+from ros_helpers import Collector
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import Image, PointCloud2
+
+from sky_filter_ros import bag, image_conversion, keypoint_cloud, local_dds, sample_bag
+from sky_filter_ros.pipeline import SkyFilter
+
+
+@pytest.fixture(scope="module")
+def sky_filter() -> SkyFilter:
+    return SkyFilter.load()
+
+
+def read_topic(path, topic, msg_type):
+    with Reader(path) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [(t, deserialize_message(bytes(raw), msg_type))
+                for _, t, raw in reader.messages(connections=conns)]
+
+
+def topic_counts(path) -> dict[str, int]:
+    with Reader(path) as reader:
+        return {c.topic: c.msgcount for c in reader.connections}
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_process_matches_the_pipeline_frame_by_frame(tmp_path, sky_filter, storage):
+    bag_in = sample_bag.write(tmp_path / "in", storage=storage)
+    out = tmp_path / "out"
+    summary = bag.process(bag_in, out, sky_filter, storage=storage, progress=False)
+    frames = sample_bag.sample_images()
+    assert summary.frames == len(frames) and summary.bad == 0
+    counts = topic_counts(out)
+    assert counts[sample_bag.TOPIC] == len(frames)  # input copied
+    for name in ("keypoints", "sky_keypoints", "debug_image"):
+        assert counts[f"/sky_filter/{name}"] == len(frames)
+    inputs = read_topic(out, sample_bag.TOPIC, Image)
+    clouds = read_topic(out, "/sky_filter/keypoints", PointCloud2)
+    sky_clouds = read_topic(out, "/sky_filter/sky_keypoints", PointCloud2)
+    for (t_in, msg_in), (t_out, cloud), (_, sky), (_, image, _) in zip(
+            inputs, clouds, sky_clouds, frames, strict=True):
+        assert t_in == t_out and cloud.header == msg_in.header
+        np.testing.assert_array_equal(image_conversion.image_to_array(msg_in), image)
+        expected = sky_filter.process(image)
+        got = keypoint_cloud.decode(cloud)
+        np.testing.assert_array_equal(got["x"], expected.points[~expected.is_sky, 0])
+        np.testing.assert_array_equal(got["descriptor"], expected.descriptors[~expected.is_sky])
+        assert len(keypoint_cloud.decode(sky)) == expected.n_sky
+    assert not list(tmp_path.glob(".out.partial*"))
+
+
+def test_compressed_image_bag(tmp_path, sky_filter):
+    bag_in = sample_bag.write(tmp_path / "in", compressed=True)
+    out = tmp_path / "out"
+    summary = bag.process(bag_in, out, sky_filter, copy=False, progress=False)
+    assert summary.frames == len(sample_bag.sample_images())
+    counts = topic_counts(out)
+    assert sample_bag.TOPIC + "/compressed" not in counts  # --no-copy
+    clouds = read_topic(out, "/sky_filter/keypoints", PointCloud2)
+    _, first = next(iter(bag.frames(bag_in)))[0:2]
+    expected = sky_filter.process(image_conversion.compressed_to_array(first))
+    assert clouds[0][1].width == expected.n_kept
+
+
+def write_bag_with_broken_message(path, images):
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection("/cam/image", "sensor_msgs/msg/Image", typestore=typestore)
+        for i, image in enumerate(images):
+            msg = image_conversion.fill_image(Image(), image, "bgr8")
+            msg.header.stamp.sec = 100 + i
+            if i == 1:
+                msg.encoding = "weird16"
+            writer.write(conn, (100 + i) * 10**9, serialize_message(msg))
+
+
+def test_broken_message_errors_or_is_skipped(tmp_path, sky_filter):
+    images = [im for _, im, _ in sample_bag.sample_images()[:3]]
+    bag_in = tmp_path / "broken"
+    write_bag_with_broken_message(bag_in, images)
+    with pytest.raises(bag.BagError, match=r"/cam/image at t=101000000000 ns.*weird16"):
+        bag.process(bag_in, tmp_path / "out", sky_filter, progress=False)
+    assert not (tmp_path / "out").exists()
+    summary = bag.process(bag_in, tmp_path / "out", sky_filter, skip_bad=True, progress=False)
+    assert summary.bad == 1 and summary.frames == 2
+    with pytest.raises(bag.BagError, match="/nope is not in the bag"):
+        bag.process(bag_in, tmp_path / "out2", sky_filter, topic="/nope", progress=False)
+
+
+class _Interrupting(SkyFilter):
+    """A filter that is interrupted (Ctrl-C) on its third frame."""
+
+    calls = 0
+
+    def process(self, image):
+        type(self).calls += 1
+        if type(self).calls == 3:
+            raise KeyboardInterrupt
+        return super().process(image)
+
+
+def test_interrupted_run_leaves_no_output(tmp_path, sky_filter):
+    bag_in = sample_bag.write(tmp_path / "in")
+    interrupting = _Interrupting(sky_filter.model, sky_filter.settings, sky_filter.model_path)
+    with pytest.raises(KeyboardInterrupt):
+        bag.process(bag_in, tmp_path / "out", interrupting, progress=False)
+    assert not (tmp_path / "out").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["in"]
+
+
+def test_cli_process_reads_the_node_yaml(tmp_path):
+    bag_in = sample_bag.write(tmp_path / "in")
+    params = tmp_path / "p.yaml"
+    params.write_text("sky_filter:\n  ros__parameters:\n    sky_threshold: 0.99\n"
+                      "    orb:\n      n_features: 200\n")
+    run = subprocess.run([console_script("sky-filter"), "bag", "process", str(bag_in),
+                          str(tmp_path / "out"), "--params", str(params), "--quiet"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    clouds = read_topic(tmp_path / "out", "/sky_filter/keypoints", PointCloud2)
+    sky = read_topic(tmp_path / "out", "/sky_filter/sky_keypoints", PointCloud2)
+    assert all(c.width + s.width <= 200 for (_, c), (_, s) in zip(clouds, sky, strict=True))
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("sky_filter:\n  ros__parameters:\n    sky_threshold: 3.0\n")
+    run = subprocess.run([console_script("sky-filter"), "bag", "process", str(bag_in),
+                          str(tmp_path / "out3"), "--params", str(bad)],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2 and "sky_threshold" in run.stderr
+
+
+def test_play_into_the_live_node(tmp_path, ros, start_node):
+    bag_in = sample_bag.write(tmp_path / "in", rate_hz=2.0)
+    node = start_node()
+    clouds = Collector(ros, PointCloud2, "/test/sky_filter/keypoints")
+    time.sleep(1.0)
+    play = subprocess.run([console_script("sky-filter"), "bag", "play", str(bag_in), "--remap",
+                           "/test/image"], capture_output=True, text=True, timeout=60,
+                          env=local_dds.environment(DOMAIN_ID))
+    assert play.returncode == 0, play.stderr
+    frames = len(sample_bag.sample_images())
+    assert f"published {frames} frames" in play.stdout
+    end = time.monotonic() + 10
+    while len({m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in clouds.messages}) \
+            < frames and time.monotonic() < end:
+        time.sleep(0.1)
+    stamps = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in clouds.messages}
+    assert len(stamps) == frames, node.output()
+
+
+def test_sample_bag_frames_are_the_committed_samples(tmp_path):
+    bag_in = sample_bag.write(tmp_path / "in")
+    for (_, msg, compressed), (_, image, _) in zip(bag.frames(bag_in),
+                                                       sample_bag.sample_images(), strict=True):
+        assert not compressed and msg.header.frame_id == sample_bag.FRAME_ID
+        np.testing.assert_array_equal(image_conversion.image_to_array(msg), image)

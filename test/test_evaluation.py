@@ -1,0 +1,95 @@
+"""sky-filter evaluate: exact counts on hand-made inputs, and the CLI on the samples."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import SAMPLES, console_script
+from sky_filter_ros import evaluation, model, sky_detector
+from sky_filter_ros.datasets import mask_folder
+from sky_filter_ros.features import FEATURE_SCHEMA, FovSettings, OrbSettings, whole_frame
+from sky_filter_ros.pipeline import FilterSettings, SkyFilter
+
+
+def test_scores_of_known_decisions():
+    label = np.array([True, True, False, False, False])
+    predicted = np.array([True, False, False, False, True])
+    s = evaluation._method_scores(label, predicted, np.full(5, 10.0))["all"]
+    assert s["confusion"] == {"tn": 2, "fp": 1, "fn": 1, "tp": 1}
+    assert s["sky_removed_share"] == 0.5
+    assert s["non_sky_kept_share"] == pytest.approx(2 / 3)
+    assert s["balanced_accuracy"] == pytest.approx((0.5 + 2 / 3) / 2)
+    assert s["sky_precision"] == 0.5
+    band = evaluation._method_scores(label, predicted, np.array([1, 10, 10, 1, 10.0]))
+    assert band["outside_boundary_band"]["keypoints"] == 3
+
+
+def blue_stump(path) -> None:
+    """A one-split model: sky exactly when the keypoint's centre pixel has blue > 128."""
+    ensemble = model.from_trees("mean_probability", [{
+        "feature": np.array([0, 0, 0]), "threshold": np.array([128.0, -2, -2]),
+        "left": np.array([1, -1, -1]), "right": np.array([2, -1, -1]),
+        "value": np.array([0.0, 0.0, 1.0])}], n_features=1)
+    model.save(path, ensemble, {"name": "blue_stump", "feature_schema": FEATURE_SCHEMA,
+                                "feature_names": ["centre_b"], "orb": OrbSettings().to_dict(),
+                                "operating_threshold": 0.5})
+
+
+def test_evaluate_gives_exact_counts_on_a_hand_made_image(tmp_path):
+    rng = np.random.default_rng(4)
+    cells = rng.integers(0, 2, (24, 32)).astype(bool)
+    pattern = np.kron(cells, np.ones((10, 10), bool))  # 240 x 320 squares
+    image = np.zeros((240, 320, 3), np.uint8)
+    image[:, :160][pattern[:, :160]] = (255, 0, 0)  # left: blue squares on black
+    image[:, 160:][pattern[:, 160:]] = (0, 0, 255)  # right: red squares on black
+    sky = np.zeros((240, 320), np.uint8)
+    sky[:, :160] = 255  # the left half is "sky"
+    root = tmp_path / "hand"
+    (root / "images").mkdir(parents=True)
+    (root / "sky_masks").mkdir()
+    cv2.imwrite(str(root / "images" / "a.png"), image)
+    cv2.imwrite(str(root / "sky_masks" / "a.png"), sky)
+    blue_stump(tmp_path / "stump.joblib")
+    f = SkyFilter(model.load(tmp_path / "stump.joblib"),
+                  FilterSettings(OrbSettings(n_features=500), FovSettings(mode="none"), 0.5))
+    points = f.process(image).points
+    xs, ys = points[:, 0].astype(int), points[:, 1].astype(int)
+    left, blue = xs < 160, image[ys, xs, 0] > 128
+    expected = {"tp": int((left & blue).sum()), "fn": int((left & ~blue).sum()),
+                "fp": int((~left & blue).sum()), "tn": int((~left & ~blue).sum())}
+    assert expected["fp"] == 0 and min(expected["tp"], expected["fn"], expected["tn"]) > 10
+    summary = evaluation.evaluate(f, mask_folder(root).items, tmp_path / "out")
+    assert summary["total"]["model"]["all"]["confusion"] == expected
+    nf = summary["total"]["no_filter"]["all"]
+    assert nf["sky_removed_share"] == 0.0 and nf["non_sky_kept_share"] == 1.0
+    assert (tmp_path / "out" / "hand__a_overlay.png").exists()
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["images"] == 1
+
+
+def test_shen_wang_finds_a_flat_sky_above_texture():
+    rng = np.random.default_rng(5)
+    image = np.zeros((120, 160, 3), np.uint8)
+    image[:50] = (230, 180, 120)  # smooth sky
+    image[50:] = rng.integers(0, 255, (70, 160, 3), dtype=np.uint8)  # textured ground
+    pts = np.array([[80, 20], [10, 40], [80, 90], [150, 110]], np.float32)
+    np.testing.assert_array_equal(sky_detector.classify(image, pts, whole_frame(160, 120)),
+                                  [True, True, False, False])
+
+
+def test_evaluate_cli_on_the_samples(tmp_path):
+    run = subprocess.run([console_script("sky-filter"), "evaluate", str(SAMPLES), "--out",
+                          str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["images"] == 8
+    for method in ("model", "no_filter", "static_mask", "shen_wang"):
+        assert method in summary["total"]
+    model_score = summary["per_source"]["fisheye_gnss_sky"]["model"]["all"]["balanced_accuracy"]
+    assert model_score > summary["per_source"]["fisheye_gnss_sky"]["static_mask"]["all"][
+        "balanced_accuracy"]
+    assert "total / model" in run.stdout
