@@ -163,22 +163,24 @@ def semantic_labels(images_dir: str | Path, labels_dir: str | Path, sky_class: i
 def rasterise_woodscape_sky(annotation: dict, shape: tuple[int, int]) -> np.ndarray:
     """The sky mask of one WoodScape instance annotation, objects painted in z-order.
 
-    Every object's polygon is painted in ascending ``z``-order (later = in front); an object in
-    front of the sky overwrites it, so the mask is sky exactly where sky is the front-most class.
+    The file is ``{"<name>": {"annotation": [{"id", "tags": [class], "z_order",
+    "segmentation": [[x, y], ...]}, ...], "image_width", "image_height"}}``. Every polygon is
+    painted in ascending ``z_order`` (higher = in front), sky as 1 and anything else as 0, so the
+    mask is sky exactly where sky is the front-most class.
     """
     try:
         objects = annotation[next(iter(annotation))]["annotation"]
     except (StopIteration, KeyError, TypeError) as exc:
         raise DatasetError(f"not a WoodScape instance annotation: {exc}") from exc
     canvas = np.zeros(shape, np.uint8)
-    ordered = sorted(enumerate(objects), key=lambda io: (io[1].get("z-order", 0), io[0]))
+    ordered = sorted(enumerate(objects), key=lambda io: (io[1].get("z_order", 0), io[0]))
     for _, obj in ordered:
         tags = obj.get("tags") or []
         points = np.asarray(obj.get("segmentation") or [], np.float64)
         if points.ndim != 2 or len(points) < 3:
             continue
         polygon = np.round(points).astype(np.int32).reshape(-1, 1, 2)
-        cv2.fillPoly(canvas, [polygon], 255 if "sky" in tags else 0)
+        cv2.fillPoly(canvas, [polygon], 255 if tags[:1] == ["sky"] else 0)
     return canvas > 0
 
 

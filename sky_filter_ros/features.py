@@ -287,10 +287,12 @@ def detect(orb: cv2.ORB, bgr: np.ndarray, fov: FieldOfView) -> Keypoints:
     kps, desc = orb.detectAndCompute(grey, None)
     if not kps:
         return Keypoints.empty()
-    attrs = np.array([(k.pt[0], k.pt[1], k.size, k.angle, k.response, k.octave) for k in kps],
-                     dtype=np.float32)
-    found = Keypoints(attrs[:, :2].copy(), attrs[:, 2].copy(), attrs[:, 3].copy(),
-                      attrs[:, 4].copy(), attrs[:, 5].astype(np.int32), desc)
+    # one attribute at a time is 3x faster than a tuple per keypoint
+    found = Keypoints(cv2.KeyPoint_convert(kps).astype(np.float32, copy=False),
+                      np.array([k.size for k in kps], np.float32),
+                      np.array([k.angle for k in kps], np.float32),
+                      np.array([k.response for k in kps], np.float32),
+                      np.array([k.octave for k in kps], np.int32), desc)
     return found.subset(fov.inside(found.points))
 
 
@@ -330,9 +332,21 @@ def _gathered_stats(bgr: np.ndarray, points: np.ndarray, radius: int):
     x = np.clip(points[:, 0].astype(np.intp)[:, None, None] + offsets[None, None, :], 0, width - 1)
     y = np.clip(points[:, 1].astype(np.intp)[:, None, None] + offsets[None, :, None], 0, height - 1)
     patch = bgr[y, x].reshape(len(points), -1, 3)  # (N, k*k, 3)
-    both = np.concatenate([patch, cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)], axis=2)
-    values = both.astype(np.float32)
-    return values.mean(axis=1), values.std(axis=1)
+    values = np.concatenate([patch, cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)], axis=2)
+    values = values.astype(np.float32)
+    k = values.shape[1]
+    mean = values.sum(axis=1) / k
+    std = np.sqrt(np.maximum((values * values).sum(axis=1) / k - mean * mean, 0.0))
+    return mean, std
+
+
+def _downsample(bgr: np.ndarray, factor: int) -> np.ndarray:
+    """Area-average by an integer factor; the last rows / columns that do not fill a block are
+    dropped, which keeps OpenCV on its fast integer-ratio path (a 966-row frame's quarter would
+    otherwise take 10x longer)."""
+    height, width = bgr.shape[:2]
+    h, w = max(height // factor, 1), max(width // factor, 1)
+    return cv2.resize(bgr[:h * factor, :w * factor], (w, h), interpolation=cv2.INTER_AREA)
 
 
 def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
@@ -353,10 +367,8 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
         centre_bgr = bgr[ys, xs][:, None, :]
         centre_hsv = cv2.cvtColor(centre_bgr, cv2.COLOR_BGR2HSV)
         centre = np.hstack([centre_bgr[:, 0, :], centre_hsv[:, 0, :]]).astype(np.float32)
-        half = cv2.resize(bgr, (max(width // 2, 1), max(height // 2, 1)),
-                          interpolation=cv2.INTER_AREA)
-        quarter = cv2.resize(half, (max(width // 4, 1), max(height // 4, 1)),
-                             interpolation=cv2.INTER_AREA)
+        half = _downsample(bgr, 2)
+        quarter = _downsample(half, 2)
         small_mean, small_std = _gathered_stats(half, pts / 2.0, SMALL_PATCH_RADIUS)
         large_mean, large_std, quarter_hsv = _patch_stats(quarter, pts / 4.0, LARGE_PATCH_RADIUS)
         image_v = float(quarter_hsv[:, :, 2].mean()) + 1.0

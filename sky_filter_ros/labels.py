@@ -34,8 +34,8 @@ def label_keypoints(points: np.ndarray, sky: np.ndarray, void: np.ndarray | None
     y0, y1 = np.maximum(ys - PATCH_RADIUS, 0), np.minimum(ys + PATCH_RADIUS + 1, height)
     count = (x1 - x0) * (y1 - y0)
     total = integral[y1, x1] - integral[y0, x1] - integral[y1, x0] + integral[y0, x0]
-    to_non_sky = cv2.distanceTransform(sky_u8, cv2.DIST_L2, 3)
-    to_sky = cv2.distanceTransform(1 - sky_u8, cv2.DIST_L2, 3)
+    to_non_sky = cv2.distanceTransform(sky_u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    to_sky = cv2.distanceTransform(1 - sky_u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     distance = np.where(sky, to_non_sky, to_sky)
     if not sky.any() or sky.all():
         distance = np.full(sky.shape, np.float32(max(height, width)))

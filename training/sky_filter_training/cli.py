@@ -101,7 +101,8 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     val_meta = {"mean_per_source_balanced_accuracy": headline["mean_per_source_balanced_accuracy"],
                 "per_source_balanced_accuracy": {k: v["balanced_accuracy"] for k, v in
                                                  headline.items() if isinstance(v, dict)},
-                "predict_ms_per_2000": predict_ms, "threshold": 0.5}
+                "predict_ms_per_2000": predict_ms, "threshold": 0.5, "split": args.split,
+                "groups": sorted(set(store.group[val])) if args.split == "group" else []}
     digest = fit.write_model(model_out, result, names, OrbSettings(**_orb_args(args)),
                              data_summary, val_meta, args.name,
                              store.x[val[:: max(len(val) // 500, 1)]][:, columns])

@@ -54,6 +54,25 @@ def estimator_and_space(kind: str, seed: int):
     raise ValueError(f"unknown model kind {kind!r} (rf, extratrees, hgb)")
 
 
+SCORE_TOLERANCE = 0.005  # search scores this close to the best count as equal
+
+
+def traversal_cost(params: dict, kind: str) -> float:
+    """Trees x depth: what the node's level-by-level traversal costs per keypoint."""
+    if kind == "hgb":
+        return params["max_iter"] * params["max_depth"]
+    return params["n_estimators"] * params["max_depth"]
+
+
+def cheapest_within(cv_results: dict, kind: str, tolerance: float = SCORE_TOLERANCE) -> dict:
+    """Of the candidates scoring within ``tolerance`` of the best, the cheapest to evaluate:
+    on a robot a few thousandths of balanced accuracy are not worth milliseconds per frame."""
+    scores = np.asarray(cv_results["mean_test_score"], float)
+    good = [p for p, sc in zip(cv_results["params"], scores, strict=True)
+            if sc >= np.nanmax(scores) - tolerance]
+    return min(good, key=lambda p: traversal_cost(p, kind))
+
+
 @dataclass
 class FitResult:
     estimator: object
@@ -91,7 +110,7 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
                                 random_state=seed, n_jobs=jobs, refit=False,
                                 verbose=1 if verbose else 0)
     search.fit(x, y, groups=groups)
-    best = search.best_params_
+    best = cheapest_within(search.cv_results_, kind)
     # grouped out-of-fold probabilities of the chosen settings: the threshold is picked on them
     oof = np.zeros(len(y), np.float32)
     for tr, va in cv.split(x, y, groups):
@@ -105,9 +124,12 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
                 "mean_balanced_accuracy": float(s)}
                for p, s in zip(search.cv_results_["params"],
                                search.cv_results_["mean_test_score"], strict=True)]
+    chosen_score = float(max(sc for p, sc in zip(search.cv_results_["params"],
+                                                  search.cv_results_["mean_test_score"],
+                                                  strict=True) if p == best))
     return FitResult(final, to_ensemble(final), {k: (v.item() if hasattr(v, "item") else v)
                                                  for k, v in best.items()},
-                     float(search.best_score_), threshold, seconds, results)
+                     chosen_score, threshold, seconds, results)
 
 
 def write_model(path, result: FitResult, feature_names: list[str], orb: OrbSettings,

@@ -1,0 +1,177 @@
+"""The training package: labels, balancing, splits, readers, and a tiny real end-to-end run."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import SAMPLES, console_script, load_sample, sample_rows
+from sky_filter_ros import datasets, model, scoring
+from sky_filter_ros.features import OrbSettings
+from sky_filter_ros.labels import label_keypoints
+from sky_filter_ros.pipeline import IncompatibleModel, SkyFilter
+from sky_filter_training import extract, samples
+
+
+def test_labels_on_a_hand_made_mask():
+    sky = np.zeros((100, 100), bool)
+    sky[:50] = True  # top half sky
+    void = np.zeros((100, 100), bool)
+    void[90:, 90:] = True
+    points = np.array([[10.5, 10.2], [10, 49.9], [10, 50], [50, 80], [95, 95], [50, 47]],
+                      np.float32)
+    labels = label_keypoints(points, sky, void)
+    np.testing.assert_array_equal(labels.is_sky, [True, True, False, False, False, True])
+    np.testing.assert_array_equal(labels.keep, [True, True, True, True, False, True])
+    # the 31x31 patch around (10, 10) is clipped at the border: rows 0..25, all sky
+    assert labels.sky_share[0] == 1.0
+    # around (10, 50): rows 35..65, of which 35..49 are sky: 15 of 31 rows
+    assert labels.sky_share[2] == pytest.approx(15 / 31)
+    assert labels.sky_share[3] == 0.0
+    assert labels.boundary_distance[1] == pytest.approx(1.0, abs=0.1)
+    assert labels.boundary_distance[3] == pytest.approx(31.0, abs=1.0)
+    assert labels.boundary_distance[5] == pytest.approx(3.0, abs=0.5)
+
+
+def test_extraction_drops_void_and_uses_the_node_features(tmp_path):
+    row = next(r for r in sample_rows() if r["source"] == "wsiseg_allsky")
+    item = datasets.manifest(SAMPLES / "manifest.tsv")
+    item = next(i for i in item.items if i.image_id == f"wsiseg_allsky/{row['stem']}")
+    result = extract.extract_one(item, OrbSettings(), tmp_path)
+    image, sky, void = load_sample(row)
+    expected = SkyFilter.load().process(image)
+    xs, ys = expected.points[:, 0].astype(int), expected.points[:, 1].astype(int)
+    in_void = void[ys, xs]
+    assert in_void.sum() > 0 and result["void_dropped"] == int(in_void.sum())
+    with np.load(extract.sample_path(tmp_path, item)) as d:
+        np.testing.assert_array_equal(d["points"], expected.points[~in_void])
+        np.testing.assert_array_equal(d["label"], sky[ys, xs][~in_void])
+    again = extract.extract_one(item, OrbSettings(), tmp_path)
+    assert again["resumed"]
+
+
+def _store(tmp_path):
+    items = datasets.manifest(SAMPLES / "manifest.tsv").items
+    extract.run(items, OrbSettings(n_features=500), tmp_path, jobs=1, progress=False)
+    return samples.load_store(tmp_path)
+
+
+def test_balancing_and_splits(tmp_path):
+    store = _store(tmp_path)
+    rows = np.arange(len(store))
+    balanced = samples.balance(store, rows, seed=1)
+    for source in set(store.sources):
+        j = balanced[store.source[balanced] == source]
+        assert store.label[j].sum() == (~store.label[j]).sum() > 0
+    capped = samples.balance(store, rows, per_class=10, seed=1)
+    assert len(capped) == 10 * 2 * len(set(store.sources))
+    train, val = samples.group_split(store, seed=0)
+    assert len(train) and len(val) and len(train) + len(val) == len(store)
+    assert not set(store.group[train]) & set(store.group[val])
+    for source in set(store.sources):  # every source is on both sides
+        assert source in set(store.source[train]) and source in set(store.source[val])
+    rtrain, rval = samples.random_split(store, 0.2, seed=0)
+    assert abs(len(rval) / len(store) - 0.2) < 0.01 and not set(rtrain) & set(rval)
+
+
+def test_woodscape_reader_rasterises_sky_in_z_order(tmp_path):
+    root = tmp_path / "woodscape"
+    (root / "rgb_images").mkdir(parents=True)
+    (root / "instance_annotations").mkdir()
+    cv2.imwrite(str(root / "rgb_images" / "00001_FV.png"), np.zeros((40, 60, 3), np.uint8))
+    annotation = {"00001_FV.json": {"image_width": 60, "image_height": 40, "annotation": [
+        {"id": 1, "tags": ["sky"], "z_order": 1,
+         "segmentation": [[0, 0], [59, 0], [59, 19], [0, 19]]},
+        {"id": 2, "tags": ["building"], "z_order": 2,  # in front of the sky
+         "segmentation": [[10, 5], [19, 5], [19, 30], [10, 30]]},
+        {"id": 3, "tags": ["road"], "z_order": 0,  # behind the sky: hidden
+         "segmentation": [[40, 0], [50, 0], [50, 39], [40, 39]]},
+    ]}}
+    (root / "instance_annotations" / "00001_FV.json").write_text(json.dumps(annotation))
+    col = datasets.woodscape(root)
+    assert len(col.items) == 1 and col.items[0].group == "FV"
+    _, sky, void = col.items[0].load()
+    expected = np.zeros((40, 60), bool)
+    expected[0:20, :] = True
+    expected[5:31, 10:20] = False
+    np.testing.assert_array_equal(sky, expected)
+    assert void is None
+
+
+def test_readers_name_what_they_skip(tmp_path):
+    root = tmp_path / "set"
+    (root / "images").mkdir(parents=True)
+    (root / "sky_masks").mkdir()
+    cv2.imwrite(str(root / "images" / "a_1.png"), np.zeros((10, 10, 3), np.uint8))
+    cv2.imwrite(str(root / "images" / "b_1.png"), np.zeros((10, 10, 3), np.uint8))
+    cv2.imwrite(str(root / "sky_masks" / "a_1.png"), np.zeros((12, 10), np.uint8))
+    col = datasets.mask_folder(root)
+    assert [s[1] for s in col.skipped] == ["no sky mask"]
+    with pytest.raises(datasets.DatasetError, match="sky mask is 10x12"):
+        col.items[0].load()
+    empty = tmp_path / "empty"
+    (empty / "images").mkdir(parents=True)
+    (empty / "sky_masks").mkdir()
+    with pytest.raises(datasets.DatasetError, match="no usable"):
+        datasets.open_any(empty)
+    labels = tmp_path / "labels"
+    labels.mkdir()
+    cv2.imwrite(str(labels / "a_1.png"), np.full((10, 10), 23, np.uint8))
+    sem = datasets.semantic_labels(root / "images", labels, sky_class=23)
+    assert sem.items[0].load()[1].all() and len(sem.skipped) == 1
+
+
+def test_tiny_end_to_end_run(tmp_path):
+    out, model_path = tmp_path / "run", tmp_path / "tiny.joblib"
+    run = subprocess.run([console_script("sky-filter-train"), "run", str(SAMPLES), "--out",
+                          str(out), "--model-out", str(model_path), "--n-iter", "2", "--jobs",
+                          "1", "--n-features", "800", "--quiet", "--name", "tiny"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    assert "grouped validation: mean per-source balanced accuracy" in run.stdout
+    report = (out / "report" / "report.md").read_text()
+    assert "Grouped validation" in report and (out / "report" / "curves.png").exists()
+    f = SkyFilter.load(model_path)
+    assert f.settings.orb.n_features == 2000  # the node's own default unless told otherwise
+    f = f.reconfigure(orb=OrbSettings(n_features=800))
+    store = samples.load_store(out)
+    columns = f._columns
+    for i, image_id in enumerate(store.image_ids):
+        if not image_id.startswith("fisheye_gnss_sky"):
+            continue  # no void masks: every keypoint is in the store
+        rows = store.image == i
+        trained = f.model.ensemble.predict_proba(store.x[rows][:, columns])
+        image = cv2.imread(store.image_paths[i])
+        np.testing.assert_array_equal(f.process(image).sky_probability, trained)
+    meta = f.model.metadata
+    assert meta["training_data"]["images"] == 8 and meta["feature_schema"]
+    other = type(f.model)(f.model.ensemble, {**meta, "feature_schema": "other"}, f.model.sha256)
+    with pytest.raises(IncompatibleModel):
+        SkyFilter(other, f.settings)
+
+
+def test_shipped_model_reproduces_its_recorded_validation(shared_data):
+    """The headline figure of the shipped model, recomputed through the node's pipeline."""
+    f = SkyFilter.load()
+    meta = f.model.metadata
+    groups = set(meta["validation"]["groups"])
+    items = [i for i in datasets.open_any(shared_data).items
+             if f"{i.source}/{i.group}" in groups]
+    label, prob, source = [], [], []
+    for item in items:
+        image, sky, void = item.load()
+        r = f.process(image)
+        lab = label_keypoints(r.points, sky, void)
+        label.append(lab.is_sky[lab.keep])
+        prob.append(r.sky_probability[lab.keep])
+        source += [item.source] * int(lab.keep.sum())
+    b = scoring.breakdown(np.concatenate(label), np.concatenate(prob), np.array(source),
+                          np.full(len(source), 99.0), 0.5)["all"]
+    assert b["mean_per_source_balanced_accuracy"] == pytest.approx(
+        meta["validation"]["mean_per_source_balanced_accuracy"], abs=1e-9)
+    assert b["mean_per_source_balanced_accuracy"] >= 0.88
+    assert b["min_per_source_balanced_accuracy"] >= 0.75
