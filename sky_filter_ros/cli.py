@@ -4,6 +4,7 @@
     sky-filter bag play IN [--topic T] [--remap /image] [--rate 1.0] [--loop]
     sky-filter evaluate DATA [--out DIR]     (DATA like shared/data; or --bag B --masks DIR)
     sky-filter make-sample-bag OUT                a small bag of the committed fisheye samples
+    sky-filter demo [--out out/demo]              the live node on the samples, over DDS
 """
 
 from __future__ import annotations
@@ -96,6 +97,12 @@ def cmd_make_sample_bag(args) -> int:
     return 0
 
 
+def cmd_demo(args) -> int:
+    from . import demo
+
+    return demo.run(Path(args.out), rate_hz=args.rate)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sky-filter", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -143,6 +150,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeat", type=int, default=1)
     p.add_argument("--compressed", action="store_true", help="CompressedImage (JPEG) frames")
     p.set_defaults(func=cmd_make_sample_bag)
+
+    p = sub.add_parser("demo", help="the live node over DDS on the committed fisheye frames")
+    p.add_argument("--out", default="out/demo", help="folder for the overlay PNGs")
+    p.add_argument("--rate", type=float, default=2.0, help="replay rate, frames per second")
+    p.set_defaults(func=cmd_demo)
     return parser
 
 

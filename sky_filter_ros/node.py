@@ -59,6 +59,7 @@ class SkyFilterNode(Node):
         path_spec = parameters.SPEC_BY_NAME["model_path"]
         model_path = self.declare_parameter("model_path", "", _descriptor(path_spec)).value
         self.filter = SkyFilter.load(model_path or None)  # raises ModelError: refuse to start
+        load_ms = (time.perf_counter() - started) * 1e3
         default_threshold = float(self.filter.settings.sky_threshold)
         for spec in parameters.SPECS:
             if spec.name == "model_path":
@@ -98,8 +99,8 @@ class SkyFilterNode(Node):
         self.create_timer(1.0, self._publish_diagnostics)
         self._last_log = time.monotonic()
         self.get_logger().info(
-            f"model {self.filter.model.model_id} loaded from {self.filter.model_path} "
-            f"(threshold {self.filter.settings.sky_threshold:.2f}); ready in "
+            f"model {self.filter.model.model_id} loaded from {self.filter.model_path} in "
+            f"{load_ms:.0f} ms (threshold {self.filter.settings.sky_threshold:.2f}); ready in "
             f"{(time.perf_counter() - started) * 1e3:.0f} ms")
 
     # ---- parameters ---------------------------------------------------------------------

@@ -93,3 +93,22 @@ def test_evaluate_cli_on_the_samples(tmp_path):
     assert model_score > summary["per_source"]["fisheye_gnss_sky"]["static_mask"]["all"][
         "balanced_accuracy"]
     assert "total / model" in run.stdout
+
+
+def test_evaluate_a_bag_with_masks(tmp_path):
+    import shutil
+
+    from sky_filter_ros import sample_bag
+
+    bag = sample_bag.write(tmp_path / "bag")
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    for i, (_, _, mask_path) in enumerate(sample_bag.sample_images()):
+        if i % 2 == 0:  # only some frames are labelled
+            shutil.copy(mask_path, masks / f"{i:06d}.png")
+    run = subprocess.run([console_script("sky-filter"), "evaluate", "--bag", str(bag), "--masks",
+                          str(masks), "--out", str(tmp_path / "out")],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["images"] == 3

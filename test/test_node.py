@@ -132,3 +132,60 @@ def test_broken_model_file_refuses_to_start(start_node, tmp_path):
     node = start_node(["-p", f"model_path:={broken}"], ready=False)
     assert node.proc.wait(20) == 1
     assert "cannot start" in node.output() and "broken.joblib" in node.output()
+
+
+def test_model_path_change_at_run_time(ros, start_node, fisheye_frames, tmp_path):
+    import shutil
+
+    from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
+
+    node = start_node()
+    sender = FrameSender(ros)
+    assert sender.wait_connected()
+    image, _ = fisheye_frames[0]
+    before = keypoint_cloud.decode(sender.send(image_msg(image, 4000)))
+    broken = tmp_path / "truncated.joblib"
+    broken.write_bytes(DEFAULT_MODEL_PATH.read_bytes()[:5000])
+    tampered = tmp_path / "tampered.joblib"
+    raw = bytearray(DEFAULT_MODEL_PATH.read_bytes())
+    raw[len(raw) // 2] ^= 0x01
+    tampered.write_bytes(bytes(raw))
+    for bad, why in ((broken, "truncated or corrupted"), (tampered, ""),
+                     (tmp_path / "missing.joblib", "cannot read")):
+        r = set_parameters(ros, {"model_path": str(bad)})[0]
+        assert not r.successful and str(bad) in r.reason and why in r.reason, r.reason
+    # the old model kept running
+    same = keypoint_cloud.decode(sender.send(image_msg(image, 4001)))
+    np.testing.assert_array_equal(same["x"], before["x"])
+    good = tmp_path / "copy.joblib"
+    shutil.copy(DEFAULT_MODEL_PATH, good)
+    assert set_parameters(ros, {"model_path": str(good)})[0].successful
+    again = keypoint_cloud.decode(sender.send(image_msg(image, 4002)))
+    np.testing.assert_array_equal(again["x"], before["x"])
+
+
+def test_compressed_input(ros, start_node, fisheye_frames, reference):
+    import cv2
+    from sensor_msgs.msg import CompressedImage
+
+    node = start_node(["-p", "input.compressed:=true"])
+    pub = ros.create_publisher(CompressedImage, "/test/image/compressed", 5)
+    clouds = Collector(ros, keypoint_cloud_type(), f"{NODE}/keypoints")
+    image, _ = fisheye_frames[2]
+    msg = CompressedImage(format="jpeg", data=cv2.imencode(".jpg", image)[1].tobytes())
+    msg.header.stamp.sec = 6000
+    got = None
+    for _ in range(50):
+        pub.publish(msg)
+        got = clouds.wait(lambda m: m.header.stamp.sec == 6000, timeout=0.5)
+        if got is not None:
+            break
+    assert got is not None, node.output()
+    decoded = image_conversion.compressed_to_array(msg)
+    assert got.width == reference.process(decoded).n_kept
+
+
+def keypoint_cloud_type():
+    from sensor_msgs.msg import PointCloud2
+
+    return PointCloud2

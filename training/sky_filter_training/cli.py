@@ -61,7 +61,8 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     print(f"{len(store)} keypoints, {len(train_bal)} balanced training rows, {len(val)} "
           f"validation rows ({args.split} split)", file=sys.stderr)
     result = fit.search_and_fit(store, train_bal, columns, args.model, n_iter=args.n_iter,
-                                seed=args.seed, jobs=args.jobs, verbose=not args.quiet)
+                                seed=args.seed, jobs=args.jobs, verbose=not args.quiet,
+                                threshold_rows=train)
     src, lab = store.source[val], store.label[val]
     p = result.ensemble.predict_proba(store.x[val][:, columns])
     bd = store.boundary_distance[val]

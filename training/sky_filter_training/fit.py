@@ -97,9 +97,15 @@ def predict_ms_per_2000(ensemble: model.TreeEnsemble, x: np.ndarray, repeats: in
 
 def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray, kind: str = "rf",
                    n_iter: int = 8, folds: int = 3, seed: int = 0, jobs: int = 1,
-                   verbose: bool = True) -> FitResult:
+                   verbose: bool = True, threshold_rows: np.ndarray | None = None) -> FitResult:
     """RandomizedSearchCV over the capped space with GroupKFold, then the final fit on all of
-    ``train_rows``; the operating threshold comes from grouped out-of-fold predictions."""
+    ``train_rows`` (balanced).
+
+    The operating threshold is chosen the way the model is judged: per grouped fold, a model
+    fitted on the other groups' balanced rows scores all keypoints of the held-out groups
+    (``threshold_rows``: the unbalanced training part; default ``train_rows``), and the threshold
+    that maximises the mean of per-source balanced accuracy over these predictions is kept.
+    """
     x, y = samples.x[train_rows][:, columns], samples.label[train_rows]
     groups = samples.group[train_rows]
     estimator, space = estimator_and_space(kind, seed)
@@ -111,12 +117,14 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
                                 verbose=1 if verbose else 0)
     search.fit(x, y, groups=groups)
     best = cheapest_within(search.cv_results_, kind)
-    # grouped out-of-fold probabilities of the chosen settings: the threshold is picked on them
-    oof = np.zeros(len(y), np.float32)
+    judged = train_rows if threshold_rows is None else np.asarray(threshold_rows)
+    judged_groups = samples.group[judged]
+    oof = np.zeros(len(judged), np.float32)
     for tr, va in cv.split(x, y, groups):
+        held_out = np.isin(judged_groups, np.unique(groups[va]))
         m = estimator.__class__(**{**estimator.get_params(), **best}).fit(x[tr], y[tr])
-        oof[va] = m.predict_proba(x[va])[:, 1]
-    threshold = metrics.best_threshold(y, oof, samples.source[train_rows])
+        oof[held_out] = m.predict_proba(samples.x[judged[held_out]][:, columns])[:, 1]
+    threshold = metrics.best_threshold(samples.label[judged], oof, samples.source[judged])
     final = estimator.__class__(**{**estimator.get_params(), **best}).fit(x, y)
     seconds = time.perf_counter() - t0
     results = [{"params": {k: (v if isinstance(v, (int, float, str)) else str(v))

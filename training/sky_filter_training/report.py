@@ -130,7 +130,8 @@ def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
         f"file {summary['model_bytes']} bytes.",
         f"Features ({len(summary['feature_names'])}): {', '.join(summary['feature_names'])}.",
         f"ORB: {summary['orb']}.",
-        f"Operating threshold (from grouped out-of-fold predictions on the training part): "
+        f"Operating threshold (the node's default sky_threshold; chosen on grouped out-of-fold "
+        f"predictions for all keypoints of the training part): "
         f"{summary['operating_threshold']:.2f}.",
         f"Predict time per 2000 keypoints (numpy traversal, one thread): "
         f"{summary['predict_ms_per_2000']:.2f} ms (budget {summary['predict_budget_ms']} ms).",

@@ -1,0 +1,117 @@
+"""Images/s through the live node over DDS, its start-up time and its memory.
+
+    .venv/bin/python benchmarks/bench_node.py [--seconds 20] [--rate 30] [--size 1280x966]
+
+Starts ``sky_filter_node`` as its own process on a private domain with the Fast DDS profile of
+config/, publishes real fisheye frames (the committed samples, resized) from this process at
+``--rate`` Hz with the sensor-data QoS, and counts the keypoint clouds that come back. Prints the
+node's ready time (from its log), output rate, the drops it counted, and its resident memory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import cv2
+
+from sky_filter_ros import image_conversion, local_dds, sample_bag
+
+DOMAIN = 150 + os.getpid() % 50
+local_dds.apply(DOMAIN)
+
+import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: E402
+from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--rate", type=float, default=30.0)
+    parser.add_argument("--size", default="1280x966")
+    parser.add_argument("--no-profile", action="store_true",
+                        help="run without the Fast DDS profile, to compare")
+    args = parser.parse_args()
+    width, height = map(int, args.size.split("x"))
+    env = local_dds.environment(DOMAIN)
+    if args.no_profile:
+        env.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)
+        os.environ.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)
+    node_bin = str(Path(sys.executable).parent / "sky_filter_node")
+    started = time.monotonic()
+    proc = subprocess.Popen([node_bin], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    threading.Thread(target=lambda: [lines.append(x.rstrip()) for x in proc.stdout],
+                     daemon=True).start()
+    while not any("ready in" in x for x in lines) and time.monotonic() - started < 30:
+        time.sleep(0.01)
+    ready_s = time.monotonic() - started
+    print(f"node ready {ready_s:.2f} s after start (process start, imports, model load); "
+          f"its log: {next((x for x in lines if 'ready in' in x), 'none')}")
+
+    rclpy.init()
+    node = rclpy.create_node("bench_publisher")
+    frames = [image_conversion.fill_image(Image(), cv2.resize(im, (width, height)), "bgr8")
+              for _, im, _ in sample_bag.sample_images()]
+    pub = node.create_publisher(Image, "image", qos_profile_sensor_data)
+    received: list[float] = []
+    node.create_subscription(PointCloud2, "/sky_filter/keypoints",
+                             lambda m: received.append(time.monotonic()), QoSProfile(depth=50))
+    diag: list[DiagnosticArray] = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    while pub.get_subscription_count() == 0 and time.monotonic() - started < 30:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    sent, t0 = 0, time.monotonic()
+    rss_start = rss_mb(proc.pid)
+    while time.monotonic() - t0 < args.seconds:
+        msg = frames[sent % len(frames)]
+        msg.header.stamp = node.get_clock().now().to_msg()
+        pub.publish(msg)
+        sent += 1
+        next_due = t0 + sent / args.rate
+        time.sleep(max(0.0, next_due - time.monotonic()))
+    elapsed = time.monotonic() - t0
+    time.sleep(1.5)
+    in_window = [t for t in received if t0 <= t <= t0 + elapsed + 0.5]
+    rss_end = rss_mb(proc.pid)
+    values = {kv.key: kv.value for m in diag[-1:] for s in m.status for kv in s.values}
+    print(f"published {sent} frames of {width}x{height} at {sent / elapsed:.1f} Hz for "
+          f"{elapsed:.0f} s; received {len(in_window)} keypoint clouds: "
+          f"{len(in_window) / elapsed:.1f} images/s through the node")
+    print(f"node counted: received {values.get('received', '?')}, processed "
+          f"{values.get('processed', '?')}, dropped_backlog {values.get('dropped_backlog', 0)}; "
+          f"processing median {values.get('processing_ms_median', '?')} ms, p95 "
+          f"{values.get('processing_ms_p95', '?')} ms")
+    print(f"node resident memory: {rss_start:.0f} MB at the start of publishing, "
+          f"{rss_end:.0f} MB at the end")
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown()
+    proc.terminate()
+    proc.wait(10)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

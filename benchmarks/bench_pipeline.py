@@ -1,0 +1,120 @@
+"""Per-stage cost of the filter on real fisheye frames, one thread, beside ORB alone.
+
+    .venv/bin/python benchmarks/bench_pipeline.py [--frames 8] [--repeats 15] [--json out.json]
+
+Frames: the upward fisheye photos of ../shared/data/fisheye_gnss_sky (the committed samples when
+it is absent), at their own size (926x926) and resized to 1280x966 (WoodScape's frame size).
+For each size and ORB keypoint budget (1000, 2000, 5000) it prints the median and p95 ms of
+every stage and the ratio of the whole per-frame cost (debug overlay off) to ORB alone
+(cv2.ORB.detectAndCompute on the grey image, measured in the same run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[var] = "1"
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+from sensor_msgs.msg import Image, PointCloud2, PointField  # noqa: E402
+
+from sky_filter_ros import frame_outputs, image_conversion  # noqa: E402
+from sky_filter_ros.features import OrbSettings  # noqa: E402
+from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
+
+
+def load_frames(limit: int) -> tuple[list[np.ndarray], str]:
+    shared = ROOT.parent / "shared" / "data" / "fisheye_gnss_sky" / "images"
+    folder = shared if shared.is_dir() else ROOT / "samples" / "fisheye_gnss_sky" / "images"
+    paths = sorted(folder.glob("*.jpg"))[:: max(1, len(list(folder.glob("*.jpg"))) // limit)]
+    return [cv2.imread(str(p)) for p in paths[:limit]], str(folder)
+
+
+def timed(fn):
+    t = time.perf_counter()
+    out = fn()
+    return out, (time.perf_counter() - t) * 1e3
+
+
+def bench(frames: list[np.ndarray], n_features: int, repeats: int) -> dict[str, list[float]]:
+    f = SkyFilter.load(n_features=n_features)
+    orb = OrbSettings(n_features=n_features).create()
+    stages: dict[str, list[float]] = {k: [] for k in (
+        "image_conversion", "fov_mask", "orb_detect", "features", "classification",
+        "message_building", "debug_overlay", "whole_frame", "orb_alone", "keypoints")}
+    for image in frames:
+        msg = image_conversion.fill_image(Image(), image, "bgr8")
+        f.process(image)  # the FoV is detected once per frame size, then reused
+        grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        for _ in range(repeats):
+            _, orb_ms = timed(lambda: orb.detectAndCompute(grey, None))
+            t0 = time.perf_counter()
+            array, conv_ms = timed(lambda: image_conversion.image_to_array(msg))
+            result, _ = timed(lambda: f.process(array))
+            (cloud, _), msg_ms = timed(lambda: frame_outputs.keypoint_clouds(
+                TYPES, msg.header, result, False))
+            whole = (time.perf_counter() - t0) * 1e3
+            _, overlay_ms = timed(lambda: frame_outputs.debug_image(TYPES, msg.header, array,
+                                                                     result, whole))
+            t = result.timings_ms
+            for key, value in (("image_conversion", conv_ms), ("fov_mask", t["fov"]),
+                               ("orb_detect", t["orb"]), ("features", t["features"]),
+                               ("classification", t["classify"]),
+                               ("message_building", msg_ms), ("debug_overlay", overlay_ms),
+                               ("whole_frame", whole), ("orb_alone", orb_ms),
+                               ("keypoints", float(len(result.points)))):
+                stages[key].append(value)
+    return stages
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=8)
+    parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--features", type=int, nargs="*", default=[1000, 2000, 5000])
+    parser.add_argument("--json", help="also write the figures to this file")
+    args = parser.parse_args()
+    cv2.setNumThreads(1)
+    frames, folder = load_frames(args.frames)
+    print(f"frames: {len(frames)} from {folder}; one thread; OpenCV {cv2.__version__}, "
+          f"numpy {np.__version__}; {args.repeats} repeats per frame")
+    report = {}
+    sizes = {"own size": frames, "1280x966": [cv2.resize(f, (1280, 966)) for f in frames]}
+    for size, images in sizes.items():
+        for n in args.features:
+            stages = bench(images, n, args.repeats)
+            h, w = images[0].shape[:2]
+            label = f"{w}x{h} ({size}), orb.n_features={n}"
+            print(f"\n{label}: {np.mean(stages['keypoints']):.0f} keypoints per frame")
+            print(f"  {'stage':18s} {'median ms':>10s} {'p95 ms':>8s}")
+            for key, values in stages.items():
+                if key == "keypoints":
+                    continue
+                print(f"  {key:18s} {np.median(values):10.2f} {np.percentile(values, 95):8.2f}")
+            ratio = np.median(stages["whole_frame"]) / np.median(stages["orb_alone"])
+            extra = (np.median(stages["features"]) + np.median(stages["classification"])) / \
+                np.median(stages["orb_alone"])
+            print(f"  whole frame / ORB alone: {ratio:.2f}x; features + classification: "
+                  f"{extra:.0%} of ORB alone")
+            report[label] = {k: {"median": float(np.median(v)),
+                                 "p95": float(np.percentile(v, 95))} for k, v in stages.items()}
+            report[label]["ratio_whole_to_orb"] = float(ratio)
+            report[label]["features_classification_share_of_orb"] = float(extra)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

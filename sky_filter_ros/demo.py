@@ -1,0 +1,106 @@
+"""The README's main job: the live node over DDS on the committed fisheye frames.
+
+Three processes on a private DDS domain of this machine: ``sky_filter_node``, ``sky-filter bag
+play`` replaying a sample bag of real fisheye frames, and this one, which prints each frame's
+kept / removed counts and writes the node's debug overlays as PNG files.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import cv2
+
+from . import image_conversion, keypoint_cloud, local_dds, sample_bag
+
+
+def _script(name: str) -> str:
+    candidate = Path(sys.executable).parent / name
+    return str(candidate) if candidate.exists() else name
+
+
+def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0) -> int:
+    domain = 180 + os.getpid() % 40
+    env = local_dds.environment(domain)
+    os.environ.update(env)
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import Image, PointCloud2
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = sample_bag.write(Path(tmp) / "fisheye_samples", rate_hz=rate_hz)
+        frames = len(sample_bag.sample_images())
+        print(f"sample bag: {frames} real fisheye frames on {sample_bag.TOPIC} "
+              f"(ROS_DOMAIN_ID={domain}, localhost only)")
+        node = subprocess.Popen([_script("sky_filter_node"), "--ros-args", "-r",
+                                 f"image:={sample_bag.TOPIC}", "-p",
+                                 "publish_sky_keypoints:=true"], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        log: list[str] = []
+        threading.Thread(target=lambda: [log.append(x.rstrip()) for x in node.stdout],
+                         daemon=True).start()
+        rclpy.init()
+        listener = rclpy.create_node("sky_filter_demo")
+        clouds: dict[int, object] = {}
+        sky_clouds: dict[int, object] = {}
+        overlays: dict[int, object] = {}
+
+        def key(msg) -> int:
+            return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+        qos = QoSProfile(depth=20)
+        listener.create_subscription(PointCloud2, "/sky_filter/keypoints",
+                                     lambda m: clouds.setdefault(key(m), m), qos)
+        listener.create_subscription(PointCloud2, "/sky_filter/sky_keypoints",
+                                     lambda m: sky_clouds.setdefault(key(m), m), qos)
+        listener.create_subscription(Image, "/sky_filter/debug_image",
+                                     lambda m: overlays.setdefault(key(m), m), qos)
+        executor = SingleThreadedExecutor()
+        executor.add_node(listener)
+        threading.Thread(target=executor.spin, daemon=True).start()
+        try:
+            end = time.monotonic() + 20
+            while not any("ready in" in x for x in log) and time.monotonic() < end:
+                if node.poll() is not None:
+                    print("\n".join(log), file=sys.stderr)
+                    return 1
+                time.sleep(0.05)
+            print(next(x for x in log if "ready in" in x))
+            time.sleep(1.0)  # discovery
+            player = subprocess.run([_script("sky-filter"), "bag", "play", str(bag)], env=env,
+                                    capture_output=True, text=True, timeout=timeout_s)
+            print(player.stdout.strip())
+            end = time.monotonic() + 10
+            while len(overlays) < frames and time.monotonic() < end:
+                time.sleep(0.1)
+            total_kept = total_removed = 0
+            for i, stamp in enumerate(sorted(clouds)):
+                kept = len(keypoint_cloud.decode(clouds[stamp]))
+                sky = sky_clouds.get(stamp)
+                removed = len(keypoint_cloud.decode(sky)) if sky is not None else 0
+                where = ""
+                if stamp in overlays:
+                    path = out_dir / f"overlay_{i:02d}.png"
+                    cv2.imwrite(str(path), image_conversion.image_to_array(overlays[stamp]))
+                    where = f", overlay {path}"
+                print(f"frame {i}: kept {kept}, removed {removed} (sky){where}")
+                total_kept += kept
+                total_removed += removed
+            print(f"{len(clouds)} of {frames} frames processed by the live node: "
+                  f"{total_kept} keypoints kept, {total_removed} removed as sky. Overlays: "
+                  "sky keypoints blue, kept red.")
+            return 0 if len(clouds) == frames else 1
+        finally:
+            executor.shutdown()
+            listener.destroy_node()
+            rclpy.try_shutdown()
+            node.terminate()
+            node.wait(10)

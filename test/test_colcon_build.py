@@ -1,0 +1,56 @@
+"""`colcon build` installs what a Jazzy robot needs, and the installed node starts."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import DOMAIN_ID, ROOT
+from sky_filter_ros import local_dds
+
+PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg", "resource", "sky_filter_ros", "config",
+                 "launch"]
+
+
+def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
+    src = tmp_path / "ws" / "src" / "sky_filter_ros"
+    src.mkdir(parents=True)
+    for name in PACKAGE_FILES:
+        (shutil.copytree if (ROOT / name).is_dir() else shutil.copy)(ROOT / name, src / name)
+    bin_dir = str(Path(sys.executable).parent)
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}"}
+    build = subprocess.run([f"{bin_dir}/colcon", "build", "--base-paths", "src"],
+                           cwd=tmp_path / "ws", env=env, capture_output=True, text=True,
+                           timeout=300)
+    assert build.returncode == 0, build.stdout + build.stderr
+    install = tmp_path / "ws" / "install" / "sky_filter_ros"
+    share = install / "share" / "sky_filter_ros"
+    for rel in ("package.xml", "launch/sky_filter.launch.py", "config/sky_filter.yaml",
+                "config/fastdds_localhost.xml"):
+        assert (share / rel).is_file(), rel
+    assert (install / "share" / "ament_index" / "resource_index" / "packages" /
+            "sky_filter_ros").is_file()
+    node = install / "lib" / "sky_filter_ros" / "sky_filter_node"
+    assert node.is_file()
+    models = list(install.glob("lib/python3*/site-packages/sky_filter_ros/models/*.joblib"))
+    assert len(models) == 1
+    site = models[0].parents[2]
+    run_env = local_dds.environment(DOMAIN_ID, {**env, "PYTHONPATH": str(site)})
+    proc = subprocess.Popen([str(node), "--ros-args", "-r", "__ns:=/colcon", "--params-file",
+                             str(share / "config" / "sky_filter.yaml")], env=run_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            if "ready in" in line or len(lines) > 50:
+                break
+        text = "".join(lines)
+        assert "ready in" in text, text
+        assert str(models[0]) in text  # the installed model, not the source tree's
+    finally:
+        proc.terminate()
+        proc.wait(10)
