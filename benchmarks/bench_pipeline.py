@@ -40,9 +40,9 @@ def load_frames(limit: int) -> tuple[list[np.ndarray], str]:
     return [cv2.imread(str(p)) for p in paths[:limit]], str(folder)
 
 
-def timed(fn):
+def timed(fn, *args):
     t = time.perf_counter()
-    out = fn()
+    out = fn(*args)
     return out, (time.perf_counter() - t) * 1e3
 
 
@@ -57,15 +57,14 @@ def bench(frames: list[np.ndarray], n_features: int, repeats: int) -> dict[str, 
         f.process(image)  # the FoV is detected once per frame size, then reused
         grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         for _ in range(repeats):
-            _, orb_ms = timed(lambda: orb.detectAndCompute(grey, None))
+            _, orb_ms = timed(orb.detectAndCompute, grey, None)
             t0 = time.perf_counter()
-            array, conv_ms = timed(lambda: image_conversion.image_to_array(msg))
-            result, _ = timed(lambda: f.process(array))
-            (cloud, _), msg_ms = timed(lambda: frame_outputs.keypoint_clouds(
-                TYPES, msg.header, result, False))
+            array, conv_ms = timed(image_conversion.image_to_array, msg)
+            result = f.process(array)
+            _, msg_ms = timed(frame_outputs.keypoint_clouds, TYPES, msg.header, result, False)
             whole = (time.perf_counter() - t0) * 1e3
-            _, overlay_ms = timed(lambda: frame_outputs.debug_image(TYPES, msg.header, array,
-                                                                     result, whole))
+            _, overlay_ms = timed(frame_outputs.debug_image, TYPES, msg.header, array, result,
+                                  whole)
             t = result.timings_ms
             for key, value in (("image_conversion", conv_ms), ("fov_mask", t["fov"]),
                                ("orb_detect", t["orb"]), ("features", t["features"]),

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from conftest import DOMAIN_ID, ROOT
+
 from sky_filter_ros import local_dds
 
 PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg", "resource", "sky_filter_ros", "config",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from conftest import ROOT
+
 from sky_filter_ros import parameters
 
 README = (ROOT / "README.md").read_text()

@@ -8,8 +8,8 @@ import subprocess
 import cv2
 import numpy as np
 import pytest
-
 from conftest import SAMPLES, console_script
+
 from sky_filter_ros import evaluation, model, sky_detector
 from sky_filter_ros.datasets import mask_folder
 from sky_filter_ros.features import FEATURE_SCHEMA, FovSettings, OrbSettings, whole_frame

@@ -139,7 +139,7 @@ def test_model_path_change_at_run_time(ros, start_node, fisheye_frames, tmp_path
 
     from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
 
-    node = start_node()
+    start_node()
     sender = FrameSender(ros)
     assert sender.wait_connected()
     image, _ = fisheye_frames[0]

@@ -7,16 +7,15 @@ import time
 from pathlib import Path
 
 import cv2
-import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.qos import qos_profile_sensor_data
+from ros_helpers import NODE, Collector, FrameSender, _value, image_msg, set_parameters
 from sensor_msgs.msg import CompressedImage, Image, PointCloud2
 
-from ros_helpers import NODE, Collector, FrameSender, _value, image_msg, set_parameters
 from sky_filter_ros import image_conversion, keypoint_cloud
 from sky_filter_ros.features import OrbSettings
 from sky_filter_ros.node import SkyFilterNode
@@ -147,7 +146,7 @@ def test_overload_keeps_the_node_responsive(ros, start_node, fisheye_frames):
 
 
 def test_burst_of_atomic_parameter_changes_never_half_applies(ros, start_node, fisheye_frames):
-    node = start_node()
+    start_node()
     sender = FrameSender(ros)
     assert sender.wait_connected()
     image = fisheye_frames[0][0]

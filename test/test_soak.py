@@ -7,11 +7,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from conftest import SAMPLES, load_sample, sample_rows
 from rclpy.qos import QoSProfile
+from ros_helpers import NODE, Collector, image_msg
 from sensor_msgs.msg import Image, PointCloud2
 
-from conftest import SAMPLES, load_sample, sample_rows
-from ros_helpers import NODE, Collector, image_msg
 from sky_filter_ros.pipeline import SkyFilter
 
 FRAMES = 10_000

@@ -8,9 +8,9 @@ import subprocess
 import cv2
 import numpy as np
 import pytest
-
 from conftest import SAMPLES, console_script, load_sample, sample_rows
-from sky_filter_ros import datasets, model, scoring
+
+from sky_filter_ros import datasets, scoring
 from sky_filter_ros.features import OrbSettings
 from sky_filter_ros.labels import label_keypoints
 from sky_filter_ros.pipeline import IncompatibleModel, SkyFilter
