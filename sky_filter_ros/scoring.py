@@ -53,9 +53,18 @@ def breakdown(label: np.ndarray, probability: np.ndarray, source: np.ndarray,
     return out
 
 
-def best_threshold(label: np.ndarray, probability: np.ndarray, source: np.ndarray) -> float:
-    """The threshold that maximises the mean of per-source balanced accuracy (0.05 steps)."""
-    candidates = np.round(np.arange(0.2, 0.81, 0.05), 2)
+#: The operating threshold is never below this: under the balanced training priors a keypoint
+#: with p < 0.5 is more likely not sky, and on a robot a lost ground keypoint costs more than a
+#: kept sky one. The report's threshold table shows what other values trade.
+THRESHOLD_FLOOR = 0.5
+
+
+def best_threshold(label: np.ndarray, probability: np.ndarray, source: np.ndarray,
+                   floor: float = THRESHOLD_FLOOR) -> float:
+    """The threshold in [floor, 0.8] (0.05 steps) that maximises the mean of per-source
+    balanced accuracy."""
+    candidates = np.round(np.arange(floor, 0.81, 0.05), 2)
+
     def mean_bacc(t: float) -> float:
         return float(np.nanmean([scores(label[source == s], probability[source == s], t)
                                  ["balanced_accuracy"] for s in np.unique(source)]))
