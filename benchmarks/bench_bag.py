@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/bench_bag.py [--frames 60] [--no-debug-image]
 
 Writes a bag of the committed fisheye samples resized to 1280x966 (WoodScape's frame size),
-runs ``sky-filter bag process`` on it (same code) and prints frames/s next to the 30 Hz a camera
+runs ``sky-filter bag process`` on it (same code, its default of 2 frames at once on this
+2-core machine, each with one OpenCV thread) and prints frames/s next to the 30 Hz a camera
 delivers. Debug overlays are written unless --no-debug-image.
 """
 

@@ -78,7 +78,8 @@ def main() -> int:
     node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    threading.Thread(target=executor.spin, daemon=True).start()
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
     while pub.get_subscription_count() == 0 and time.monotonic() - started < 30:
         time.sleep(0.05)
     time.sleep(1.0)
@@ -105,11 +106,10 @@ def main() -> int:
           f"{values.get('processing_ms_p95', '?')} ms")
     print(f"node resident memory: {rss_start:.0f} MB at the start of publishing, "
           f"{rss_end:.0f} MB at the end")
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown()
     proc.terminate()
     proc.wait(10)
+    rclpy.try_shutdown()  # ends the spin; then the thread and the node can go
+    spinner.join(5)
     return 0
 
 

@@ -12,8 +12,11 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+import threading
 import time
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -87,8 +90,13 @@ def _output_topics(namespace: str) -> dict[str, str]:
 def process(bag_in: str | Path, bag_out: str | Path, sky_filter: SkyFilter,
             topic: str | None = None, namespace: str = "sky_filter", copy: bool = True,
             skip_bad: bool = False, storage: str = "mcap", debug_image: bool = True,
-            publish_sky: bool = True, overwrite: bool = False, progress: bool = True) -> Summary:
-    """Run every frame of ``topic`` through ``sky_filter`` and write the results to ``bag_out``."""
+            publish_sky: bool = True, overwrite: bool = False, progress: bool = True,
+            jobs: int = 2) -> Summary:
+    """Run every frame of ``topic`` through ``sky_filter`` and write the results to ``bag_out``.
+
+    ``jobs`` frames are processed at once on threads (each with its own SkyFilter copy); the
+    outputs are written in input order.
+    """
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
     from tqdm import tqdm
@@ -122,41 +130,87 @@ def process(bag_in: str | Path, bag_out: str | Path, sky_filter: SkyFilter,
                         for k, v in names.items()}
                 connections = reader.connections if copy else [source]
                 total = sum(c.msgcount for c in connections)
-                for conn, stamp, raw in tqdm(reader.messages(connections=connections), total=total,
-                                             unit="msg", disable=not progress, file=sys.stderr,
-                                             mininterval=1.0):
-                    if conn.id in copied:
-                        writer.write(copied[conn.id], stamp, raw)
-                    if conn.id != source.id:
-                        continue
+                local = threading.local()
+
+                def work(msg: Any) -> tuple[list[tuple[str, bytes]], Any, float]:
+                    """One frame, on a pool thread (OpenCV and numpy release the GIL)."""
+                    if not hasattr(local, "filter"):  # cv2.ORB objects are not shared
+                        local.filter = sky_filter.reconfigure()
                     t0 = time.perf_counter()
-                    try:
-                        msg = deserialize(bytes(raw), in_types[source.msgtype])
-                        image = decode_frame(msg, compressed, sky_filter.settings.max_image_pixels)
-                        result = sky_filter.process(image)
-                    except (image_conversion.ImageError, FeatureError, ValueError,
-                            TypeError) as exc:
-                        where = f"{source.topic} at t={stamp} ns"
-                        if not skip_bad:
-                            raise BagError(f"bad message on {where}: {exc} (--skip-bad counts "
-                                           "such messages and goes on)") from exc
-                        summary.bad += 1
-                        print(f"skipped bad message on {where}: {exc}", file=sys.stderr)
-                        continue
+                    image = decode_frame(msg, compressed, sky_filter.settings.max_image_pixels)
+                    result = local.filter.process(image)
                     cloud, sky = frame_outputs.keypoint_clouds(out_types, msg.header, result,
                                                                publish_sky)
-                    writer.write(outs["keypoints"], stamp, serialize(cloud))
+                    out = [("keypoints", serialize(cloud))]
                     if sky is not None:
-                        writer.write(outs["sky_keypoints"], stamp, serialize(sky))
+                        out.append(("sky_keypoints", serialize(sky)))
                     ms = (time.perf_counter() - t0) * 1e3
                     if debug_image:
-                        overlay = frame_outputs.debug_image(out_types, msg.header, image,
-                                                            result, ms)
-                        writer.write(outs["debug_image"], stamp, serialize(overlay))
+                        out.append(("debug_image", serialize(frame_outputs.debug_image(
+                            out_types, msg.header, image, result, ms))))
+                    return out, result, ms
+
+                def bad(stamp: int, exc: Exception) -> None:
+                    where = f"{source.topic} at t={stamp} ns"
+                    if not skip_bad:
+                        raise BagError(f"bad message on {where}: {exc} (--skip-bad counts "
+                                       "such messages and goes on)") from exc
+                    summary.bad += 1
+                    print(f"skipped bad message on {where}: {exc}", file=sys.stderr)
+
+                def finish(stamp: int, future) -> None:
+                    try:
+                        out, result, ms = future.result()
+                    except (image_conversion.ImageError, FeatureError, ValueError,
+                            TypeError) as exc:
+                        bad(stamp, exc)
+                        return
+                    for key, data in out:
+                        writer.write(outs[key], stamp, data)
                     summary.frames += 1
                     summary.kept += result.n_kept
                     summary.removed += result.n_sky
                     summary.ms.append(ms)
+
+                sizes_seen: set = set()
+
+                def first_of_its_size(msg: Any) -> bool:
+                    """A raw frame of a new size, or the first compressed frame (whose size
+                    is only known once decoded)."""
+                    size = None if compressed else (int(msg.height), int(msg.width))
+                    new = size not in sizes_seen
+                    sizes_seen.add(size)
+                    return new
+
+                pending: deque = deque()  # (stamp, future), written in input order
+                with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+                    try:
+                        for conn, stamp, raw in tqdm(reader.messages(connections=connections),
+                                                     total=total, unit="msg",
+                                                     disable=not progress, file=sys.stderr,
+                                                     mininterval=1.0):
+                            if conn.id in copied:
+                                writer.write(copied[conn.id], stamp, raw)
+                            if conn.id == source.id:
+                                try:
+                                    msg = deserialize(bytes(raw), in_types[source.msgtype])
+                                except Exception as exc:  # rclpy raises several kinds
+                                    bad(stamp, ValueError(f"undecodable CDR data: {exc}"))
+                                    continue
+                                future = pool.submit(work, msg)
+                                if first_of_its_size(msg):
+                                    # the live node takes a camera's FoV from its first frame:
+                                    # let this one finish before later frames start
+                                    wait([future])
+                                pending.append((stamp, future))
+                            while pending and (pending[0][1].done() or len(pending) > 2 * jobs):
+                                finish(*pending.popleft())
+                        while pending:
+                            finish(*pending.popleft())
+                    except BaseException:
+                        for _, future in pending:
+                            future.cancel()
+                        raise
         _rename_storage(partial, bag_out.name)
         if bag_out.exists():
             _replace_dir(partial, bag_out)

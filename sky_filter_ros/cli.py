@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -49,7 +50,7 @@ def cmd_bag_process(args) -> int:
                           namespace=args.namespace, copy=not args.no_copy,
                           skip_bad=args.skip_bad, storage=args.storage,
                           debug_image=not args.no_debug_image, overwrite=args.overwrite,
-                          progress=not args.quiet)
+                          progress=not args.quiet, jobs=args.jobs)
     print(f"wrote {args.output}: {summary.text()}")
     return 0
 
@@ -77,8 +78,17 @@ def cmd_evaluate(args) -> int:
         items = [i for s in sorted({i.source for i in items})
                  for i in [j for j in items if j.source == s][:args.limit_per_source]]
     fit_items = datasets.open_any(args.baseline_fit).items if args.baseline_fit else None
-    summary = evaluation.evaluate(filter_from_args(args), items,
-                                  Path(args.out) if args.out else None, fit_items)
+    sky_filter = filter_from_args(args)
+    if args.model_split:
+        groups = set(sky_filter.model.metadata.get("validation", {}).get("groups", []))
+        if not groups:
+            raise FeatureError("the model file records no validation groups")
+        fit_items = [i for i in items if f"{i.source}/{i.group}" not in groups]
+        items = [i for i in items if f"{i.source}/{i.group}" in groups]
+        print(f"evaluating on the model's validation groups {sorted(groups)} ({len(items)} "
+              f"images); static mask fitted on the other {len(fit_items)} images")
+    summary = evaluation.evaluate(sky_filter, items, Path(args.out) if args.out else None,
+                                  fit_items)
     print(evaluation.table(summary))
     print(f"static mask region per source: {json.dumps(summary['static_mask_fractions'])} "
           f"(chosen on {summary['static_mask_fit_on']}); ms per frame: "
@@ -120,6 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--skip-bad", action="store_true", help="count bad messages and go on")
     p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help="frames processed at once, on threads (default: the cores)")
     p.add_argument("--quiet", action="store_true")
     _common(p)
     p.set_defaults(func=cmd_bag_process)
@@ -139,6 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--topic")
     p.add_argument("--out", help="folder for summary.json and overlay PNGs")
     p.add_argument("--baseline-fit", help="data to choose the static mask on (default: DATA)")
+    p.add_argument("--model-split", action="store_true",
+                   help="evaluate on the validation groups the model file records, and fit the "
+                   "static mask on the other images of DATA")
     p.add_argument("--limit-per-source", type=int, default=0)
     _common(p)
     p.set_defaults(func=cmd_evaluate)

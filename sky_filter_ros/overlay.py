@@ -21,9 +21,8 @@ def draw(image: np.ndarray, points: np.ndarray, is_sky: np.ndarray,
     if fov is not None and fov.is_circle:
         cv2.circle(canvas, (int(round(fov.center_x)), int(round(fov.center_y))),
                    int(round(fov.radius)), FOV_BGR, max(1, int(round(2 * scale))), cv2.LINE_AA)
-    pts = np.round(points).astype(np.int32)
-    for (x, y), sky in zip(pts, is_sky, strict=False):
-        cv2.circle(canvas, (int(x), int(y)), radius, SKY_BGR if sky else KEPT_BGR, -1, cv2.LINE_AA)
+    _stamp_discs(canvas, points[~is_sky], radius, KEPT_BGR)
+    _stamp_discs(canvas, points[is_sky], radius, SKY_BGR)
     if legend:
         font_scale = max(0.4, 0.6 * scale)
         thickness = max(1, int(round(1.5 * scale)))
@@ -32,6 +31,21 @@ def draw(image: np.ndarray, points: np.ndarray, is_sky: np.ndarray,
         cv2.putText(canvas, legend, (5, h + 5), cv2.FONT_HERSHEY_SIMPLEX, font_scale,
                     (255, 255, 255), thickness, cv2.LINE_AA)
     return canvas
+
+
+def _stamp_discs(canvas: np.ndarray, points: np.ndarray, radius: int,
+                 colour: tuple[int, int, int]) -> None:
+    """Filled discs at all points in one numpy assignment (a cv2.circle per keypoint costs
+    ~7 us each, 14 ms for 2000)."""
+    if len(points) == 0:
+        return
+    dy, dx = np.mgrid[-radius:radius + 1, -radius:radius + 1]
+    inside = dx * dx + dy * dy <= radius * radius + radius
+    dx, dy = dx[inside], dy[inside]
+    height, width = canvas.shape[:2]
+    xs = np.clip(np.round(points[:, 0]).astype(np.intp)[:, None] + dx[None, :], 0, width - 1)
+    ys = np.clip(np.round(points[:, 1]).astype(np.intp)[:, None] + dy[None, :], 0, height - 1)
+    canvas.reshape(-1, 3)[(ys * width + xs).ravel()] = colour  # edge discs are clamped
 
 
 def legend_text(n_kept: int, n_sky: int, ms: float) -> str:

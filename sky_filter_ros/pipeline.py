@@ -8,6 +8,7 @@ between two frames and never run half of one.
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -127,7 +128,10 @@ class SkyFilter:
         self.model_path = model_path
         self._columns = check_compatible(model_file, settings.orb)
         self._orb = settings.orb.create()
+        # shared with copies of the same FoV settings (reconfigure), so threads that each hold
+        # a copy see one field of view per frame size
         self._fov_cache: dict[tuple[int, int], FieldOfView] = {}
+        self._fov_lock = threading.Lock()
 
     @classmethod
     def load(cls, path: str | Path | None = None, sky_threshold: float | None = None,
@@ -152,20 +156,26 @@ class SkyFilter:
         changes nothing, if they are invalid. The FoV cache carries over unless FoV settings
         change."""
         settings = replace(settings or self.settings, **changes)
-        new = SkyFilter(model_file or self.model, settings,
+        new = type(self)(model_file or self.model, settings,
                         self.model_path if model_path is None else model_path)
         if settings.fov == self.settings.fov:
-            new._fov_cache = self._fov_cache
+            new._fov_cache, new._fov_lock = self._fov_cache, self._fov_lock
         return new
 
     def field_of_view(self, bgr: np.ndarray) -> FieldOfView:
         """The lens circle for frames of this size: detected once per frame size, then reused."""
         key = bgr.shape[:2]
-        fov = self._fov_cache.get(key)
-        if fov is None:
-            fov = features.fov_from_settings(self.settings.fov, bgr)
-            self._fov_cache = {**self._fov_cache, key: fov}
+        with self._fov_lock:
+            fov = self._fov_cache.get(key)
+            if fov is None:
+                fov = features.fov_from_settings(self.settings.fov, bgr)
+                self._fov_cache[key] = fov
         return fov
+
+    def knows_frame_size(self, height: int, width: int) -> bool:
+        """Whether frames of this size already have their field of view."""
+        with self._fov_lock:
+            return (height, width) in self._fov_cache
 
     def classify(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
                  timings: dict[str, float] | None = None) -> np.ndarray:
@@ -178,8 +188,13 @@ class SkyFilter:
             timings["classify"] = (time.perf_counter() - t1) * 1e3
         return p
 
-    def process(self, image: np.ndarray) -> FilterResult:
-        """Keypoints, sky probabilities and decisions for one uint8 image (mono or BGR)."""
+    def process(self, image: np.ndarray, fov: FieldOfView | None = None) -> FilterResult:
+        """Keypoints, sky probabilities and decisions for one uint8 image (mono or BGR).
+
+        ``fov``: this image's field of view; by default the one of its frame size (detected on
+        the first frame of that size, as a node sees one camera). Training detects it on every
+        image, since a folder mixes cameras.
+        """
         if isinstance(image, np.ndarray) and image.size > self.settings.max_image_pixels * 3:
             raise features.FeatureError(f"image of {image.shape} exceeds max_image_pixels")
         timings: dict[str, float] = {}
@@ -191,7 +206,7 @@ class SkyFilter:
                 f"{self.settings.max_image_pixels}")
         if bgr.shape[0] < 2 or bgr.shape[1] < 2:
             raise features.FeatureError(f"image of {bgr.shape[1]}x{bgr.shape[0]} is too small")
-        fov = self.field_of_view(bgr)
+        fov = fov or self.field_of_view(bgr)
         t1 = time.perf_counter()
         keypoints = features.detect(self._orb, bgr, fov)
         t2 = time.perf_counter()

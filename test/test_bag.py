@@ -165,3 +165,17 @@ def test_sample_bag_frames_are_the_committed_samples(tmp_path):
                                                        sample_bag.sample_images(), strict=True):
         assert not compressed and msg.header.frame_id == sample_bag.FRAME_ID
         np.testing.assert_array_equal(image_conversion.image_to_array(msg), image)
+
+
+def test_undecodable_message_bytes(tmp_path, sky_filter):
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    bag_in = tmp_path / "garbage"
+    good = image_conversion.fill_image(Image(), sample_bag.sample_images()[0][1], "bgr8")
+    with Writer(bag_in, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection("/cam/image", "sensor_msgs/msg/Image", typestore=typestore)
+        writer.write(conn, 1, b"\x00\x01\x00\x00garbage")
+        writer.write(conn, 2, serialize_message(good))
+    with pytest.raises(bag.BagError, match="t=1 ns"):
+        bag.process(bag_in, tmp_path / "out", sky_filter, progress=False)
+    summary = bag.process(bag_in, tmp_path / "out", sky_filter, skip_bad=True, progress=False)
+    assert summary.bad == 1 and summary.frames == 1

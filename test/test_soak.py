@@ -62,13 +62,13 @@ def test_node_soak(ros, start_node):
         msg = frames[i % len(frames)]
         msg.header.stamp.sec = i
         pub.publish(msg)
-        if i == 500:
-            time.sleep(0.5)
-            rss_after_500 = _rss_mb(node.proc.pid)
+        if rss_after_500 is None and len(clouds.messages) >= 500:
+            rss_after_500 = _rss_mb(node.proc.pid)  # after the node's first 500 frames
         time.sleep(max(0.0, t0 + (i + 1) / 100.0 - time.monotonic()))  # 100 Hz
     time.sleep(1.0)
     rss_end = _rss_mb(node.proc.pid)
     processed = len({m.header.stamp.sec for m in clouds.messages})
     clouds.messages.clear()
     assert processed > FRAMES // 4, processed
+    assert rss_after_500 is not None
     assert rss_end <= rss_after_500 * 1.05, (rss_after_500, rss_end)

@@ -11,7 +11,7 @@ import pytest
 from conftest import SAMPLES, console_script, load_sample, sample_rows
 
 from sky_filter_ros import datasets, scoring
-from sky_filter_ros.features import OrbSettings
+from sky_filter_ros.features import OrbSettings, detect_fov
 from sky_filter_ros.labels import label_keypoints
 from sky_filter_ros.pipeline import IncompatibleModel, SkyFilter
 from sky_filter_training import extract, samples
@@ -164,7 +164,7 @@ def test_shipped_model_reproduces_its_recorded_validation(shared_data):
     label, prob, source = [], [], []
     for item in items:
         image, sky, void = item.load()
-        r = f.process(image)
+        r = f.process(image, detect_fov(image))  # per image, as training detects it
         lab = label_keypoints(r.points, sky, void)
         label.append(lab.is_sky[lab.keep])
         prob.append(r.sky_probability[lab.keep])

@@ -97,7 +97,10 @@ def overlay_figures(out_dir: Path, store_dir: Path, samples, probability_by_row,
         drawn = overlay.draw(image, points, p >= threshold, legend=f"{samples.image_ids[i]}")
         mask_panel = _mask_panel(image, samples.image_paths[i])
         name = f"overlay_{i:04d}.png"
-        cv2.imwrite(str(out_dir / name), np.hstack([drawn, mask_panel]))
+        pair = np.hstack([drawn, mask_panel])
+        scale = min(1.0, 960 / pair.shape[1])  # keeps the report small
+        pair = cv2.resize(pair, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        cv2.imwrite(str(out_dir / name), pair)
         names.append(name)
     return names
 
