@@ -193,3 +193,37 @@ def test_burst_of_atomic_parameter_changes_never_half_applies(ros, start_node, f
     allowed = {outcome[c] for c in configs} | {reference.process(image).n_kept}
     assert set(counts) <= allowed, (set(counts), outcome)
     assert set_parameters(ros, {"sky_threshold": 0.3})[0].successful
+
+
+def _bad_values(spec):
+    wrong_type = "text" if spec.type is not str else 3
+    if spec.type is bool:
+        wrong_type = "yes"
+    out = [wrong_type]
+    if spec.low is not None:
+        below = spec.low - (1 if spec.type is int else 0.5)
+        above = spec.high + (1 if spec.type is int else 0.5)
+        out += [spec.type(below), spec.type(above)]
+    if spec.choices:
+        out.append("not_a_choice")
+    return out
+
+
+def test_every_parameter_refuses_out_of_range_and_wrong_type(fuzz_node):
+    from rclpy.parameter import Parameter
+
+    from sky_filter_ros import parameters
+
+    before = fuzz_node.filter
+    for spec in parameters.SPECS:
+        for value in _bad_values(spec):
+            result = fuzz_node.set_parameters([Parameter(spec.name, value=value)])[0]
+            assert not result.successful, (spec.name, value)
+            assert result.reason, (spec.name, value)
+        if spec.read_only:
+            value = not spec.default if spec.type is bool else spec.default
+            result = fuzz_node.set_parameters([Parameter(spec.name, value=value)])[0]
+            assert not result.successful and result.reason
+    assert fuzz_node.filter is before  # nothing was applied
+    ok = fuzz_node.set_parameters([Parameter("orb.n_features", value=1500)])[0]
+    assert ok.successful and fuzz_node.filter.settings.orb.n_features == 1500
