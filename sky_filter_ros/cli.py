@@ -20,8 +20,6 @@ from .features import FeatureError
 from .model import ModelError
 from .pipeline import SkyFilter
 
-ROOT = Path(__file__).resolve().parent.parent
-
 
 def filter_from_args(args) -> SkyFilter:
     """A SkyFilter from --params (the node's YAML) and --model / --threshold overrides."""

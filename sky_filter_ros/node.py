@@ -195,9 +195,10 @@ class SkyFilterNode(Node):
         if sky is not None:
             self.pub_sky.publish(sky)
         ms = (time.perf_counter() - t0) * 1e3
-        if self.pub_debug.get_subscription_count() > 0:
+        if self.pub_debug.get_subscription_count() > 0:  # drawn only when someone looks
             self.pub_debug.publish(frame_outputs.debug_image(MESSAGE_TYPES, msg.header, image,
                                                              result, ms))
+            self.counts["debug_images"] += 1
         self.counts["processed"] += 1
         self._times_ms.append(ms)
         self._stamps.append(time.monotonic())

@@ -53,6 +53,7 @@ def test_node_outputs_match_pipeline(ros, start_node, fisheye_frames, reference)
         assert overlay.encoding == "bgr8" and (overlay.height, overlay.width) == image.shape[:2]
         drawn = image_conversion.image_to_array(overlay)
         assert drawn.shape == image.shape and not np.array_equal(drawn, image)
+    ros.destroy_subscription(debug.sub)  # later tests check that nobody watches the overlay
     # the kept keypoints have a clearly lower sky share than all keypoints
     assert np.mean(shares_kept) < 0.5 * np.mean(shares_all), (shares_all, shares_kept)
 
@@ -115,7 +116,11 @@ def test_malformed_frames_are_counted_and_survived(ros, start_node, fisheye_fram
         values = {kv.key: kv.value for s in msg.status for kv in s.values}
         return all(int(values.get(f"dropped_{k}", 0)) >= 1 for k in
                    ("unknown_encoding", "short_data", "zero_size", "bad_step"))
-    assert diagnostics.wait(counted, timeout=5.0) is not None, node.output()
+    report = diagnostics.wait(counted, timeout=5.0)
+    assert report is not None, node.output()
+    # nobody subscribed to ~/debug_image here, so no overlay was drawn
+    values = {kv.key: kv.value for s in report.status for kv in s.values}
+    assert int(values["processed"]) >= 1 and "debug_images" not in values
     assert node.wait_for_line("frame dropped (unknown_encoding)")
     assert sum("frame dropped (unknown_encoding)" in line for line in node.lines) == 1
 

@@ -78,7 +78,6 @@ class FitResult:
     estimator: object
     ensemble: model.TreeEnsemble
     best_params: dict
-    search_score: float
     operating_threshold: float
     fit_seconds: float
     search_results: list[dict] = field(default_factory=list)
@@ -132,12 +131,9 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
                 "mean_balanced_accuracy": float(s)}
                for p, s in zip(search.cv_results_["params"],
                                search.cv_results_["mean_test_score"], strict=True)]
-    chosen_score = float(max(sc for p, sc in zip(search.cv_results_["params"],
-                                                  search.cv_results_["mean_test_score"],
-                                                  strict=True) if p == best))
     return FitResult(final, to_ensemble(final), {k: (v.item() if hasattr(v, "item") else v)
                                                  for k, v in best.items()},
-                     chosen_score, threshold, seconds, results)
+                     threshold, seconds, results)
 
 
 def write_model(path, result: FitResult, feature_names: list[str], orb: OrbSettings,
