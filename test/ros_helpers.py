@@ -98,18 +98,33 @@ def _value(v) -> ParameterValue:
     return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(v))
 
 
-def set_parameters(node, values: dict[str, Any], timeout: float = 10.0) -> list[Any]:
-    """Call the node's standard SetParameters service; returns the SetParametersResult list."""
-    client = node.create_client(SetParameters, f"{NODE}/set_parameters")
-    try:
-        assert client.wait_for_service(timeout_sec=timeout), "set_parameters service not found"
+class ParameterClient:
+    """A SetParameters client kept for many calls, so a call's time is the node's answer time,
+    not the discovery of a new client."""
+
+    def __init__(self, node, timeout: float = 10.0) -> None:
+        self.node = node
+        self.client = node.create_client(SetParameters, f"{NODE}/set_parameters")
+        assert self.client.wait_for_service(timeout_sec=timeout), "set_parameters not found"
+
+    def set(self, values: dict[str, Any], timeout: float = 10.0) -> list[Any]:
         request = SetParameters.Request(parameters=[Parameter(name=k, value=_value(v))
                                                     for k, v in values.items()])
-        future = client.call_async(request)
+        future = self.client.call_async(request)
         end = time.monotonic() + timeout
         while not future.done() and time.monotonic() < end:
-            time.sleep(0.01)
+            time.sleep(0.002)
         assert future.done(), "set_parameters did not answer"
         return list(future.result().results)
+
+    def close(self) -> None:
+        self.node.destroy_client(self.client)
+
+
+def set_parameters(node, values: dict[str, Any], timeout: float = 10.0) -> list[Any]:
+    """Call the node's standard SetParameters service once; returns the SetParametersResults."""
+    client = ParameterClient(node, timeout)
+    try:
+        return client.set(values, timeout)
     finally:
-        node.destroy_client(client)
+        client.close()

@@ -13,7 +13,15 @@ from hypothesis import strategies as st
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.qos import qos_profile_sensor_data
-from ros_helpers import NODE, Collector, FrameSender, _value, image_msg, set_parameters
+from ros_helpers import (
+    NODE,
+    Collector,
+    FrameSender,
+    ParameterClient,
+    _value,
+    image_msg,
+    set_parameters,
+)
 from sensor_msgs.msg import CompressedImage, Image, PointCloud2
 
 from sky_filter_ros import image_conversion, keypoint_cloud
@@ -117,6 +125,8 @@ def test_overload_keeps_the_node_responsive(ros, start_node, fisheye_frames):
             i += 1
             time.sleep(max(0.0, t0 + i / 60.0 - time.monotonic()))
 
+    params = ParameterClient(ros)
+    assert params.set({"sky_threshold": 0.5})[0].successful  # discovered before the flood
     thread = threading.Thread(target=publish, daemon=True)
     thread.start()
     latencies, memory = [], []
@@ -124,13 +134,14 @@ def test_overload_keeps_the_node_responsive(ros, start_node, fisheye_frames):
         t_end = time.monotonic() + 30
         while time.monotonic() < t_end:
             t = time.monotonic()
-            assert set_parameters(ros, {"sky_threshold": 0.5})[0].successful
+            assert params.set({"sky_threshold": 0.5})[0].successful
             latencies.append(time.monotonic() - t)
             memory.append(_rss_mb(node.proc.pid))
             time.sleep(1.0)
     finally:
         stop.set()
         thread.join(2)
+        params.close()
     received = list(clouds.messages)
     sent = len(sent_at)
     assert sent > 1500
