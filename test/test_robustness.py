@@ -85,15 +85,17 @@ def test_one_throttled_warning_per_kind(ros, start_node, fisheye_frames):
     bad.encoding = "nv12_unknown"
     short = image_msg(fisheye_frames[0][0], 2)
     short.data = b"\x01\x02"
+    t0 = time.monotonic()
     for _ in range(40):
         sender.pub.publish(bad)
         time.sleep(0.01)
         sender.pub.publish(short)
         time.sleep(0.01)
     sender.send(image_msg(fisheye_frames[0][0], 3))
+    allowed = 1 + int((time.monotonic() - t0) // 5.0)  # one warning per kind per 5 s
     text = node.output()
-    assert text.count("frame dropped (unknown_encoding)") == 1
-    assert text.count("frame dropped (short_data)") == 1
+    for kind in ("unknown_encoding", "short_data"):
+        assert 1 <= text.count(f"frame dropped ({kind})") <= allowed, text
 
 
 def _rss_mb(pid: int) -> float:
