@@ -81,6 +81,11 @@ def _find_by_stem(folder: Path, stem: str) -> Path | None:
     return None
 
 
+def _images_in(folder: Path) -> list[Path]:
+    """The image files of a folder, sorted by name."""
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+
+
 def _group_from_name(stem: str) -> str:
     """A fallback group when there is no manifest: the stem without its trailing frame number."""
     base = re.sub(r"[_-]?\d+$", "", stem)
@@ -95,7 +100,7 @@ def mask_folder(root: str | Path, source: str | None = None) -> Collection:
         raise DatasetError(f"{root} needs images/ and sky_masks/ folders")
     source = source or root.name
     items, skipped = [], []
-    for image_path in sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
+    for image_path in _images_in(images_dir):
         sky_path = _find_by_stem(sky_dir, image_path.stem)
         if sky_path is None:
             skipped.append((str(image_path), "no sky mask"))
@@ -145,7 +150,7 @@ def semantic_labels(images_dir: str | Path, labels_dir: str | Path, sky_class: i
     """Images with per-pixel class-id label images (same stem), e.g. Cityscapes sky = 23."""
     images_dir, labels_dir = Path(images_dir), Path(labels_dir)
     items, skipped = [], []
-    for image_path in sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
+    for image_path in _images_in(images_dir):
         label_path = _find_by_stem(labels_dir, image_path.stem)
         if label_path is None:
             skipped.append((str(image_path), "no label image"))
@@ -191,7 +196,7 @@ def woodscape(root: str | Path, source: str = "woodscape") -> Collection:
     if not images_dir.is_dir() or not ann_dir.is_dir():
         raise DatasetError(f"{root} needs rgb_images/ and instance_annotations/")
     items, skipped = [], []
-    for image_path in sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
+    for image_path in _images_in(images_dir):
         ann_path = ann_dir / f"{image_path.stem}.json"
         if not ann_path.exists():
             skipped.append((str(image_path), "no instance annotation"))

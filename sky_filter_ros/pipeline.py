@@ -172,11 +172,6 @@ class SkyFilter:
                 self._fov_cache[key] = fov
         return fov
 
-    def knows_frame_size(self, height: int, width: int) -> bool:
-        """Whether frames of this size already have their field of view."""
-        with self._fov_lock:
-            return (height, width) in self._fov_cache
-
     def classify(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
                  timings: dict[str, float] | None = None) -> np.ndarray:
         t0 = time.perf_counter()
