@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import signal
@@ -23,6 +24,7 @@ SHARED_DATA = ROOT.parent / "shared" / "data"
 # one domain per test run, so parallel runs and other DDS users on this machine do not meet
 DOMAIN_ID = int(os.environ.get("SKY_FILTER_TEST_DOMAIN", 100 + os.getpid() % 100))
 local_dds.apply(DOMAIN_ID)
+_NODE_NUMBERS = itertools.count()
 
 
 def sample_rows() -> list[dict[str, str]]:
@@ -125,19 +127,32 @@ def start_node():
 
 
 @pytest.fixture(scope="session")
-def ros():
+def ros_executor():
     """rclpy in the test process (Jazzy: init / shutdown by hand), spun in a background thread."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     rclpy.init()
-    node = rclpy.create_node(f"sky_filter_test_{os.getpid()}")
     executor = SingleThreadedExecutor()
-    executor.add_node(node)
     thread = threading.Thread(target=executor.spin, daemon=True)
     thread.start()
-    yield node
+    yield executor
     executor.shutdown()
-    node.destroy_node()
     rclpy.try_shutdown()
     thread.join(timeout=2)
+
+
+@pytest.fixture
+def ros(ros_executor):
+    """A test's own node: its subscriptions, publishers and clients end with the test.
+
+    A reliable subscription left over from an earlier test would still take (and keep) every
+    message the node under test publishes, and slow the node's writer down.
+    """
+    import rclpy
+
+    node = rclpy.create_node(f"sky_filter_test_{os.getpid()}_{next(_NODE_NUMBERS)}")
+    ros_executor.add_node(node)
+    yield node
+    ros_executor.remove_node(node)
+    node.destroy_node()

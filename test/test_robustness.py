@@ -33,7 +33,7 @@ ENCODINGS = list(image_conversion.ENCODINGS) + ["yuv422", "32FC1", "", "rgb16", 
 
 
 @pytest.fixture(scope="module")
-def fuzz_node(ros):
+def fuzz_node(ros_executor):
     node = SkyFilterNode(namespace="/fuzz")
     yield node
     node.stop()

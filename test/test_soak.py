@@ -57,6 +57,7 @@ def test_node_soak(ros, start_node):
     while pub.get_subscription_count() == 0 and time.monotonic() < end:
         time.sleep(0.05)
     rss_after_500 = None
+    trace = []  # resident MB every 1000 frames sent, for the failure message
     t0 = time.monotonic()
     for i in range(FRAMES):
         msg = frames[i % len(frames)]
@@ -64,6 +65,8 @@ def test_node_soak(ros, start_node):
         pub.publish(msg)
         if rss_after_500 is None and len(clouds.messages) >= 500:
             rss_after_500 = _rss_mb(node.proc.pid)  # after the node's first 500 frames
+        if i % 1000 == 0:
+            trace.append(round(_rss_mb(node.proc.pid), 1))
         time.sleep(max(0.0, t0 + (i + 1) / 100.0 - time.monotonic()))  # 100 Hz
     time.sleep(1.0)
     rss_end = _rss_mb(node.proc.pid)
@@ -71,4 +74,4 @@ def test_node_soak(ros, start_node):
     clouds.messages.clear()
     assert processed > FRAMES // 4, processed
     assert rss_after_500 is not None
-    assert rss_end <= rss_after_500 * 1.05, (rss_after_500, rss_end)
+    assert rss_end <= rss_after_500 * 1.05, (rss_after_500, rss_end, trace)
