@@ -296,48 +296,59 @@ def detect(orb: cv2.ORB, bgr: np.ndarray, fov: FieldOfView) -> Keypoints:
     return found.subset(fov.inside(found.points))
 
 
-def _box_stats(image: np.ndarray, points: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and std of each channel in a (2r+1)^2 box around each point, clipped at the border."""
+def _pixel_index(points: np.ndarray, scale: float, width: int, height: int):
+    """Column and row of each point in an image ``scale`` times smaller, clamped to it."""
+    x = np.clip((points[:, 0] / scale).astype(np.intp), 0, width - 1)
+    y = np.clip((points[:, 1] / scale).astype(np.intp), 0, height - 1)
+    return x, y
+
+
+def _box_stats(image: np.ndarray, points: np.ndarray, scale: float, radius: int):
+    """Mean and std of each of the 3 channels in a (2r+1)^2 box around each point, clipped at
+    the border, (N, 3) float64 each.
+
+    Sums are exact integers (int32, and float64 for squares), so the statistics do not depend
+    on summation order.
+    """
     height, width = image.shape[:2]
     sums, squares = cv2.integral2(image, sdepth=cv2.CV_32S, sqdepth=cv2.CV_64F)
-    x = np.clip(points[:, 0].astype(np.intp), 0, width - 1)
-    y = np.clip(points[:, 1].astype(np.intp), 0, height - 1)
+    x, y = _pixel_index(points, scale, width, height)
     x0, x1 = np.maximum(x - radius, 0), np.minimum(x + radius + 1, width)
     y0, y1 = np.maximum(y - radius, 0), np.minimum(y + radius + 1, height)
     count = ((x1 - x0) * (y1 - y0)).astype(np.float64)[:, None]
-    total = (sums[y1, x1] - sums[y0, x1] - sums[y1, x0] + sums[y0, x0]).astype(np.float64)
-    total_sq = squares[y1, x1] - squares[y0, x1] - squares[y1, x0] + squares[y0, x0]
-    mean = total / count
-    std = np.sqrt(np.maximum(total_sq / count - mean * mean, 0.0))
+    row = width + 1  # the integral images have one more column than the image
+    corners = np.stack([y1 * row + x1, y0 * row + x1, y1 * row + x0, y0 * row + x0]).ravel()
+
+    def box_sums(integral: np.ndarray) -> np.ndarray:
+        c = integral.reshape(-1, 3).take(corners, axis=0).reshape(4, len(points), 3)
+        return c[0] - c[1] - c[2] + c[3]
+
+    mean = box_sums(sums).astype(np.float64) / count
+    std = np.sqrt(np.maximum(box_sums(squares) / count - mean * mean, 0.0))
     return mean, std
 
 
-def _patch_stats(bgr: np.ndarray, points: np.ndarray, radius: int):
-    """Mean and std of B, G, R, H, S, V in a box around each point, (N, 6) each, via integral
-    images: cheap for large boxes on a small image."""
-    hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
-    m1, s1 = _box_stats(bgr, points, radius)
-    m2, s2 = _box_stats(hsv, points, radius)
-    return np.hstack([m1, m2]), np.hstack([s1, s2]), hsv
-
-
-def _gathered_stats(bgr: np.ndarray, points: np.ndarray, radius: int):
-    """The same for small boxes by gathering their pixels: no whole-image pass at all.
+def _gathered_stats(bgr: np.ndarray, points: np.ndarray, scale: float, radius: int):
+    """The same for small boxes by gathering their pixels, (N, 6) float32: no whole-image pass.
 
     Border boxes are clamped (edge pixels repeat), which differs from the integral version's
     clipping only within ``radius`` pixels of the border.
     """
     height, width = bgr.shape[:2]
     offsets = np.arange(-radius, radius + 1)
-    x = np.clip(points[:, 0].astype(np.intp)[:, None, None] + offsets[None, None, :], 0, width - 1)
-    y = np.clip(points[:, 1].astype(np.intp)[:, None, None] + offsets[None, :, None], 0, height - 1)
-    patch = bgr[y, x].reshape(len(points), -1, 3)  # (N, k*k, 3)
-    values = np.concatenate([patch, cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)], axis=2)
-    values = values.astype(np.float32)
-    k = values.shape[1]
-    mean = values.sum(axis=1) / k
-    std = np.sqrt(np.maximum((values * values).sum(axis=1) / k - mean * mean, 0.0))
-    return mean, std
+    xs = np.clip((points[:, 0] / scale).astype(np.intp)[:, None] + offsets, 0, width - 1)  # (N, k)
+    ys = np.clip((points[:, 1] / scale).astype(np.intp)[:, None] + offsets, 0, height - 1)
+    flat = (ys[:, :, None] * width + xs[:, None, :]).ravel()  # (N * k * k), row by row
+    patch = bgr.reshape(-1, 3).take(flat, axis=0).reshape(len(points), -1, 3)  # (N, k*k, 3)
+    k = patch.shape[1]
+    means, stds = [], []
+    for values in (patch, cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)):
+        v = values.astype(np.float32)  # integer sums below 2^24: exact in float32
+        mean = np.einsum("nkc->nc", v) / k
+        square = np.einsum("nkc,nkc->nc", v, v) / k
+        means.append(mean)
+        stds.append(np.sqrt(np.maximum(square - mean * mean, 0.0)))
+    return np.hstack(means), np.hstack(stds)
 
 
 def _downsample(bgr: np.ndarray, factor: int) -> np.ndarray:
@@ -358,19 +369,25 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
     """
     n = len(keypoints)
     wanted = np.arange(len(FEATURE_NAMES)) if columns is None else np.asarray(columns, np.intp)
-    out = np.zeros((n, len(FEATURE_NAMES)), np.float32)
+    with_bits = wanted.max(initial=-1) >= FEATURE_INDEX["bit_000"]
+    # column-major: every feature is written as one contiguous column, and the classifier
+    # reads the features one column at a time
+    out = np.zeros((n, len(FEATURE_NAMES) if with_bits else len(CONTEXT_FEATURES)), np.float32,
+                   order="F")
     if n:
         height, width = bgr.shape[:2]
         pts = keypoints.points
-        xs = np.clip(pts[:, 0].astype(np.intp), 0, width - 1)
-        ys = np.clip(pts[:, 1].astype(np.intp), 0, height - 1)
-        centre_bgr = bgr[ys, xs][:, None, :]
+        xs, ys = _pixel_index(pts, 1.0, width, height)
+        centre_bgr = bgr.reshape(-1, 3).take(ys * width + xs, axis=0)[:, None, :]
         centre_hsv = cv2.cvtColor(centre_bgr, cv2.COLOR_BGR2HSV)
         centre = np.hstack([centre_bgr[:, 0, :], centre_hsv[:, 0, :]]).astype(np.float32)
         half = _downsample(bgr, 2)
         quarter = _downsample(half, 2)
-        small_mean, small_std = _gathered_stats(half, pts / 2.0, SMALL_PATCH_RADIUS)
-        large_mean, large_std, quarter_hsv = _patch_stats(quarter, pts / 4.0, LARGE_PATCH_RADIUS)
+        small_mean, small_std = _gathered_stats(half, pts, 2.0, SMALL_PATCH_RADIUS)
+        quarter_hsv = cv2.cvtColor(quarter, cv2.COLOR_BGR2HSV)
+        large = [_box_stats(im, pts, 4.0, LARGE_PATCH_RADIUS) for im in (quarter, quarter_hsv)]
+        large_mean = np.hstack([large[0][0], large[1][0]])
+        large_std = np.hstack([large[0][1], large[1][1]])
         image_v = float(quarter_hsv[:, :, 2].mean()) + 1.0
         out[:, 0:6] = centre
         out[:, 6:12], out[:, 12:18] = small_mean, small_std
@@ -382,7 +399,7 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
         out[:, 34] = keypoints.response
         out[:, 35] = keypoints.octave
         out[:, 36] = fov.radius_norm(pts)
-        if wanted.max(initial=-1) >= FEATURE_INDEX["bit_000"]:
+        if with_bits:
             out[:, 37:] = np.unpackbits(keypoints.descriptors, axis=1, bitorder="little")
     return out[:, wanted]
 

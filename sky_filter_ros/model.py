@@ -58,14 +58,14 @@ class TreeEnsemble:
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
         """P(sky) per row of ``x`` (N, n_features)."""
-        x = np.ascontiguousarray(x, dtype=np.float32)
+        x = np.asarray(x, dtype=np.float32)
         n = len(x)
         if n == 0:
             return np.zeros(0, np.float32)
         if x.ndim != 2 or x.shape[1] != self.n_features:
             raise ModelError(f"model reads {self.n_features} features, got shape {x.shape}")
-        # feature-major copy of x, and np.take into preallocated buffers: ~40% faster than
-        # fancy indexing, which allocates at every step
+        # feature-major x (no copy when x is column-major, as feature_matrix makes it), and
+        # np.take into preallocated buffers: ~40% faster than fancy indexing, which allocates
         xt = np.ascontiguousarray(x.T).ravel()
         cols = np.arange(n, dtype=np.int32)[None, :]
         offsets = self._feature_offsets(n)

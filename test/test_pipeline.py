@@ -179,3 +179,47 @@ def test_feature_matrix_columns_follow_the_schema(fisheye_frames):
     np.testing.assert_array_equal(x_all[:, cols], image[ys, xs].astype(np.float32))
     _, x_some, _ = features.extract(image, OrbSettings(n_features=300), fov, cols)
     np.testing.assert_array_equal(x_some, x_all[:, cols])
+
+
+def _reference_stats(pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and variance of B, G, R, H, S, V over an (M, 3) block of BGR pixels, in float64."""
+    hsv = cv2.cvtColor(pixels[:, None, :], cv2.COLOR_BGR2HSV)[:, 0, :]
+    values = np.hstack([pixels, hsv]).astype(np.float64)
+    return values.mean(axis=0), values.var(axis=0)
+
+
+def test_patch_statistics_match_a_per_keypoint_reference(fisheye_frames):
+    """The vectorised statistics against the definition, one keypoint at a time: the small patch
+    is 3x3 pixels of the half-size image (clamped at the border), the large one 9x9 of the
+    quarter-size image (clipped), both area-averaged from the frame."""
+    image = fisheye_frames[1][0][:901, :899]  # odd sizes: the downsampling drops a row/column
+    keypoints, x, fov = features.extract(image, OrbSettings(n_features=400))
+    assert len(keypoints) > 300
+    half = cv2.resize(image[:900, :898], (449, 450), interpolation=cv2.INTER_AREA)
+    quarter = cv2.resize(half[:450, :448], (224, 225), interpolation=cv2.INTER_AREA)
+    names = features.FEATURE_NAMES
+    col = {n: i for i, n in enumerate(names)}
+    channels = ("b", "g", "r", "h", "s", "v")
+    v_mean = cv2.cvtColor(quarter, cv2.COLOR_BGR2HSV)[:, :, 2].mean() + 1.0
+    for i in range(0, len(keypoints), 5):
+        px, py = keypoints.points[i]
+        centre, _ = _reference_stats(image[int(py), int(px)][None, :])
+        xs = np.clip(int(px / 2) + np.arange(-1, 2), 0, half.shape[1] - 1)
+        ys = np.clip(int(py / 2) + np.arange(-1, 2), 0, half.shape[0] - 1)
+        small_mean, small_var = _reference_stats(half[np.ix_(ys, xs)].reshape(-1, 3))
+        cx, cy = int(px / 4), int(py / 4)
+        box = quarter[max(cy - 4, 0):cy + 5, max(cx - 4, 0):cx + 5]
+        large_mean, large_var = _reference_stats(box.reshape(-1, 3))
+        for j, c in enumerate(channels):
+            assert x[i, col[f"centre_{c}"]] == centre[j]
+            assert x[i, col[f"small_mean_{c}"]] == pytest.approx(small_mean[j], abs=1e-4)
+            assert x[i, col[f"small_std_{c}"]] ** 2 == pytest.approx(small_var[j], abs=0.02)
+            assert x[i, col[f"large_mean_{c}"]] == pytest.approx(large_mean[j], abs=1e-4)
+            assert x[i, col[f"large_std_{c}"]] ** 2 == pytest.approx(large_var[j], abs=0.02)
+        assert x[i, col["centre_blue_minus_red"]] == centre[0] - centre[2]
+        assert x[i, col["large_blue_minus_red"]] == pytest.approx(large_mean[0] - large_mean[2],
+                                                                    abs=1e-4)
+        assert x[i, col["large_v_over_image_v"]] == pytest.approx(large_mean[5] / v_mean,
+                                                                    rel=1e-5)
+        assert x[i, col["kp_size"]] == keypoints.size[i]
+        assert x[i, col["kp_octave"]] == keypoints.octave[i]
