@@ -108,8 +108,10 @@ def main() -> int:
           f"{rss_end:.0f} MB at the end")
     proc.terminate()
     proc.wait(10)
-    rclpy.try_shutdown()  # ends the spin; then the thread and the node can go
+    executor.shutdown()  # ends the spin; then the thread, the node and rclpy can go
     spinner.join(5)
+    node.destroy_node()
+    rclpy.try_shutdown()
     return 0
 
 
