@@ -15,6 +15,10 @@ stamp_value="$( (cat requirements.txt setup.py setup.cfg package.xml training/py
 if [ -x "$venv/bin/python" ] && [ "$(cat "$venv/.setup-stamp" 2>/dev/null)" = "$stamp_value" ]; then
   exit 0
 fi
+if [ -x "$venv/bin/python" ] && [ "$("$venv/bin/python" --version)" != "$("$python" --version)" ]; then
+  echo "setup.sh: $venv has $("$venv/bin/python" --version), $python is $("$python" --version): recreating it" >&2
+  rm -rf "$venv"
+fi
 if [ ! -x "$venv/bin/python" ]; then
   echo "setup.sh: creating $venv with $("$python" --version)" >&2
   "$python" -m venv "$venv" || {
