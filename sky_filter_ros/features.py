@@ -296,14 +296,16 @@ def detect(orb: cv2.ORB, bgr: np.ndarray, fov: FieldOfView) -> Keypoints:
     return found.subset(fov.inside(found.points))
 
 
-def _pixel_index(points: np.ndarray, scale: float, width: int, height: int):
+def _pixel_index(points: np.ndarray, scale: float, width: int,
+                 height: int) -> tuple[np.ndarray, np.ndarray]:
     """Column and row of each point in an image ``scale`` times smaller, clamped to it."""
     x = np.clip((points[:, 0] / scale).astype(np.intp), 0, width - 1)
     y = np.clip((points[:, 1] / scale).astype(np.intp), 0, height - 1)
     return x, y
 
 
-def _box_stats(image: np.ndarray, points: np.ndarray, scale: float, radius: int):
+def _box_stats(image: np.ndarray, points: np.ndarray, scale: float,
+               radius: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean and std of each of the 3 channels in a (2r+1)^2 box around each point, clipped at
     the border, (N, 3) float64 each.
 
@@ -328,8 +330,10 @@ def _box_stats(image: np.ndarray, points: np.ndarray, scale: float, radius: int)
     return mean, std
 
 
-def _gathered_stats(bgr: np.ndarray, points: np.ndarray, scale: float, radius: int):
-    """The same for small boxes by gathering their pixels, (N, 6) float32: no whole-image pass.
+def _gathered_stats(bgr: np.ndarray, points: np.ndarray, scale: float,
+                    radius: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std of B, G, R, H, S, V in a small box around each point, (N, 6) float32 each,
+    by gathering the box pixels: for 3x3 boxes that is cheaper than any whole-image pass.
 
     Border boxes are clamped (edge pixels repeat), which differs from the integral version's
     clipping only within ``radius`` pixels of the border.
