@@ -60,11 +60,6 @@ def choose_topic(connections, topic: str | None) -> Any:
     return sorted(images, key=lambda c: c.topic)[0]
 
 
-def decode_frame(msg: Any, compressed: bool, max_pixels: int) -> np.ndarray:
-    return (image_conversion.compressed_to_array(msg, max_pixels) if compressed
-            else image_conversion.image_to_array(msg, max_pixels))
-
-
 @dataclass
 class Summary:
     frames: int = 0
@@ -137,7 +132,8 @@ def process(bag_in: str | Path, bag_out: str | Path, sky_filter: SkyFilter,
                     if not hasattr(local, "filter"):  # cv2.ORB objects are not shared
                         local.filter = sky_filter.reconfigure()
                     t0 = time.perf_counter()
-                    image = decode_frame(msg, compressed, sky_filter.settings.max_image_pixels)
+                    image = image_conversion.message_to_array(msg, compressed,
+                                                             sky_filter.settings.max_image_pixels)
                     result = local.filter.process(image)
                     cloud, sky = frame_outputs.keypoint_clouds(out_types, msg.header, result,
                                                                publish_sky)

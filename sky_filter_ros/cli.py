@@ -31,7 +31,7 @@ def filter_from_args(args) -> SkyFilter:
     base = SkyFilter.load(values.get("model_path") or None)
     settings = parameters.filter_settings(
         {k: v for k, v in values.items() if k != "model_path"},
-        float(base.model.metadata.get("operating_threshold", 0.5)))
+        base.model.operating_threshold)
     return base.reconfigure(settings)
 
 

@@ -255,14 +255,15 @@ class _BagFrame:
 def bag_frames(bag: str | Path, masks: str | Path, topic: str | None = None) -> list:
     """Frames of a bag that have a sky mask in ``masks`` named <stamp ns>.png or <index>.png
     (index counted from 0, zero-padded to 6 digits or not); frames without one are skipped."""
-    from .bag import decode_frame, frames
+    from .bag import frames
+    from .image_conversion import message_to_array
 
     masks = Path(masks)
     items = []
     for i, (stamp, msg, compressed) in enumerate(frames(bag, topic)):
         for name in (f"{stamp}.png", f"{i:06d}.png", f"{i}.png"):
             if (masks / name).exists():
-                image = decode_frame(msg, compressed, 100_000_000)
+                image = message_to_array(msg, compressed, 100_000_000)
                 if image.ndim == 2:
                     image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
                 items.append(_BagFrame(f"{Path(bag).name}/{stamp}", Path(bag).name, image,

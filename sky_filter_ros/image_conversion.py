@@ -110,6 +110,12 @@ def compressed_to_array(msg: Any, max_pixels: int = 16_000_000) -> np.ndarray:
     return image
 
 
+def message_to_array(msg: Any, compressed: bool, max_pixels: int) -> np.ndarray:
+    """An Image or CompressedImage message as a uint8 array (mono or BGR)."""
+    return (compressed_to_array(msg, max_pixels) if compressed
+            else image_to_array(msg, max_pixels))
+
+
 def array_to_image_fields(image: np.ndarray, encoding: str | None = None) -> dict[str, Any]:
     """The fields of a sensor_msgs/Image holding ``image`` (bytes, never a numpy array).
 

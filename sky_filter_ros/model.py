@@ -169,6 +169,11 @@ class ModelFile:
         return list(self.metadata["feature_names"])
 
     @property
+    def operating_threshold(self) -> float:
+        """The sky threshold training chose for this model (0.5 when it recorded none)."""
+        return float(self.metadata.get("operating_threshold", 0.5))
+
+    @property
     def model_id(self) -> str:
         return f"{self.metadata.get('name', 'model')}@{self.sha256[:12]}"
 

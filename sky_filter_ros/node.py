@@ -112,7 +112,7 @@ class SkyFilterNode(Node):
         base = current or self.filter
         settings = parameters.filter_settings(
             {k: v for k, v in values.items() if k != "model_path"},
-            default_threshold=float(base.model.metadata.get("operating_threshold", 0.5)))
+            default_threshold=base.model.operating_threshold)
         resolved = str(values["model_path"] or DEFAULT_MODEL_PATH)
         if resolved != base.model_path:
             return base.reconfigure(settings, model_file=model.load(resolved), model_path=resolved)
@@ -179,9 +179,8 @@ class SkyFilterNode(Node):
         f = self.filter  # one configuration for the whole frame
         t0 = time.perf_counter()
         try:
-            limit = f.settings.max_image_pixels
-            image = (image_conversion.compressed_to_array(msg, limit) if compressed
-                     else image_conversion.image_to_array(msg, limit))
+            image = image_conversion.message_to_array(msg, compressed,
+                                                      f.settings.max_image_pixels)
             result = f.process(image)
         except image_conversion.ImageError as exc:
             self._reject(exc.kind, str(exc))

@@ -143,8 +143,7 @@ class SkyFilter:
         """
         path = Path(path) if path else DEFAULT_MODEL_PATH
         m = model.load(path)
-        threshold = m.metadata.get("operating_threshold", 0.5) if sky_threshold is None \
-            else sky_threshold
+        threshold = m.operating_threshold if sky_threshold is None else sky_threshold
         settings = FilterSettings(OrbSettings(**orb_settings), fov or FovSettings(),
                                   float(threshold), max_image_pixels)
         return cls(m, settings, str(path))
