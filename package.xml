@@ -18,6 +18,10 @@
   <exec_depend>python3-sklearn</exec_depend>
   <exec_depend>python3-joblib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- sky-filter bag process / play; rosbags itself is not packaged by apt:
+       pip install rosbags==0.11.9 (README, "On a robot") -->
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
 

@@ -1,21 +1,30 @@
 """ament_python build of sky_filter_ros: `colcon build` on a ROS 2 Jazzy robot, or pip here."""
 
+import os
 from glob import glob
 
 from setuptools import find_packages, setup
 
 package_name = "sky_filter_ros"
 
+
+def tree(folder: str) -> list[tuple[str, list[str]]]:
+    """data_files entries installing ``folder`` under share/<package>/, subfolders kept."""
+    return [(f"share/{package_name}/{root}", [os.path.join(root, f) for f in files])
+            for root, _, files in sorted(os.walk(folder)) if files]
+
+
 setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(include=[package_name, f"{package_name}.*"]),
-    package_data={package_name: ["models/*.joblib", "models/*.md"]},
+    package_data={package_name: ["models/*.joblib", "models/*.md", "py.typed"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/launch", glob("launch/*.launch.py")),
         (f"share/{package_name}/config", glob("config/*.yaml") + glob("config/*.xml")),
+        *tree("samples"),  # the demo's and make-sample-bag's frames (sky_filter_ros.package_files)
     ],
     install_requires=["setuptools"],
     zip_safe=False,
@@ -25,7 +34,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "sky_filter_node = sky_filter_ros.node:main",
+            "sky_filter_node = sky_filter_ros.ros.node:main",
             "sky-filter = sky_filter_ros.cli:main",
         ],
     },

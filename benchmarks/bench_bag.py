@@ -24,8 +24,9 @@ from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
-from sky_filter_ros import bag, image_conversion, sample_bag  # noqa: E402
+from sky_filter_ros import image_conversion  # noqa: E402
 from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
+from sky_filter_ros.ros import bag, sample_bag  # noqa: E402
 
 
 def main() -> int:
@@ -46,7 +47,8 @@ def main() -> int:
                 msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(i * 33_333_333, 10**9)
                 writer.write(conn, i * 33_333_333, serialize_message(msg))
         summary = bag.process(bag_in, Path(tmp) / "out", SkyFilter.load(n_features=2000),
-                              debug_image=not args.no_debug_image, progress=False)
+                              bag.ProcessOptions(debug_image=not args.no_debug_image,
+                                                 progress=False))
     fps = summary.frames / summary.wall_s
     print(f"bag process, 1280x966, orb.n_features=2000, debug_image="
           f"{not args.no_debug_image}: {summary.text()}")

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import cv2
 
-from sky_filter_ros import image_conversion, local_dds, sample_bag
+from sky_filter_ros import image_conversion
+from sky_filter_ros.ros import local_dds, sample_bag
 
 DOMAIN = 150 + os.getpid() % 50
 local_dds.apply(DOMAIN)

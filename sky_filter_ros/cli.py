@@ -1,5 +1,10 @@
 """``sky-filter``: bag process / play, evaluate, demo.
 
+The command line is the one module above both sides of the package: it reaches the ROS side
+(``ros/``: bags, DDS) and the evaluation side (``evaluation/``), which never import each other.
+Every filter setting of the node is also an option here (``--orb.n_features 1000``), generated
+from the same declarations as the node's parameters.
+
     sky-filter bag process IN OUT [--topic T] [--params config/sky_filter.yaml] [--skip-bad]
     sky-filter bag play IN [--topic T] [--remap /image] [--rate 1.0] [--loop]
     sky-filter evaluate DATA [--out DIR]     (DATA like shared/data; or --bag B --masks DIR)
@@ -14,47 +19,69 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from . import parameters
-from .features import FeatureError
-from .model import ModelError
+from .errors import BagError, ModelError, SkyFilterError
 from .pipeline import SkyFilter
+from .settings import Spec
+
+#: short names kept for the two options people type most
+_ALIASES = {"model_path": ["--model"], "sky_threshold": ["--threshold"]}
 
 
-def filter_from_args(args) -> SkyFilter:
-    """A SkyFilter from --params (the node's YAML) and --model / --threshold overrides."""
+def _parse_bool(text: str) -> bool:
+    lowered = text.strip().lower()
+    if lowered in ("true", "1", "yes", "on"):
+        return True
+    if lowered in ("false", "0", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"{text!r} is not true or false")
+
+
+def _option_type(spec: Spec) -> Any:
+    return _parse_bool if spec.type is bool else spec.type
+
+
+def _add_filter_options(p: argparse.ArgumentParser) -> None:
+    """--params plus one option per filter parameter (the node's read-only QoS ones aside)."""
+    p.add_argument("--params", help="the node's parameter YAML (e.g. config/sky_filter.yaml); "
+                   "options below override it")
+    group = p.add_argument_group("filter parameters (as the node's; default: --params, else "
+                                 "the node's default)")
+    for spec in parameters.SPECS:
+        if spec.read_only:
+            continue
+        accepted = spec.range_text()
+        group.add_argument(f"--{spec.name}", *_ALIASES.get(spec.name, []), dest=f"p:{spec.name}",
+                           type=_option_type(spec), metavar=spec.type.__name__.upper(),
+                           help=spec.description + (f" [{accepted}]" if accepted else ""))
+
+
+def filter_from_args(args: argparse.Namespace) -> SkyFilter:
+    """The SkyFilter of --params and the parameter options, built as the node builds its own."""
     values = parameters.read_yaml(args.params) if args.params else {}
-    if args.model:
-        values["model_path"] = args.model
-    if args.threshold is not None:
-        values["sky_threshold"] = args.threshold
-    base = SkyFilter.load(values.get("model_path") or None)
-    settings = parameters.filter_settings(
-        {k: v for k, v in values.items() if k != "model_path"},
-        base.model.operating_threshold)
-    return base.reconfigure(settings)
+    for key, value in vars(args).items():
+        if key.startswith("p:") and value is not None:
+            values[key[2:]] = value
+    return parameters.build_filter(values)
 
 
-def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--params", help="the node's parameter YAML (e.g. config/sky_filter.yaml)")
-    p.add_argument("--model", help="model file (default: the shipped one, or model_path)")
-    p.add_argument("--threshold", type=float, help="sky_threshold override")
+def cmd_bag_process(args: argparse.Namespace) -> int:
+    from .ros import bag
 
-
-def cmd_bag_process(args) -> int:
-    from . import bag
-
-    summary = bag.process(args.input, args.output, filter_from_args(args), topic=args.topic,
-                          namespace=args.namespace, copy=not args.no_copy,
-                          skip_bad=args.skip_bad, storage=args.storage,
-                          debug_image=not args.no_debug_image, overwrite=args.overwrite,
-                          progress=not args.quiet, jobs=args.jobs)
+    options = bag.ProcessOptions(topic=args.topic, namespace=args.namespace,
+                                 copy=not args.no_copy, skip_bad=args.skip_bad,
+                                 storage=args.storage, debug_image=not args.no_debug_image,
+                                 overwrite=args.overwrite, progress=not args.quiet,
+                                 jobs=args.jobs)
+    summary = bag.process(args.input, args.output, filter_from_args(args), options)
     print(f"wrote {args.output}: {summary.text()}")
     return 0
 
 
-def cmd_bag_play(args) -> int:
-    from . import bag, local_dds
+def cmd_bag_play(args: argparse.Namespace) -> int:
+    from .ros import bag, local_dds
 
     local_dds.apply()
     sent = bag.play(args.input, topic=args.topic, remap=args.remap, rate=args.rate,
@@ -63,13 +90,21 @@ def cmd_bag_play(args) -> int:
     return 0
 
 
-def cmd_evaluate(args) -> int:
-    from . import datasets, evaluation
+def _bag_images(bag_path: str, topic: str | None) -> Any:
+    """(stamp, image) of a bag's image topic, decoded here so that evaluation needs no ROS."""
+    from . import image_conversion
+    from .ros import bag
+
+    for stamp, msg, compressed in bag.frames(bag_path, topic):
+        yield stamp, image_conversion.message_to_array(msg, compressed, 100_000_000)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from .evaluation import datasets, evaluate
 
     if args.bag:
-        if not args.masks:
-            raise FeatureError("--bag needs --masks (a folder of sky masks named by frame)")
-        items = datasets.bag_frames(args.bag, args.masks, args.topic)
+        items: list[Any] = datasets.bag_frames(_bag_images(args.bag, args.topic), args.masks,
+                                               Path(args.bag).name)
     else:
         items = datasets.open_any(args.data).items
     if args.limit_per_source:
@@ -80,14 +115,14 @@ def cmd_evaluate(args) -> int:
     if args.model_split:
         groups = set(sky_filter.model.metadata.get("validation", {}).get("groups", []))
         if not groups:
-            raise FeatureError("the model file records no validation groups")
+            raise ModelError("the model file records no validation groups")
         fit_items = [i for i in items if f"{i.source}/{i.group}" not in groups]
         items = [i for i in items if f"{i.source}/{i.group}" in groups]
         print(f"evaluating on the model's validation groups {sorted(groups)} ({len(items)} "
               f"images); static mask fitted on the other {len(fit_items)} images")
-    summary = evaluation.evaluate(sky_filter, items, Path(args.out) if args.out else None,
+    summary = evaluate.evaluate(sky_filter, items, Path(args.out) if args.out else None,
                                   fit_items)
-    print(evaluation.table(summary))
+    print(evaluate.table(summary))
     print(f"static mask region per source: {json.dumps(summary['static_mask_fractions'])} "
           f"(chosen on {summary['static_mask_fit_on']}); ms per frame: "
           f"{json.dumps({k: round(v, 1) for k, v in summary['ms_per_frame'].items()})}")
@@ -96,8 +131,8 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
-def cmd_make_sample_bag(args) -> int:
-    from . import sample_bag
+def cmd_make_sample_bag(args: argparse.Namespace) -> int:
+    from .ros import sample_bag
 
     path = sample_bag.write(Path(args.output), storage=args.storage, rate_hz=args.rate,
                             repeat=args.repeat, compressed=args.compressed)
@@ -105,8 +140,8 @@ def cmd_make_sample_bag(args) -> int:
     return 0
 
 
-def cmd_demo(args) -> int:
-    from . import demo
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .ros import demo
 
     return demo.run(Path(args.out), rate_hz=args.rate)
 
@@ -131,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="frames processed at once, on threads (default: the cores)")
     p.add_argument("--quiet", action="store_true")
-    _common(p)
+    _add_filter_options(p)
     p.set_defaults(func=cmd_bag_process)
 
     p = bag_sub.add_parser("play", help="publish a bag's image topic over DDS")
@@ -153,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluate on the validation groups the model file records, and fit the "
                    "static mask on the other images of DATA")
     p.add_argument("--limit-per-source", type=int, default=0)
-    _common(p)
+    _add_filter_options(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("make-sample-bag", help="a small bag of the committed fisheye samples")
@@ -172,18 +207,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args.command == "evaluate" and not args.data and not args.bag:
-        print("sky-filter evaluate: give DATA or --bag with --masks", file=sys.stderr)
-        return 2
+        parser.error("evaluate: give DATA or --bag with --masks")
+    if args.command == "evaluate" and args.bag and not args.masks:
+        parser.error("evaluate: --bag needs --masks (a folder of sky masks named by frame)")
     try:
-        return args.func(args)
-    except (FeatureError, ModelError, OSError) as exc:
-        print(f"sky-filter: error: {exc}", file=sys.stderr)
-        return 2
-    except RuntimeError as exc:  # BagError and friends
+        return int(args.func(args))
+    except BagError as exc:
         print(f"sky-filter: error: {exc}", file=sys.stderr)
         return 1
+    except (SkyFilterError, OSError) as exc:  # settings, model, data set, file system
+        print(f"sky-filter: error: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
 

@@ -19,6 +19,9 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .errors import InputError, SettingsError
+from .settings import check_fields, setting
+
 FEATURE_SCHEMA = "sky-features-1"
 
 _CHANNELS = ("b", "g", "r", "h", "s", "v")
@@ -54,40 +57,34 @@ INNER_DISC = 0.8
 _SCORE_TYPES = {"harris": cv2.ORB_HARRIS_SCORE, "fast": cv2.ORB_FAST_SCORE}
 
 
-class FeatureError(ValueError):
-    """An image or a setting the feature code cannot work with."""
-
-
 @dataclass(frozen=True)
 class OrbSettings:
-    """Every cv2.ORB setting, with OpenCV's defaults except ``n_features``."""
+    """Every cv2.ORB setting, with OpenCV's defaults except ``n_features``.
 
-    n_features: int = 2000
-    scale_factor: float = 1.2
-    n_levels: int = 8
-    edge_threshold: int = 31
-    first_level: int = 0
-    wta_k: int = 2
-    score_type: str = "harris"
-    patch_size: int = 31
-    fast_threshold: int = 20
+    Ranges are the ones OpenCV accepts without misbehaving; the node's ``orb.*`` parameters,
+    the YAML check and the CLI options are generated from them (:mod:`sky_filter_ros.settings`).
+    """
+
+    n_features: int = setting(2000, "ORB: maximum number of keypoints", low=1, high=100_000)
+    scale_factor: float = setting(1.2, "ORB: pyramid decimation ratio", low=1.01, high=4.0)
+    n_levels: int = setting(8, "ORB: number of pyramid levels", low=1, high=32)
+    edge_threshold: int = setting(31, "ORB: border where no features are detected, pixels",
+                                  low=0, high=255)
+    first_level: int = setting(0, "ORB: pyramid level of the source image (below n_levels)",
+                               low=0, high=31)
+    wta_k: int = setting(2, "ORB: points per descriptor comparison; 2 gives the descriptor bits "
+                         "the model reads", low=2, high=2, parameter=False)
+    score_type: str = setting("harris", "ORB: keypoint ranking score",
+                              choices=tuple(_SCORE_TYPES))
+    patch_size: int = setting(31, "ORB: descriptor patch size, pixels", low=2, high=255)
+    fast_threshold: int = setting(20, "ORB: FAST corner threshold", low=0, high=255)
 
     def validate(self) -> None:
-        """Raise FeatureError naming the first setting OpenCV would reject or misuse."""
-        checks = [
-            (1 <= self.n_features <= 100_000, "n_features must be in 1..100000"),
-            (1.0 < self.scale_factor <= 4.0, "scale_factor must be in (1, 4]"),
-            (1 <= self.n_levels <= 32, "n_levels must be in 1..32"),
-            (0 <= self.edge_threshold <= 255, "edge_threshold must be in 0..255"),
-            (0 <= self.first_level < self.n_levels, "first_level must be in 0..n_levels-1"),
-            (self.wta_k == 2, "wta_k must be 2 (the descriptor bits the model reads)"),
-            (self.score_type in _SCORE_TYPES, f"score_type must be one of {sorted(_SCORE_TYPES)}"),
-            (2 <= self.patch_size <= 255, "patch_size must be in 2..255"),
-            (0 <= self.fast_threshold <= 255, "fast_threshold must be in 0..255"),
-        ]
-        for ok, message in checks:
-            if not ok:
-                raise FeatureError(f"invalid ORB setting: {message}")
+        """SettingsError naming the first setting OpenCV would reject or misuse."""
+        check_fields(self)
+        if self.first_level >= self.n_levels:
+            raise SettingsError(f"invalid OrbSettings: first_level={self.first_level} must be "
+                                f"below n_levels={self.n_levels}")
 
     def create(self) -> cv2.ORB:
         self.validate()
@@ -111,8 +108,11 @@ class OrbSettings:
         known = {f.name for f in fields(cls)}
         unknown = set(values) - known
         if unknown:
-            raise FeatureError(f"unknown ORB settings {sorted(unknown)}")
+            raise SettingsError(f"unknown ORB settings {sorted(unknown)}")
         return replace(cls(), **values)
+
+
+FOV_MODES = ("auto", "circle", "file", "none")
 
 
 @dataclass(frozen=True)
@@ -126,22 +126,24 @@ class FovSettings:
     reaches over the rim and describes the lens edge, not the scene.
     """
 
-    mode: str = "auto"
-    center_x: float = 0.0
-    center_y: float = 0.0
-    radius: float = 0.0
-    mask_file: str = ""
-    margin: float = 8.0
+    mode: str = setting("auto", "field of view: auto (detect the fisheye circle once per frame "
+                        "size), circle (centre and radius below), file (mask image), none "
+                        "(whole frame)", choices=FOV_MODES)
+    center_x: float = setting(0.0, "fov circle centre x, pixels (mode circle)",
+                              low=-1e5, high=1e5)
+    center_y: float = setting(0.0, "fov circle centre y, pixels (mode circle)",
+                              low=-1e5, high=1e5)
+    radius: float = setting(0.0, "fov circle radius, pixels (mode circle)", low=0.0, high=1e5)
+    mask_file: str = setting("", "fov mask image, non-zero = inside (mode file)")
+    margin: float = setting(8.0, "keypoints closer than this to the rim are dropped, pixels",
+                            low=0.0, high=1000.0)
 
     def validate(self) -> None:
-        if self.mode not in ("auto", "circle", "file", "none"):
-            raise FeatureError(f"fov mode must be auto, circle, file or none, not {self.mode!r}")
+        check_fields(self)
         if self.mode == "circle" and self.radius <= 0:
-            raise FeatureError("fov mode 'circle' needs a radius > 0")
+            raise SettingsError("fov mode 'circle' needs a radius > 0")
         if self.mode == "file" and not self.mask_file:
-            raise FeatureError("fov mode 'file' needs a mask_file")
-        if not 0 <= self.margin <= 1000:
-            raise FeatureError("fov margin must be in 0..1000 pixels")
+            raise SettingsError("fov mode 'file' needs a mask_file")
 
 
 @dataclass(frozen=True)
@@ -229,9 +231,9 @@ def fov_from_settings(settings: FovSettings, image: np.ndarray) -> FieldOfView:
                            is_circle=True, margin=settings.margin)
     mask = cv2.imread(settings.mask_file, cv2.IMREAD_GRAYSCALE)
     if mask is None:
-        raise FeatureError(f"cannot read fov mask file {settings.mask_file!r}")
+        raise SettingsError(f"cannot read fov mask file {settings.mask_file!r}")
     if mask.shape != (height, width):
-        raise FeatureError(f"fov mask {settings.mask_file!r} is {mask.shape[1]}x{mask.shape[0]}, "
+        raise SettingsError(f"fov mask {settings.mask_file!r} is {mask.shape[1]}x{mask.shape[0]}, "
                            f"the image {width}x{height}")
     inside = mask > 0
     if settings.margin > 0:
@@ -239,7 +241,7 @@ def fov_from_settings(settings: FovSettings, image: np.ndarray) -> FieldOfView:
         inside = cv2.erode(inside.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
     ys, xs = np.nonzero(inside)
     if len(xs) == 0:
-        raise FeatureError(f"fov mask {settings.mask_file!r} is empty")
+        raise SettingsError(f"fov mask {settings.mask_file!r} is empty")
     (cx, cy), r = cv2.minEnclosingCircle(np.column_stack([xs, ys]).astype(np.float32))
     return FieldOfView(width, height, cx, cy, r, is_circle=True, margin=settings.margin,
                        mask=inside)
@@ -273,12 +275,12 @@ class Keypoints:
 def to_bgr(image: np.ndarray) -> np.ndarray:
     """Check the image type and give a 3-channel uint8 view of it."""
     if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
-        raise FeatureError("image must be a numpy uint8 array")
+        raise InputError("bad_image", "image must be a numpy uint8 array")
     if image.ndim == 2:
         return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
     if image.ndim == 3 and image.shape[2] == 3:
         return image
-    raise FeatureError(f"image must be HxW or HxWx3, got shape {image.shape}")
+    raise InputError("bad_image", f"image must be HxW or HxWx3, got shape {image.shape}")
 
 
 def detect(orb: cv2.ORB, bgr: np.ndarray, fov: FieldOfView) -> Keypoints:
@@ -364,6 +366,11 @@ def _downsample(bgr: np.ndarray, factor: int) -> np.ndarray:
     return cv2.resize(bgr[:h * factor, :w * factor], (w, h), interpolation=cv2.INTER_AREA)
 
 
+def _named(prefix: str, block: np.ndarray) -> dict[str, np.ndarray]:
+    """The six B, G, R, H, S, V columns of ``block`` under their schema names."""
+    return {f"{prefix}_{c}": block[:, i] for i, c in enumerate(_CHANNELS)}
+
+
 def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
                    columns: np.ndarray | None = None) -> np.ndarray:
     """The (N, len(columns)) float32 feature matrix of ``keypoints`` in ``bgr``.
@@ -393,18 +400,24 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
         large_mean = np.hstack([large[0][0], large[1][0]])
         large_std = np.hstack([large[0][1], large[1][1]])
         image_v = float(quarter_hsv[:, :, 2].mean()) + 1.0
-        out[:, 0:6] = centre
-        out[:, 6:12], out[:, 12:18] = small_mean, small_std
-        out[:, 18:24], out[:, 24:30] = large_mean, large_std
-        out[:, 30] = centre[:, 0] - centre[:, 2]
-        out[:, 31] = large_mean[:, 0] - large_mean[:, 2]
-        out[:, 32] = large_mean[:, 5] / image_v
-        out[:, 33] = keypoints.size
-        out[:, 34] = keypoints.response
-        out[:, 35] = keypoints.octave
-        out[:, 36] = fov.radius_norm(pts)
+        columns_by_name: dict[str, np.ndarray] = {
+            **_named("centre", centre),
+            **_named("small_mean", small_mean), **_named("small_std", small_std),
+            **_named("large_mean", large_mean), **_named("large_std", large_std),
+            "centre_blue_minus_red": centre[:, 0] - centre[:, 2],
+            "large_blue_minus_red": large_mean[:, 0] - large_mean[:, 2],
+            "large_v_over_image_v": large_mean[:, 5] / image_v,
+            "kp_size": keypoints.size,
+            "kp_response": keypoints.response,
+            "kp_octave": keypoints.octave,
+            "radius_norm": fov.radius_norm(pts),
+        }
+        for name, values in columns_by_name.items():
+            out[:, FEATURE_INDEX[name]] = values
         if with_bits:
-            out[:, 37:] = np.unpackbits(keypoints.descriptors, axis=1, bitorder="little")
+            first = FEATURE_INDEX[DESCRIPTOR_BITS[0]]
+            out[:, first:first + len(DESCRIPTOR_BITS)] = np.unpackbits(
+                keypoints.descriptors, axis=1, bitorder="little")
     return out[:, wanted]
 
 
@@ -424,8 +437,8 @@ def extract(image: np.ndarray, orb: OrbSettings | cv2.ORB, fov: FieldOfView | No
 
 
 def column_indices(names: list[str] | tuple[str, ...]) -> np.ndarray:
-    """Indices of named features; FeatureError for a name this schema does not define."""
+    """Indices of named features; SettingsError for a name this schema does not define."""
     unknown = [n for n in names if n not in FEATURE_INDEX]
     if unknown:
-        raise FeatureError(f"feature schema {FEATURE_SCHEMA} has no features {unknown[:5]}")
+        raise SettingsError(f"feature schema {FEATURE_SCHEMA} has no features {unknown[:5]}")
     return np.array([FEATURE_INDEX[n] for n in names], np.intp)

@@ -4,7 +4,7 @@ cv_bridge is not needed: messages are read by duck typing (``height``, ``width``
 ``is_bigendian``, ``step``, ``data``), so the same code serves rclpy messages and rosbags'
 deserialised ones. Output is what the pipeline reads: uint8 HxW (mono) or HxWx3 (BGR); 16-bit
 mono is scaled to 8 bits by its top byte (ORB works on 8-bit images). Every malformed message
-raises ImageError with a reason that names the field, so a node can count and report it.
+raises InputError with a reason that names the field, so a node can count and report it.
 """
 
 from __future__ import annotations
@@ -14,14 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-
-class ImageError(ValueError):
-    """A message that cannot be turned into an image; ``kind`` groups it for counters."""
-
-    def __init__(self, kind: str, message: str) -> None:
-        super().__init__(message)
-        self.kind = kind
-
+from .errors import InputError
 
 # encoding -> (channels, bytes per channel, conversion of the raw array to mono/BGR uint8)
 # OpenCV names a Bayer pattern by the second row's first two pixels, ROS by the first row's:
@@ -41,21 +34,21 @@ ENCODINGS = tuple(sorted(_LAYOUT))
 
 
 def image_to_array(msg: Any, max_pixels: int = 16_000_000) -> np.ndarray:
-    """A sensor_msgs/Image as uint8 HxW or HxWx3 BGR; ImageError for anything malformed."""
+    """A sensor_msgs/Image as uint8 HxW or HxWx3 BGR; InputError for anything malformed."""
     encoding = str(msg.encoding)
     if encoding not in _LAYOUT:
-        raise ImageError("unknown_encoding", f"unknown encoding {encoding!r} (accepted: "
+        raise InputError("unknown_encoding", f"unknown encoding {encoding!r} (accepted: "
                          f"{', '.join(ENCODINGS)})")
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     if height <= 0 or width <= 0:
-        raise ImageError("zero_size", f"image size {width}x{height} is empty")
+        raise InputError("zero_size", f"image size {width}x{height} is empty")
     if height * width > max_pixels:
-        raise ImageError("too_large", f"image {width}x{height} exceeds max_image_pixels="
+        raise InputError("too_large", f"image {width}x{height} exceeds max_image_pixels="
                          f"{max_pixels}")
     channels, depth = _LAYOUT[encoding]
     row_bytes = width * channels * depth
     if step < row_bytes:
-        raise ImageError("bad_step", f"step {step} is less than width x channels x bytes = "
+        raise InputError("bad_step", f"step {step} is less than width x channels x bytes = "
                          f"{row_bytes}")
     try:
         raw = np.frombuffer(msg.data, np.uint8)
@@ -63,7 +56,7 @@ def image_to_array(msg: Any, max_pixels: int = 16_000_000) -> np.ndarray:
         raw = np.frombuffer(bytes(msg.data), np.uint8)
     needed = step * (height - 1) + row_bytes
     if len(raw) < needed:
-        raise ImageError("short_data", f"data has {len(raw)} bytes, {width}x{height} {encoding} "
+        raise InputError("short_data", f"data has {len(raw)} bytes, {width}x{height} {encoding} "
                          f"with step {step} needs {needed}")
     if len(raw) < step * height:  # the last row may come without its padding
         raw = np.concatenate([raw, np.zeros(step * height - len(raw), np.uint8)])
@@ -95,13 +88,13 @@ def compressed_to_array(msg: Any, max_pixels: int = 16_000_000) -> np.ndarray:
     except TypeError:
         data = np.frombuffer(bytes(msg.data), np.uint8)
     if data.size == 0:
-        raise ImageError("corrupt_compressed", "compressed image has no data")
+        raise InputError("corrupt_compressed", "compressed image has no data")
     image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     if image is None:
-        raise ImageError("corrupt_compressed", f"cannot decode {len(data)} bytes of "
+        raise InputError("corrupt_compressed", f"cannot decode {len(data)} bytes of "
                          f"{msg.format or 'compressed'} data")
     if image.shape[0] * image.shape[1] > max_pixels:
-        raise ImageError("too_large", f"image {image.shape[1]}x{image.shape[0]} exceeds "
+        raise InputError("too_large", f"image {image.shape[1]}x{image.shape[0]} exceeds "
                          f"max_image_pixels={max_pixels}")
     if image.dtype == np.uint16:
         image = (image >> 8).astype(np.uint8)
@@ -125,7 +118,7 @@ def array_to_image_fields(image: np.ndarray, encoding: str | None = None) -> dic
     image = np.ascontiguousarray(image)
     if encoding is None:
         if image.dtype != np.uint8:
-            raise ImageError("bad_array", "give the encoding for non-uint8 arrays")
+            raise InputError("bad_array", "give the encoding for non-uint8 arrays")
         encoding = "mono8" if image.ndim == 2 else {3: "bgr8", 4: "bgra8"}[image.shape[2]]
     channels, depth = _LAYOUT[encoding]
     height, width = image.shape[:2]

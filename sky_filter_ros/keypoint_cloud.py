@@ -23,20 +23,31 @@ from typing import Any
 
 import numpy as np
 
+from .errors import InputError
 from .features import Keypoints
 
-# sensor_msgs/PointField datatype constants
+# sensor_msgs/PointField datatype constants, by numpy base type
 INT32, FLOAT32, UINT8 = 5, 7, 2
+_DATATYPE = {np.dtype("<i4"): INT32, np.dtype("<f4"): FLOAT32, np.dtype("u1"): UINT8}
 
+#: One keypoint as stored in the cloud: the single definition of the layout.
 POINT_DTYPE = np.dtype([
     ("x", "<f4"), ("y", "<f4"), ("size", "<f4"), ("angle", "<f4"), ("response", "<f4"),
     ("octave", "<i4"), ("sky_probability", "<f4"), ("descriptor", "u1", (32,)),
 ])
-FIELDS: tuple[tuple[str, int, int, int], ...] = (
-    ("x", 0, FLOAT32, 1), ("y", 4, FLOAT32, 1), ("size", 8, FLOAT32, 1),
-    ("angle", 12, FLOAT32, 1), ("response", 16, FLOAT32, 1), ("octave", 20, INT32, 1),
-    ("sky_probability", 24, FLOAT32, 1), ("descriptor", 28, UINT8, 32),
-)
+
+
+def _fields(dtype: np.dtype) -> tuple[tuple[str, int, int, int], ...]:
+    """(name, offset, PointField datatype, count) of each field of a structured dtype."""
+    out = []
+    for name in dtype.names or ():
+        field_dtype, offset = dtype.fields[name][:2]  # type: ignore[index]
+        base, shape = field_dtype.base, field_dtype.shape
+        out.append((name, int(offset), _DATATYPE[base], int(np.prod(shape)) if shape else 1))
+    return tuple(out)
+
+
+FIELDS = _fields(POINT_DTYPE)
 POINT_STEP = POINT_DTYPE.itemsize  # 60
 
 
@@ -70,6 +81,7 @@ def decode(msg: Any) -> np.ndarray:
     """A keypoint PointCloud2 back into a structured array with POINT_DTYPE's fields."""
     layout = tuple((f.name, int(f.offset), int(f.datatype), int(f.count)) for f in msg.fields)
     if layout != FIELDS or int(msg.point_step) != POINT_STEP:
-        raise ValueError("not a sky_filter_ros keypoint cloud (fields or point_step differ)")
+        raise InputError("not_keypoint_cloud",
+                         "not a sky_filter_ros keypoint cloud (fields or point_step differ)")
     data = np.frombuffer(bytes(msg.data), np.uint8)
     return data.view(POINT_DTYPE)[: int(msg.width) * int(msg.height)]

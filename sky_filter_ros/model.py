@@ -28,13 +28,13 @@ from typing import Any
 import joblib
 import numpy as np
 
+from .errors import ModelError
+
+__all__ = ["ModelError", "ModelFile", "TreeEnsemble", "from_trees", "load", "save"]
+
 FILE_FORMAT = "sky_filter_ros.model"
 FILE_FORMAT_VERSION = 1
 KINDS = ("mean_probability", "logit_sum")
-
-
-class ModelError(ValueError):
-    """A model file that cannot be used, with the reason."""
 
 
 @dataclass

@@ -17,14 +17,12 @@ from typing import Any
 import numpy as np
 
 from . import features, model
+from .errors import IncompatibleModel, InputError, SettingsError
 from .features import FieldOfView, FovSettings, Keypoints, OrbSettings
+from .settings import check_fields, setting
 
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "models" / "sky_filter_default.joblib"
 DEFAULT_MAX_IMAGE_PIXELS = 16_000_000
-
-
-class IncompatibleModel(model.ModelError):
-    """A model whose features this code cannot reproduce."""
 
 
 def check_compatible(m: model.ModelFile, orb: OrbSettings) -> np.ndarray:
@@ -40,7 +38,7 @@ def check_compatible(m: model.ModelFile, orb: OrbSettings) -> np.ndarray:
                                 f"computes {features.FEATURE_SCHEMA!r}: retrain it or update")
     try:
         columns = features.column_indices(m.feature_names)
-    except (features.FeatureError, KeyError) as exc:
+    except (SettingsError, KeyError) as exc:
         raise IncompatibleModel(f"model features cannot be computed: {exc}") from exc
     if len(columns) != m.ensemble.n_features:
         raise IncompatibleModel("model feature list does not match its trees")
@@ -103,18 +101,20 @@ class FilterResult:
 
 @dataclass(frozen=True)
 class FilterSettings:
+    """Everything a SkyFilter needs besides its model: one immutable value, swapped whole."""
+
     orb: OrbSettings = OrbSettings()
     fov: FovSettings = FovSettings()
-    sky_threshold: float = 0.5
-    max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS
+    sky_threshold: float = setting(0.5, "keypoints with sky probability >= this are removed; "
+                                   "default: the operating threshold recorded in the model file",
+                                   low=0.0, high=1.0)
+    max_image_pixels: int = setting(DEFAULT_MAX_IMAGE_PIXELS, "larger images are refused and "
+                                    "counted", low=1, high=200_000_000)
 
     def validate(self) -> None:
         self.orb.validate()
         self.fov.validate()
-        if not 0.0 <= self.sky_threshold <= 1.0:
-            raise features.FeatureError("sky_threshold must be in [0, 1]")
-        if self.max_image_pixels < 1:
-            raise features.FeatureError("max_image_pixels must be >= 1")
+        check_fields(self)
 
 
 class SkyFilter:
@@ -163,7 +163,7 @@ class SkyFilter:
 
     def field_of_view(self, bgr: np.ndarray) -> FieldOfView:
         """The lens circle for frames of this size: detected once per frame size, then reused."""
-        key = bgr.shape[:2]
+        key = (int(bgr.shape[0]), int(bgr.shape[1]))
         with self._fov_lock:
             fov = self._fov_cache.get(key)
             if fov is None:
@@ -190,16 +190,16 @@ class SkyFilter:
         image, since a folder mixes cameras.
         """
         if isinstance(image, np.ndarray) and image.size > self.settings.max_image_pixels * 3:
-            raise features.FeatureError(f"image of {image.shape} exceeds max_image_pixels")
+            raise InputError("too_large", f"image of {image.shape} exceeds max_image_pixels")
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         bgr = features.to_bgr(image)
         if bgr.shape[0] * bgr.shape[1] > self.settings.max_image_pixels:
-            raise features.FeatureError(
-                f"image of {bgr.shape[1]}x{bgr.shape[0]} exceeds max_image_pixels="
+            raise InputError(
+                "too_large", f"image of {bgr.shape[1]}x{bgr.shape[0]} exceeds max_image_pixels="
                 f"{self.settings.max_image_pixels}")
         if bgr.shape[0] < 2 or bgr.shape[1] < 2:
-            raise features.FeatureError(f"image of {bgr.shape[1]}x{bgr.shape[0]} is too small")
+            raise InputError("too_small", f"image of {bgr.shape[1]}x{bgr.shape[0]} is too small")
         fov = fov or self.field_of_view(bgr)
         t1 = time.perf_counter()
         keypoints = features.detect(self._orb, bgr, fov)

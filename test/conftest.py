@@ -1,45 +1,17 @@
-"""Shared fixtures: sample frames, a DDS domain of this test run's own, the node as a process."""
+"""Fixtures: sample frames, the full data set, the node as a process, rclpy in the test process.
+
+Importing ``helpers`` sets this run's DDS domain (localhost only) before anything starts rclpy.
+"""
 
 from __future__ import annotations
 
-import itertools
 import os
-import shutil
-import signal
-import subprocess
-import sys
 import threading
-import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
-
-from sky_filter_ros import local_dds
-
-ROOT = Path(__file__).resolve().parent.parent
-SAMPLES = ROOT / "samples"
-SHARED_DATA = ROOT.parent / "shared" / "data"
-# one domain per test run, so parallel runs and other DDS users on this machine do not meet
-DOMAIN_ID = int(os.environ.get("SKY_FILTER_TEST_DOMAIN", 100 + os.getpid() % 100))
-local_dds.apply(DOMAIN_ID)
-_NODE_NUMBERS = itertools.count()
-
-
-def sample_rows() -> list[dict[str, str]]:
-    lines = (SAMPLES / "manifest.tsv").read_text().splitlines()
-    header = lines[0].split("\t")
-    return [dict(zip(header, line.split("\t"), strict=False)) for line in lines[1:]]
-
-
-def load_sample(row: dict[str, str]) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    image = cv2.imread(str(SAMPLES / row["image"]))
-    sky = cv2.imread(str(SAMPLES / row["sky_mask"]), cv2.IMREAD_GRAYSCALE) > 127
-    void = None
-    if row.get("void_mask"):
-        void = cv2.imread(str(SAMPLES / row["void_mask"]), cv2.IMREAD_GRAYSCALE) > 127
-    return image, sky, void
+from helpers import NODE_NUMBERS, SHARED_DATA, NodeProcess, load_sample, sample_rows
 
 
 @pytest.fixture(scope="session")
@@ -58,56 +30,6 @@ def shared_data() -> Path:
     if not (SHARED_DATA / "manifest.tsv").exists():
         pytest.skip(f"the full data set is not at {SHARED_DATA} (CI has it; see its README)")
     return SHARED_DATA
-
-
-def console_script(name: str) -> str:
-    """A console script of this environment (the venv's bin/ beside sys.executable)."""
-    candidate = Path(sys.executable).parent / name
-    found = str(candidate) if candidate.exists() else shutil.which(name)
-    if not found:
-        raise RuntimeError(f"console script {name} is not installed: run scripts/setup.sh")
-    return found
-
-
-class NodeProcess:
-    """sky_filter_node started as its own process on this run's domain; output kept for asserts."""
-
-    def __init__(self, args: list[str] | None = None, env: dict[str, str] | None = None) -> None:
-        cmd = [console_script("sky_filter_node"), "--ros-args", "-r", "__ns:=/test", *(args or [])]
-        self.proc = subprocess.Popen(cmd, env=local_dds.environment(DOMAIN_ID, env),
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip())
-
-    def output(self) -> str:
-        return "\n".join(self.lines)
-
-    def wait_for_line(self, text: str, timeout: float = 20.0) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if any(text in line for line in self.lines):
-                return True
-            if self.proc.poll() is not None:
-                time.sleep(0.2)
-                return any(text in line for line in self.lines)
-            time.sleep(0.05)
-        return False
-
-    def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._reader.join(timeout=2)
-        return self.proc.returncode
 
 
 @pytest.fixture
@@ -151,7 +73,7 @@ def ros(ros_executor):
     """
     import rclpy
 
-    node = rclpy.create_node(f"sky_filter_test_{os.getpid()}_{next(_NODE_NUMBERS)}")
+    node = rclpy.create_node(f"sky_filter_test_{os.getpid()}_{next(NODE_NUMBERS)}")
     ros_executor.add_node(node)
     yield node
     ros_executor.remove_node(node)

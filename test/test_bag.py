@@ -7,15 +7,16 @@ import time
 
 import numpy as np
 import pytest
-from conftest import DOMAIN_ID, console_script
+from helpers import DOMAIN_ID, console_script
 from rclpy.serialization import deserialize_message, serialize_message
 from ros_helpers import Collector
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Image, PointCloud2
 
-from sky_filter_ros import bag, image_conversion, keypoint_cloud, local_dds, sample_bag
+from sky_filter_ros import image_conversion, keypoint_cloud
 from sky_filter_ros.pipeline import SkyFilter
+from sky_filter_ros.ros import bag, local_dds, sample_bag
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +40,8 @@ def topic_counts(path) -> dict[str, int]:
 def test_process_matches_the_pipeline_frame_by_frame(tmp_path, sky_filter, storage):
     bag_in = sample_bag.write(tmp_path / "in", storage=storage)
     out = tmp_path / "out"
-    summary = bag.process(bag_in, out, sky_filter, storage=storage, progress=False)
+    summary = bag.process(bag_in, out, sky_filter,
+                          bag.ProcessOptions(storage=storage, progress=False))
     frames = sample_bag.sample_images()
     assert summary.frames == len(frames) and summary.bad == 0
     counts = topic_counts(out)
@@ -64,7 +66,7 @@ def test_process_matches_the_pipeline_frame_by_frame(tmp_path, sky_filter, stora
 def test_compressed_image_bag(tmp_path, sky_filter):
     bag_in = sample_bag.write(tmp_path / "in", compressed=True)
     out = tmp_path / "out"
-    summary = bag.process(bag_in, out, sky_filter, copy=False, progress=False)
+    summary = bag.process(bag_in, out, sky_filter, bag.ProcessOptions(copy=False, progress=False))
     assert summary.frames == len(sample_bag.sample_images())
     counts = topic_counts(out)
     assert sample_bag.TOPIC + "/compressed" not in counts  # --no-copy
@@ -91,12 +93,14 @@ def test_broken_message_errors_or_is_skipped(tmp_path, sky_filter):
     bag_in = tmp_path / "broken"
     write_bag_with_broken_message(bag_in, images)
     with pytest.raises(bag.BagError, match=r"/cam/image at t=101000000000 ns.*weird16"):
-        bag.process(bag_in, tmp_path / "out", sky_filter, progress=False)
+        bag.process(bag_in, tmp_path / "out", sky_filter, bag.ProcessOptions(progress=False))
     assert not (tmp_path / "out").exists()
-    summary = bag.process(bag_in, tmp_path / "out", sky_filter, skip_bad=True, progress=False)
+    summary = bag.process(bag_in, tmp_path / "out", sky_filter,
+                          bag.ProcessOptions(skip_bad=True, progress=False))
     assert summary.bad == 1 and summary.frames == 2
     with pytest.raises(bag.BagError, match="/nope is not in the bag"):
-        bag.process(bag_in, tmp_path / "out2", sky_filter, topic="/nope", progress=False)
+        bag.process(bag_in, tmp_path / "out2", sky_filter,
+                    bag.ProcessOptions(topic="/nope", progress=False))
 
 
 class _Interrupting(SkyFilter):
@@ -115,7 +119,7 @@ def test_interrupted_run_leaves_no_output(tmp_path, sky_filter):
     bag_in = sample_bag.write(tmp_path / "in")
     interrupting = _Interrupting(sky_filter.model, sky_filter.settings, sky_filter.model_path)
     with pytest.raises(KeyboardInterrupt):
-        bag.process(bag_in, tmp_path / "out", interrupting, progress=False)
+        bag.process(bag_in, tmp_path / "out", interrupting, bag.ProcessOptions(progress=False))
     assert not (tmp_path / "out").exists()
     assert [p.name for p in tmp_path.iterdir()] == ["in"]
 
@@ -176,6 +180,7 @@ def test_undecodable_message_bytes(tmp_path, sky_filter):
         writer.write(conn, 1, b"\x00\x01\x00\x00garbage")
         writer.write(conn, 2, serialize_message(good))
     with pytest.raises(bag.BagError, match="t=1 ns"):
-        bag.process(bag_in, tmp_path / "out", sky_filter, progress=False)
-    summary = bag.process(bag_in, tmp_path / "out", sky_filter, skip_bad=True, progress=False)
+        bag.process(bag_in, tmp_path / "out", sky_filter, bag.ProcessOptions(progress=False))
+    summary = bag.process(bag_in, tmp_path / "out", sky_filter,
+                          bag.ProcessOptions(skip_bad=True, progress=False))
     assert summary.bad == 1 and summary.frames == 1

@@ -8,14 +8,16 @@ import subprocess
 import sys
 from pathlib import Path
 
-from conftest import DOMAIN_ID, ROOT
+import pytest
+from helpers import DOMAIN_ID, ROOT
 
-from sky_filter_ros import local_dds
+from sky_filter_ros.ros import local_dds
 
 PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg", "resource", "sky_filter_ros", "config",
-                 "launch"]
+                 "launch", "samples"]
 
 
+@pytest.mark.slow
 def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
     src = tmp_path / "ws" / "src" / "sky_filter_ros"
     src.mkdir(parents=True)
@@ -30,7 +32,7 @@ def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
     install = tmp_path / "ws" / "install" / "sky_filter_ros"
     share = install / "share" / "sky_filter_ros"
     for rel in ("package.xml", "launch/sky_filter.launch.py", "config/sky_filter.yaml",
-                "config/fastdds_localhost.xml"):
+                "config/fastdds_localhost.xml", "samples/manifest.tsv", "samples/README.md"):
         assert (share / rel).is_file(), rel
     assert (install / "share" / "ament_index" / "resource_index" / "packages" /
             "sky_filter_ros").is_file()
@@ -55,3 +57,16 @@ def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
     finally:
         proc.terminate()
         proc.wait(10)
+    # `ros2 run sky_filter_ros sky-filter demo` runs lib/sky_filter_ros/sky-filter; with the
+    # ament prefix set as install/setup.bash sets it, the installed demo finds the installed
+    # samples and the node beside it, outside the source tree
+    cli = install / "lib" / "sky_filter_ros" / "sky-filter"
+    assert cli.is_file()
+    demo_env = {**run_env, "AMENT_PREFIX_PATH": str(install)}
+    demo = subprocess.run([str(cli), "demo", "--out", str(tmp_path / "demo"), "--rate", "4"],
+                          cwd=tmp_path, env=demo_env, capture_output=True, text=True,
+                          timeout=180)
+    assert demo.returncode == 0, demo.stdout + demo.stderr  # 0: every frame came back
+    assert f"from {share / 'samples'} " in demo.stdout, demo.stdout
+    assert "frame 0: kept " in demo.stdout, demo.stdout
+    assert list((tmp_path / "demo").glob("overlay_*.png")), demo.stdout

@@ -1,17 +1,46 @@
-"""The README documents every parameter and topic the node declares."""
+"""The README documents exactly the parameters and topics the node declares."""
 
 from __future__ import annotations
 
-from conftest import ROOT
+import re
+
+from helpers import ROOT
 
 from sky_filter_ros import parameters
 
 README = (ROOT / "README.md").read_text()
 
 
-def test_every_parameter_is_documented():
-    for spec in parameters.SPECS:
-        assert f"`{spec.name}`" in README or spec.name.rsplit(".", 1)[-1] in README, spec.name
+def _section(title: str) -> str:
+    start = README.index(f"\n## {title}\n")
+    end = README.find("\n## ", start + 1)
+    return README[start:end if end > 0 else None]
+
+
+def _documented_parameters() -> set[str]:
+    """Every backticked name in the first column of the Parameters table."""
+    names: set[str] = set()
+    for line in _section("Parameters").splitlines():
+        if line.startswith("| `"):
+            names.update(re.findall(r"`([^`]+)`", line.split("|")[1]))
+    return names
+
+
+def test_parameter_table_names_exactly_the_declared_parameters():
+    declared = {s.name for s in parameters.SPECS}
+    documented = _documented_parameters()
+    assert documented - declared == set(), "documented but not declared"
+    assert declared - documented == set(), "declared but not documented"
+
+
+def test_parameter_table_ranges_are_the_declared_ones():
+    for line in _section("Parameters").splitlines():
+        if not line.startswith("| `"):
+            continue
+        cells = [c.strip() for c in line.split("|")[1:-1]]
+        for name in re.findall(r"`([^`]+)`", cells[0]):
+            accepted = parameters.SPEC_BY_NAME[name].range_text()
+            assert accepted == cells[3], (name, accepted, cells[3])
 
 
 def test_every_parameter_is_in_the_default_yaml_or_comes_from_the_model():
@@ -22,7 +51,7 @@ def test_every_parameter_is_in_the_default_yaml_or_comes_from_the_model():
 def test_topics_are_documented():
     for topic in ("`image`", "`image/compressed`", "`~/keypoints`", "`~/sky_keypoints`",
                   "`~/debug_image`", "`/diagnostics`"):
-        assert topic in README
+        assert topic in _section("Topics"), topic
 
 
 def test_no_placeholder_is_left():

@@ -8,10 +8,12 @@ import subprocess
 import cv2
 import numpy as np
 import pytest
-from conftest import SAMPLES, console_script
+from helpers import SAMPLES, console_script
 
-from sky_filter_ros import evaluation, model, sky_detector
-from sky_filter_ros.datasets import mask_folder
+from sky_filter_ros import model
+from sky_filter_ros.evaluation import evaluate as evaluation
+from sky_filter_ros.evaluation import sky_detector
+from sky_filter_ros.evaluation.datasets import mask_folder
 from sky_filter_ros.features import FEATURE_SCHEMA, FovSettings, OrbSettings, whole_frame
 from sky_filter_ros.pipeline import FilterSettings, SkyFilter
 
@@ -98,7 +100,7 @@ def test_evaluate_cli_on_the_samples(tmp_path):
 def test_evaluate_a_bag_with_masks(tmp_path):
     import shutil
 
-    from sky_filter_ros import sample_bag
+    from sky_filter_ros.ros import sample_bag
 
     bag = sample_bag.write(tmp_path / "bag")
     masks = tmp_path / "masks"

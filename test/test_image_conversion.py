@@ -10,7 +10,7 @@ import pytest
 
 from sky_filter_ros.image_conversion import (
     ENCODINGS,
-    ImageError,
+    InputError,
     array_to_image_fields,
     compressed_to_array,
     image_to_array,
@@ -98,7 +98,7 @@ def test_data_without_last_row_padding_is_accepted():
 ])
 def test_malformed_messages_name_their_problem(change, kind):
     fields = {**array_to_image_fields(BGR, "bgr8"), **change}
-    with pytest.raises(ImageError) as info:
+    with pytest.raises(InputError) as info:
         image_to_array(msg(**fields), max_pixels=1_000_000)
     assert info.value.kind == kind and str(info.value)
 
@@ -109,10 +109,10 @@ def test_compressed_jpeg_and_png():
         out = compressed_to_array(msg(format=ext[1:], data=data.tobytes()))
         assert out.shape == BGR.shape
         assert np.abs(out.astype(int) - BGR.astype(int)).mean() < (8 if ext == ".jpg" else 0.01)
-    with pytest.raises(ImageError) as info:
+    with pytest.raises(InputError) as info:
         compressed_to_array(msg(format="jpeg", data=b"\xff\xd8garbage"))
     assert info.value.kind == "corrupt_compressed"
-    with pytest.raises(ImageError):
+    with pytest.raises(InputError):
         compressed_to_array(msg(format="jpeg", data=b""))
 
 

@@ -38,8 +38,11 @@ def test_numpy_traversal_equals_scikit_learn(estimator):
     ensemble = to_ensemble(estimator)
     expected = estimator.predict_proba(x[2000:])[:, 1]
     np.testing.assert_allclose(ensemble.predict_proba(x[2000:]), expected, atol=1e-6, rtol=0)
-    # thresholds themselves: values exactly at a split go left, as in scikit-learn
-    at = np.repeat(x[2000:2100], 1, axis=0)
+    # ties: rows whose value equals a split threshold exactly go left, as in scikit-learn
+    internal = np.flatnonzero(np.isfinite(ensemble.threshold))
+    at = np.repeat(x[2000:2001], len(internal), axis=0)
+    at[np.arange(len(internal)), ensemble.feature[internal]] = ensemble.threshold[internal]
+    assert len(at) > 20
     np.testing.assert_allclose(ensemble.predict_proba(at), estimator.predict_proba(at)[:, 1],
                                atol=1e-6, rtol=0)
 

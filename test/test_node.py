@@ -81,7 +81,7 @@ def test_parameters_change_at_run_time(ros, start_node, fisheye_frames, referenc
         r = set_parameters(ros, bad)[0]
         assert not r.successful, bad
     r = set_parameters(ros, {"sky_threshold": 1.5})[0]
-    assert "sky_threshold" in r.reason or "range" in r.reason.lower() or r.reason
+    assert "sky_threshold" in r.reason and "1.5" in r.reason, r.reason
     # the refused values left the old configuration running
     same = keypoint_cloud.decode(sender.send(image_msg(image, 2003)))
     assert len(same) == len(fewer)

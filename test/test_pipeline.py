@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 import sky_filter_ros.features as features
-from sky_filter_ros.features import FeatureError, FovSettings, OrbSettings
-from sky_filter_ros.pipeline import IncompatibleModel, SkyFilter
+from sky_filter_ros.errors import IncompatibleModel, InputError, SettingsError
+from sky_filter_ros.features import FovSettings, OrbSettings
+from sky_filter_ros.pipeline import SkyFilter
 
 
 @pytest.fixture(scope="module")
@@ -98,15 +99,16 @@ def test_mono_image_is_accepted(sky_filter, fisheye_frames):
 
 @pytest.mark.parametrize("bad", [np.zeros((10, 10), np.float32), np.zeros((10, 10, 4), np.uint8),
                                  np.zeros((1, 1, 3), np.uint8), "not an image"])
-def test_bad_images_raise_feature_error(sky_filter, bad):
-    with pytest.raises(FeatureError):
+def test_bad_images_raise_input_error(sky_filter, bad):
+    with pytest.raises(InputError):
         sky_filter.process(bad)
 
 
 def test_max_image_pixels(sky_filter):
     small = sky_filter.reconfigure(max_image_pixels=1000)
-    with pytest.raises(FeatureError, match="max_image_pixels"):
+    with pytest.raises(InputError, match="max_image_pixels") as info:
         small.process(np.zeros((100, 100, 3), np.uint8))
+    assert info.value.kind == "too_large"
 
 
 def test_fov_modes(sky_filter, fisheye_frames, tmp_path):
@@ -123,19 +125,21 @@ def test_fov_modes(sky_filter, fisheye_frames, tmp_path):
     assert len(r.points) > 0 and r.points[:, 0].max() < 400
     r = sky_filter.reconfigure(fov=FovSettings(mode="none")).process(image)
     assert not r.fov.is_circle
-    with pytest.raises(FeatureError, match="radius"):
+    with pytest.raises(SettingsError, match="radius"):
         sky_filter.reconfigure(fov=FovSettings(mode="circle"))
-    with pytest.raises(FeatureError, match="cannot read"):
+    with pytest.raises(SettingsError, match="cannot read"):
         sky_filter.reconfigure(fov=FovSettings(mode="file", mask_file="/nonexistent.png")).process(
             image)
 
 
 def test_invalid_orb_settings_are_refused(sky_filter):
-    for bad in (dict(n_features=0), dict(scale_factor=1.0), dict(n_levels=0), dict(wta_k=3),
-                dict(score_type="best"), dict(first_level=8)):
-        with pytest.raises(FeatureError):
+    for bad, name in ((dict(n_features=0), "n_features"), (dict(scale_factor=1.0), "scale"),
+                      (dict(scale_factor=1.005), "scale_factor"), (dict(n_levels=0), "n_levels"),
+                      (dict(wta_k=3), "wta_k"), (dict(score_type="best"), "score_type"),
+                      (dict(first_level=8), "first_level"), (dict(n_features=2.5), "int")):
+        with pytest.raises(SettingsError, match=name):
             sky_filter.reconfigure(orb=OrbSettings(**bad))
-    with pytest.raises(FeatureError):
+    with pytest.raises(SettingsError, match="sky_threshold"):
         sky_filter.reconfigure(sky_threshold=1.5)
 
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import threading
 import time
-from pathlib import Path
 
 import cv2
 import pytest
+from helpers import rss_mb
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rcl_interfaces.msg import Parameter as ParameterMsg
@@ -26,8 +26,8 @@ from sensor_msgs.msg import CompressedImage, Image, PointCloud2
 
 from sky_filter_ros import image_conversion, keypoint_cloud
 from sky_filter_ros.features import OrbSettings
-from sky_filter_ros.node import SkyFilterNode
 from sky_filter_ros.pipeline import SkyFilter
+from sky_filter_ros.ros.node import SkyFilterNode
 
 ENCODINGS = list(image_conversion.ENCODINGS) + ["yuv422", "32FC1", "", "rgb16", "bgr8 "]
 
@@ -57,22 +57,26 @@ def random_image(draw):
 @settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
 @given(msg=random_image(), compressed=st.binary(max_size=400))
 def test_random_messages_never_escape_a_callback(fuzz_node, msg, compressed):
-    before = fuzz_node.counts.copy()
+    before = fuzz_node.stats.snapshot().counts
     fuzz_node.process(msg, False)  # must not raise
     fuzz_node.process(CompressedImage(format="jpeg", data=compressed), True)
-    after = fuzz_node.counts
-    handled = sum(after.values()) - sum(before.values())
-    assert handled >= 2  # each message was either processed or dropped with a counted reason
-    assert after["dropped_internal_error"] == 0
+    after = fuzz_node.stats.snapshot().counts
+
+    def outcomes(counts):  # processed or dropped with a counted reason
+        return counts.get("processed", 0) + sum(v for k, v in counts.items()
+                                                if k.startswith("dropped_"))
+    assert outcomes(after) - outcomes(before) == 2
+    assert after.get("dropped_internal_error", 0) == 0
 
 
 def test_fuzzed_node_then_processes_a_good_frame(fuzz_node, fisheye_frames):
     image = fisheye_frames[0][0]
-    before = fuzz_node.counts["processed"]
+    before = fuzz_node.stats.snapshot().counts.get("processed", 0)
     fuzz_node.process(image_msg(image, 5), False)
-    assert fuzz_node.counts["processed"] == before + 1
-    assert fuzz_node._last_kept == SkyFilter.load().process(image).n_kept
-    kinds = [k for k in fuzz_node.counts if k.startswith("dropped_")]
+    snap = fuzz_node.stats.snapshot()
+    assert snap.counts["processed"] == before + 1
+    assert snap.last_kept == SkyFilter.load().process(image).n_kept
+    kinds = [k for k in snap.counts if k.startswith("dropped_")]
     assert {"dropped_unknown_encoding", "dropped_short_data", "dropped_zero_size",
             "dropped_too_large", "dropped_corrupt_compressed"} <= set(kinds)
 
@@ -98,13 +102,7 @@ def test_one_throttled_warning_per_kind(ros, start_node, fisheye_frames):
         assert 1 <= text.count(f"frame dropped ({kind})") <= allowed, text
 
 
-def _rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    raise RuntimeError("no VmRSS")
-
-
+@pytest.mark.slow
 def test_overload_keeps_the_node_responsive(ros, start_node, fisheye_frames):
     """1280x966 frames at 60 Hz for 30 s into a node that processes slower than that."""
     node = start_node()
@@ -138,7 +136,7 @@ def test_overload_keeps_the_node_responsive(ros, start_node, fisheye_frames):
             t = time.monotonic()
             assert params.set({"sky_threshold": 0.5})[0].successful
             latencies.append(time.monotonic() - t)
-            memory.append(_rss_mb(node.proc.pid))
+            memory.append(rss_mb(node.proc.pid))
             time.sleep(1.0)
     finally:
         stop.set()
@@ -227,7 +225,7 @@ def test_every_parameter_refuses_out_of_range_and_wrong_type(fuzz_node):
 
     from sky_filter_ros import parameters
 
-    before = fuzz_node.filter
+    before = fuzz_node.config
     for spec in parameters.SPECS:
         for value in _bad_values(spec):
             result = fuzz_node.set_parameters([Parameter(spec.name, value=value)])[0]
@@ -237,6 +235,52 @@ def test_every_parameter_refuses_out_of_range_and_wrong_type(fuzz_node):
             value = not spec.default if spec.type is bool else spec.default
             result = fuzz_node.set_parameters([Parameter(spec.name, value=value)])[0]
             assert not result.successful and result.reason
-    assert fuzz_node.filter is before  # nothing was applied
+    assert fuzz_node.config is before  # nothing was applied
     ok = fuzz_node.set_parameters([Parameter("orb.n_features", value=1500)])[0]
-    assert ok.successful and fuzz_node.filter.settings.orb.n_features == 1500
+    assert ok.successful and fuzz_node.config.filter.settings.orb.n_features == 1500
+
+
+def test_diagnostics_survive_new_drop_kinds_racing_them(fuzz_node, fisheye_frames):
+    """The worker adds a counter the first time a frame of a new kind is dropped, while the
+    diagnostics timer reports every counter: before the counters took one lock, this raised
+    "dictionary changed size during iteration" within a few hundred drops (which ends
+    rclpy.spin, and the node). The switch interval is shortened so that the two threads
+    interleave at every few bytecodes."""
+    import sys
+
+    from rclpy.logging import LoggingSeverity
+
+    small = image_msg(cv2.resize(fisheye_frames[0][0], (200, 200)), 7)
+    fuzz_node.get_logger().set_level(LoggingSeverity.ERROR)  # 3000 first-of-a-kind warnings
+    errors: list[BaseException] = []
+    stop = threading.Event()
+
+    def diagnostics_timer() -> None:
+        while not stop.is_set():
+            try:
+                fuzz_node._publish_diagnostics()
+            except Exception as exc:  # noqa: BLE001 - the failure under test
+                errors.append(exc)
+                return
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    timer = threading.Thread(target=diagnostics_timer)
+    timer.start()
+    processed_before = fuzz_node.stats.snapshot().counts.get("processed", 0)
+    try:
+        for i in range(3000):
+            fuzz_node._reject(f"race_kind_{i}", "a kind of its own")
+            if i % 100 == 0:
+                fuzz_node.process(small, False)
+            if errors:
+                break
+    finally:
+        stop.set()
+        timer.join()
+        sys.setswitchinterval(interval)
+        fuzz_node.get_logger().set_level(LoggingSeverity.INFO)
+    assert not errors, errors
+    counts = fuzz_node.stats.snapshot().counts
+    assert all(counts[f"dropped_race_kind_{i}"] == 1 for i in range(3000))
+    assert counts["processed"] == processed_before + 30

@@ -1,13 +1,18 @@
-"""10,000 frames through the pipeline and through the node: resident memory stays flat."""
+"""10,000 frames through the pipeline and through the node: resident memory stays flat.
+
+Memory is compared between the middle and the end of each run, not from the first frames on:
+allocator arenas and DDS history grow in steps until they reach their working size (seen here as
+one step of about 7 MB somewhere in the first few thousand frames, then flat), which is not a
+leak. A leak of even 1 kB per frame would add 5 MB over the second half and fail the 5% bound.
+"""
 
 from __future__ import annotations
 
-import resource
 import time
-from pathlib import Path
 
 import numpy as np
-from conftest import SAMPLES, load_sample, sample_rows
+import pytest
+from helpers import SAMPLES, load_sample, rss_mb, sample_rows
 from rclpy.qos import QoSProfile
 from ros_helpers import NODE, Collector, image_msg
 from sensor_msgs.msg import Image, PointCloud2
@@ -15,63 +20,49 @@ from sensor_msgs.msg import Image, PointCloud2
 from sky_filter_ros.pipeline import SkyFilter
 
 FRAMES = 10_000
+pytestmark = pytest.mark.slow
 
 
-def _rss_mb(pid: str | int = "self") -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    raise RuntimeError("no VmRSS")
-
-
-def _small_frames() -> list[np.ndarray]:
-    """The all-sky samples (480x450), and the fisheye ones at a third of their size."""
-    out = []
-    for row in sample_rows():
-        image, _, _ = load_sample(row)
-        if row["source"] == "wsiseg_allsky":
-            out.append(image)
+def _allsky_frames() -> list[np.ndarray]:
+    """The committed all-sky samples (480x450): small, so that 10,000 frames take ~100 s."""
+    out = [load_sample(row)[0] for row in sample_rows() if row["source"] == "wsiseg_allsky"]
     assert out, SAMPLES
     return out
 
 
 def test_pipeline_soak():
     f = SkyFilter.load(n_features=500)
-    frames = _small_frames()
-    rss = []
+    frames = _allsky_frames()
+    trace = {}
     for i in range(FRAMES):
-        f.process(frames[i % len(frames)])
-        if i == 500:
-            rss.append(_rss_mb())
-    rss.append(_rss_mb())
-    assert rss[1] <= rss[0] * 1.05, rss
-    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss > 0
+        result = f.process(frames[i % len(frames)])
+        assert len(result.points) > 0
+        if i % 1000 == 0:
+            trace[i] = round(rss_mb(), 1)
+    end = rss_mb()
+    assert end <= trace[FRAMES // 2] * 1.05, (end, trace)
 
 
 def test_node_soak(ros, start_node):
     node = start_node(["-p", "orb.n_features:=500"])
     pub = ros.create_publisher(Image, "/test/image", QoSProfile(depth=10))
     clouds = Collector(ros, PointCloud2, f"{NODE}/keypoints")
-    frames = [image_msg(im, 0) for im in _small_frames()]
+    frames = [image_msg(im, 0) for im in _allsky_frames()]
     end = time.monotonic() + 15
     while pub.get_subscription_count() == 0 and time.monotonic() < end:
         time.sleep(0.05)
-    rss_after_500 = None
-    trace = []  # resident MB every 1000 frames sent, for the failure message
+    trace = {}  # resident MB every 1000 frames sent
     t0 = time.monotonic()
     for i in range(FRAMES):
         msg = frames[i % len(frames)]
         msg.header.stamp.sec = i
         pub.publish(msg)
-        if rss_after_500 is None and len(clouds.messages) >= 500:
-            rss_after_500 = _rss_mb(node.proc.pid)  # after the node's first 500 frames
         if i % 1000 == 0:
-            trace.append(round(_rss_mb(node.proc.pid), 1))
+            trace[i] = round(rss_mb(node.proc.pid), 1)
         time.sleep(max(0.0, t0 + (i + 1) / 100.0 - time.monotonic()))  # 100 Hz
     time.sleep(1.0)
-    rss_end = _rss_mb(node.proc.pid)
+    rss_end = rss_mb(node.proc.pid)
     processed = len({m.header.stamp.sec for m in clouds.messages})
     clouds.messages.clear()
     assert processed > FRAMES // 4, processed
-    assert rss_after_500 is not None
-    assert rss_end <= rss_after_500 * 1.05, (rss_after_500, rss_end, trace)
+    assert rss_end <= trace[FRAMES // 2] * 1.05, (rss_end, trace)

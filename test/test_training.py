@@ -8,12 +8,13 @@ import subprocess
 import cv2
 import numpy as np
 import pytest
-from conftest import SAMPLES, console_script, load_sample, sample_rows
+from helpers import SAMPLES, console_script, load_sample, sample_rows
 
-from sky_filter_ros import datasets, scoring
+from sky_filter_ros.errors import IncompatibleModel
+from sky_filter_ros.evaluation import datasets, scoring
+from sky_filter_ros.evaluation.labels import label_keypoints
 from sky_filter_ros.features import OrbSettings, detect_fov
-from sky_filter_ros.labels import label_keypoints
-from sky_filter_ros.pipeline import IncompatibleModel, SkyFilter
+from sky_filter_ros.pipeline import SkyFilter
 from sky_filter_training import extract, samples
 
 
@@ -171,7 +172,7 @@ def test_shipped_model_reproduces_its_recorded_validation(shared_data):
         source += [item.source] * int(lab.keep.sum())
     b = scoring.breakdown(np.concatenate(label), np.concatenate(prob), np.array(source),
                           np.full(len(source), 99.0), 0.5)["all"]
-    assert b["mean_per_source_balanced_accuracy"] == pytest.approx(
+    assert b.mean_per_source_balanced_accuracy == pytest.approx(
         meta["validation"]["mean_per_source_balanced_accuracy"], abs=1e-9)
-    assert b["mean_per_source_balanced_accuracy"] >= 0.88
-    assert b["min_per_source_balanced_accuracy"] >= 0.75
+    assert b.mean_per_source_balanced_accuracy >= 0.88
+    assert b.min_per_source_balanced_accuracy >= 0.75

@@ -16,8 +16,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # HistGradientBoosting stalls wit
 
 import numpy as np  # noqa: E402
 
-from sky_filter_ros import datasets
-from sky_filter_ros import scoring as metrics
+from sky_filter_ros.errors import SkyFilterError
+from sky_filter_ros.evaluation import datasets
+from sky_filter_ros.evaluation import scoring as metrics
 from sky_filter_ros.features import OrbSettings, column_indices  # noqa: E402
 
 from . import extract, fit, report, samples  # noqa: E402
@@ -68,15 +69,18 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     bd = store.boundary_distance[val]
     val_bal = samples.balance(store, val, per_source=True, seed=args.seed)
     pb = result.ensemble.predict_proba(store.x[val_bal][:, columns])
-    balanced_block = {"pooled": metrics.scores(store.label[val_bal], pb, 0.5)}
+    balanced_block = {"pooled": metrics.scores(store.label[val_bal], pb, 0.5).as_dict()}
     for s in np.unique(store.source[val_bal]):
         j = store.source[val_bal] == s
-        balanced_block[str(s)] = metrics.scores(store.label[val_bal][j], pb[j], 0.5)
+        balanced_block[str(s)] = metrics.scores(store.label[val_bal][j], pb[j], 0.5).as_dict()
+    headline = metrics.breakdown(lab, p, src, bd, 0.5)["all"]
     validation = {
         "split": args.split,
-        "threshold_0.5": metrics.breakdown(lab, p, src, bd, 0.5),
-        "operating": metrics.breakdown(lab, p, src, bd, result.operating_threshold),
-        "patch_label": metrics.breakdown(store.sky_share[val] >= 0.5, p, src, bd, 0.5),
+        "threshold_0.5": metrics.breakdown_dict(metrics.breakdown(lab, p, src, bd, 0.5)),
+        "operating": metrics.breakdown_dict(
+            metrics.breakdown(lab, p, src, bd, result.operating_threshold)),
+        "patch_label": metrics.breakdown_dict(
+            metrics.breakdown(store.sky_share[val] >= 0.5, p, src, bd, 0.5)),
         "balanced": balanced_block,
         "thresholds": metrics.threshold_table(lab, p, src),
     }
@@ -87,11 +91,10 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         est = result.estimator.__class__(**result.estimator.get_params())
         est.fit(store.x[rbal][:, columns], store.label[rbal])
         rp = est.predict_proba(store.x[rval][:, columns])[:, 1]
-        summary_validation["random"] = metrics.breakdown(
-            store.label[rval], rp, store.source[rval], store.boundary_distance[rval], 0.5)
+        summary_validation["random"] = metrics.breakdown_dict(metrics.breakdown(
+            store.label[rval], rp, store.source[rval], store.boundary_distance[rval], 0.5))
     model_out = Path(args.model_out)
     predict_ms = fit.predict_ms_per_2000(result.ensemble, store.x[val][:, columns])
-    headline = validation["threshold_0.5"]["all"]
     data_summary = {
         "data": data or str(args.data or out), "images": len(store.image_ids),
         "keypoints": int(len(store)), "sources": sorted(set(store.sources)),
@@ -99,9 +102,10 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         "balanced_training_rows": int(len(train_bal)), "split": args.split, "seed": args.seed,
         "terms": args.terms,
     }
-    val_meta = {"mean_per_source_balanced_accuracy": headline["mean_per_source_balanced_accuracy"],
-                "per_source_balanced_accuracy": {k: v["balanced_accuracy"] for k, v in
-                                                 headline.items() if isinstance(v, dict)},
+    val_meta = {"mean_per_source_balanced_accuracy": headline.mean_per_source_balanced_accuracy,
+                "per_source_balanced_accuracy": {
+                    "pooled": headline.pooled.balanced_accuracy,
+                    **{k: v.balanced_accuracy for k, v in headline.per_source.items()}},
                 "predict_ms_per_2000": predict_ms, "threshold": 0.5, "split": args.split,
                 "groups": sorted(set(store.group[val])) if args.split == "group" else []}
     digest = fit.write_model(model_out, result, names, OrbSettings(**_orb_args(args)),
@@ -140,9 +144,8 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     print(f"model {model_out} ({summary['model_bytes']} bytes, sha256 {digest[:12]}), report "
           f"{path}", file=sys.stderr)
     print(f"grouped validation: mean per-source balanced accuracy "
-          f"{headline['mean_per_source_balanced_accuracy']:.3f}; " +
-          ", ".join(f"{k} {v['balanced_accuracy']:.3f}" for k, v in headline.items()
-                    if isinstance(v, dict) and k != "pooled") +
+          f"{headline.mean_per_source_balanced_accuracy:.3f}; " +
+          ", ".join(f"{k} {v.balanced_accuracy:.3f}" for k, v in headline.per_source.items()) +
           f"; predict {predict_ms:.2f} ms per 2000 keypoints")
     return 0
 
@@ -214,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_fit(args)
         summary = cmd_extract(args)
         return cmd_fit(args, summary["image_ids"], str(args.data))
-    except (datasets.DatasetError, FileNotFoundError, ValueError) as exc:
+    except (SkyFilterError, OSError) as exc:  # data set, settings, model; missing files
         print(f"sky-filter-train: error: {exc}", file=sys.stderr)
         return 2
 

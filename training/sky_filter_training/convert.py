@@ -14,6 +14,7 @@ from sklearn.ensemble import (
     RandomForestClassifier,
 )
 
+from sky_filter_ros.errors import ModelError
 from sky_filter_ros.model import TreeEnsemble, from_trees
 
 
@@ -31,9 +32,9 @@ def _forest_trees(forest: RandomForestClassifier | ExtraTreesClassifier) -> list
 
 def _boosting_trees(model: HistGradientBoostingClassifier) -> tuple[list[dict], float]:
     if model.n_trees_per_iteration_ != 1:
-        raise ValueError("only binary HistGradientBoosting models are supported")
+        raise ModelError("only binary HistGradientBoosting models are supported")
     if getattr(model, "is_categorical_", None) is not None and np.any(model.is_categorical_):
-        raise ValueError("categorical features are not supported")
+        raise ModelError("categorical features are not supported")
     trees = []
     for (predictor,) in model._predictors:
         nodes = predictor.nodes
@@ -54,4 +55,4 @@ def to_ensemble(estimator) -> TreeEnsemble:
     if isinstance(estimator, HistGradientBoostingClassifier):
         trees, baseline = _boosting_trees(estimator)
         return from_trees("logit_sum", trees, n_features, baseline)
-    raise TypeError(f"cannot convert {type(estimator).__name__}")
+    raise ModelError(f"cannot convert {type(estimator).__name__}")

@@ -22,9 +22,10 @@ import numpy as np
 from joblib import Parallel, delayed
 
 from sky_filter_ros import features
-from sky_filter_ros.datasets import DatasetError, LabelledImage
+from sky_filter_ros.errors import DatasetError
+from sky_filter_ros.evaluation.datasets import LabelledImage
+from sky_filter_ros.evaluation.labels import label_keypoints
 from sky_filter_ros.features import OrbSettings
-from sky_filter_ros.labels import label_keypoints
 
 
 def sample_path(out_dir: Path, item: LabelledImage) -> Path:

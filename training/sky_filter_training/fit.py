@@ -10,6 +10,7 @@ from __future__ import annotations
 import platform
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import joblib
@@ -25,7 +26,8 @@ from sklearn.model_selection import GroupKFold, RandomizedSearchCV
 
 import sky_filter_ros
 from sky_filter_ros import features, model
-from sky_filter_ros import scoring as metrics
+from sky_filter_ros.errors import SettingsError
+from sky_filter_ros.evaluation import scoring as metrics
 from sky_filter_ros.features import OrbSettings
 
 from .convert import to_ensemble
@@ -51,7 +53,7 @@ def estimator_and_space(kind: str, seed: int):
         space = {"max_iter": randint(20, 61), "max_depth": randint(3, 7),
                  "learning_rate": uniform(0.05, 0.25), "min_samples_leaf": randint(20, 200)}
         return HistGradientBoostingClassifier(random_state=seed, early_stopping=False), space
-    raise ValueError(f"unknown model kind {kind!r} (rf, extratrees, hgb)")
+    raise SettingsError(f"unknown model kind {kind!r} (rf, extratrees, hgb)")
 
 
 SCORE_TOLERANCE = 0.005  # search scores this close to the best count as equal
@@ -75,7 +77,7 @@ def cheapest_within(cv_results: dict, kind: str, tolerance: float = SCORE_TOLERA
 
 @dataclass
 class FitResult:
-    estimator: object
+    estimator: Any  # a fitted scikit-learn classifier
     ensemble: model.TreeEnsemble
     best_params: dict
     operating_threshold: float

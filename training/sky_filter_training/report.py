@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from sky_filter_ros import overlay
-from sky_filter_ros import scoring as metrics
+from sky_filter_ros.evaluation import scoring as metrics
 
 
 def _fmt(v) -> str:

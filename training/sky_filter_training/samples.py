@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sky_filter_ros.errors import DatasetError
+
 
 @dataclass
 class Samples:
@@ -85,7 +87,7 @@ def balance(samples: Samples, rows: np.ndarray, per_class: int | None = None,
             continue
         picked += [rng.choice(sky, k, replace=False), rng.choice(ground, k, replace=False)]
     if not picked:
-        raise ValueError("no class has examples to balance")
+        raise DatasetError("no class has examples to balance")
     return np.sort(np.concatenate(picked))
 
 
@@ -100,7 +102,7 @@ def group_split(samples: Samples, validation_share: float = 0.34,
     for source in np.unique(sources):
         names, counts = np.unique(groups[sources == source], return_counts=True)
         if len(names) < 2:
-            raise ValueError(f"source {source} has one group only: it cannot be split by group")
+            raise DatasetError(f"source {source} has one group only: it cannot be split by group")
         order = rng.permutation(len(names))
         taken = 0
         for j in order:

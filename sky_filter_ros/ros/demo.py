@@ -14,15 +14,21 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 
-from . import image_conversion, keypoint_cloud, local_dds, sample_bag
+from .. import image_conversion, keypoint_cloud, package_files
+from . import local_dds, sample_bag
 
 
 def _script(name: str) -> str:
-    candidate = Path(sys.executable).parent / name
-    return str(candidate) if candidate.exists() else name
+    """A sibling executable: beside the running one (colcon installs all of them into
+    lib/sky_filter_ros/), else beside the interpreter (a venv's bin/), else on PATH."""
+    for folder in (Path(sys.argv[0]).resolve().parent, Path(sys.executable).parent):
+        if (folder / name).exists():
+            return str(folder / name)
+    return name
 
 
 def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0) -> int:
@@ -38,31 +44,37 @@ def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         bag = sample_bag.write(Path(tmp) / "fisheye_samples", rate_hz=rate_hz)
         frames = len(sample_bag.sample_images())
-        print(f"sample bag: {frames} real fisheye frames on {sample_bag.TOPIC} "
-              f"(ROS_DOMAIN_ID={domain}, localhost only)")
+        print(f"sample bag: {frames} real fisheye frames from {package_files.require('samples')} "
+              f"on {sample_bag.TOPIC} (ROS_DOMAIN_ID={domain}, localhost only)")
         node = subprocess.Popen([_script("sky_filter_node"), "--ros-args", "-r",
                                  f"image:={sample_bag.TOPIC}", "-p",
                                  "publish_sky_keypoints:=true"], env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         log: list[str] = []
-        threading.Thread(target=lambda: [log.append(x.rstrip()) for x in node.stdout],
-                         daemon=True).start()
+
+        def read_log(stream: Any) -> None:
+            for line in stream:
+                log.append(line.rstrip())
+
+        threading.Thread(target=read_log, args=(node.stdout,), daemon=True).start()
         rclpy.init()
         listener = rclpy.create_node("sky_filter_demo")
-        clouds: dict[int, object] = {}
-        sky_clouds: dict[int, object] = {}
-        overlays: dict[int, object] = {}
+        clouds: dict[int, Any] = {}
+        sky_clouds: dict[int, Any] = {}
+        overlays: dict[int, Any] = {}
 
-        def key(msg) -> int:
-            return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        def keep_first(store: dict[int, Any]) -> Any:
+            """A callback keeping the first message of each stamp."""
+            def callback(msg: Any) -> None:
+                store.setdefault(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, msg)
+            return callback
 
         qos = QoSProfile(depth=20)
-        listener.create_subscription(PointCloud2, "/sky_filter/keypoints",
-                                     lambda m: clouds.setdefault(key(m), m), qos)
+        listener.create_subscription(PointCloud2, "/sky_filter/keypoints", keep_first(clouds),
+                                     qos)
         listener.create_subscription(PointCloud2, "/sky_filter/sky_keypoints",
-                                     lambda m: sky_clouds.setdefault(key(m), m), qos)
-        listener.create_subscription(Image, "/sky_filter/debug_image",
-                                     lambda m: overlays.setdefault(key(m), m), qos)
+                                     keep_first(sky_clouds), qos)
+        listener.create_subscription(Image, "/sky_filter/debug_image", keep_first(overlays), qos)
         executor = SingleThreadedExecutor()
         executor.add_node(listener)
         threading.Thread(target=executor.spin, daemon=True).start()

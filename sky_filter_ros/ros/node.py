@@ -3,18 +3,19 @@
 Threading: the subscription callback only stores the newest frame (an older unprocessed frame is
 dropped and counted); a worker thread processes frames, so the executor stays free to answer
 parameter services and to count arrivals however slow a frame is. A parameter change builds a
-whole new SkyFilter in the set-parameters callback and swaps it in one assignment: a frame runs
-with the old configuration or the new one, never half of each.
+whole new :class:`NodeConfig` (the SkyFilter and the output switches) in the set-parameters
+callback and swaps it in one assignment: a frame runs with the old configuration or the new one,
+never half of each. Counters and timings live in :class:`NodeStats`, behind one lock, because the
+worker writes them while the diagnostics timer reads them.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from collections import Counter, deque
+from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
@@ -29,9 +30,11 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image, PointCloud2, PointField
 
-from . import frame_outputs, image_conversion, model, parameters
-from .features import FeatureError
-from .pipeline import DEFAULT_MODEL_PATH, SkyFilter
+from .. import frame_outputs, image_conversion, parameters
+from ..errors import InputError, ModelError, SettingsError
+from ..pipeline import SkyFilter
+from ..settings import Spec
+from .node_stats import NodeStats
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -39,17 +42,25 @@ MESSAGE_TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
 WARN_EVERY_S = 5.0
 
 
-def _descriptor(spec: parameters.Spec) -> ParameterDescriptor:
+def _descriptor(spec: Spec) -> ParameterDescriptor:
     d = ParameterDescriptor(name=spec.name, type=_TYPES[spec.type], read_only=spec.read_only,
                             description=spec.description)
     if spec.choices:
         d.additional_constraints = "one of: " + ", ".join(spec.choices)
-    if spec.low is not None and spec.type is int:
+    if spec.low is not None and spec.high is not None and spec.type is int:
         d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=0)]
-    elif spec.low is not None and spec.type is float:
+    elif spec.low is not None and spec.high is not None and spec.type is float:
         d.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
                                                      to_value=float(spec.high), step=0.0)]
     return d
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """What one frame is processed with; replaced whole, never changed in place."""
+
+    filter: SkyFilter
+    publish_sky: bool
 
 
 class SkyFilterNode(Node):
@@ -58,16 +69,15 @@ class SkyFilterNode(Node):
         started = time.perf_counter()
         path_spec = parameters.SPEC_BY_NAME["model_path"]
         model_path = self.declare_parameter("model_path", "", _descriptor(path_spec)).value
-        self.filter = SkyFilter.load(model_path or None)  # raises ModelError: refuse to start
+        loaded = SkyFilter.load(model_path or None)  # raises ModelError: refuse to start
         load_ms = (time.perf_counter() - started) * 1e3
-        default_threshold = float(self.filter.settings.sky_threshold)
+        default_threshold = float(loaded.settings.sky_threshold)
         for spec in parameters.SPECS:
             if spec.name == "model_path":
                 continue
             default = default_threshold if spec.default is None else spec.default
             self.declare_parameter(spec.name, default, _descriptor(spec))
-        self.filter = self._build_filter(self._values(), None)
-        self.publish_sky = bool(self.get_parameter("publish_sky_keypoints").value)
+        self.config = self._config(self._values(), loaded)  # SettingsError: refuse to start
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.pub_keypoints = self.create_publisher(PointCloud2, "~/keypoints", 10)
@@ -86,11 +96,8 @@ class SkyFilterNode(Node):
         else:
             self.create_subscription(Image, "image", self._on_image, qos)
 
-        self.counts: Counter[str] = Counter()
+        self.stats = NodeStats()
         self._last_warning: dict[str, float] = {}
-        self._times_ms: deque[float] = deque(maxlen=300)
-        self._stamps: deque[float] = deque(maxlen=300)
-        self._last_kept = self._last_removed = 0
         self._pending: tuple[Any, bool] | None = None
         self._cv = threading.Condition()
         self._running = True
@@ -98,25 +105,20 @@ class SkyFilterNode(Node):
         self._worker.start()
         self.create_timer(1.0, self._publish_diagnostics)
         self._last_log = time.monotonic()
+        f = self.config.filter
         self.get_logger().info(
-            f"model {self.filter.model.model_id} loaded from {self.filter.model_path} in "
-            f"{load_ms:.0f} ms (threshold {self.filter.settings.sky_threshold:.2f}); ready in "
+            f"model {f.model.model_id} loaded from {f.model_path} in "
+            f"{load_ms:.0f} ms (threshold {f.settings.sky_threshold:.2f}); ready in "
             f"{(time.perf_counter() - started) * 1e3:.0f} ms")
 
     # ---- parameters ---------------------------------------------------------------------
     def _values(self) -> dict[str, Any]:
         return {s.name: self.get_parameter(s.name).value for s in parameters.SPECS}
 
-    def _build_filter(self, values: dict[str, Any], current: SkyFilter | None) -> SkyFilter:
-        """A SkyFilter for these parameter values (loading another model file if it changed)."""
-        base = current or self.filter
-        settings = parameters.filter_settings(
-            {k: v for k, v in values.items() if k != "model_path"},
-            default_threshold=base.model.operating_threshold)
-        resolved = str(values["model_path"] or DEFAULT_MODEL_PATH)
-        if resolved != base.model_path:
-            return base.reconfigure(settings, model_file=model.load(resolved), model_path=resolved)
-        return base.reconfigure(settings)
+    def _config(self, values: dict[str, Any], current: SkyFilter) -> NodeConfig:
+        """The configuration for these parameter values; raises, changing nothing, if invalid."""
+        return NodeConfig(parameters.build_filter(values, current),
+                          bool(values["publish_sky_keypoints"]))
 
     def _on_set_parameters(self, params: list[rclpy.parameter.Parameter]) -> SetParametersResult:
         values = self._values()
@@ -124,25 +126,20 @@ class SkyFilterNode(Node):
             if p.name not in parameters.SPEC_BY_NAME:
                 return SetParametersResult(successful=False, reason=f"unknown parameter {p.name}")
             values[p.name] = p.value
-        reason = parameters.check_all(values)
-        if reason is None:
-            try:
-                new_filter = self._build_filter(values, self.filter)
-            except (FeatureError, model.ModelError) as exc:
-                reason = str(exc)
-        if reason is not None:
-            self.get_logger().warning(f"parameter change refused: {reason}")
-            return SetParametersResult(successful=False, reason=reason)
-        self.filter = new_filter  # one assignment: the next frame sees all of it
-        self.publish_sky = bool(values["publish_sky_keypoints"])
+        try:
+            config = self._config(values, self.config.filter)
+        except (SettingsError, ModelError) as exc:
+            self.get_logger().warning(f"parameter change refused: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.config = config  # one assignment: the next frame sees all of it
         return SetParametersResult(successful=True)
 
     # ---- input --------------------------------------------------------------------------
     def _offer(self, msg: Any, compressed: bool) -> None:
         with self._cv:
-            self.counts["received"] += 1
+            self.stats.add("received")
             if self._pending is not None:
-                self.counts["dropped_backlog"] += 1
+                self.stats.dropped("backlog")
             self._pending = (msg, compressed)
             self._cv.notify()
 
@@ -153,12 +150,12 @@ class SkyFilterNode(Node):
         self._offer(msg, True)
 
     def _reject(self, kind: str, message: str) -> None:
-        self.counts[f"dropped_{kind}"] += 1
+        """Count a dropped frame and warn about its kind at most once per WARN_EVERY_S."""
+        so_far = self.stats.dropped(kind)
         now = time.monotonic()
         if now - self._last_warning.get(kind, -1e9) >= WARN_EVERY_S:
             self._last_warning[kind] = now
-            self.get_logger().warning(f"frame dropped ({kind}): {message} "
-                                      f"[{self.counts[f'dropped_{kind}']} so far]")
+            self.get_logger().warning(f"frame dropped ({kind}): {message} [{so_far} so far]")
 
     # ---- processing ---------------------------------------------------------------------
     def _work(self) -> None:
@@ -168,6 +165,8 @@ class SkyFilterNode(Node):
                     self._cv.wait(0.5)
                 if not self._running:
                     return
+                if self._pending is None:
+                    continue
                 msg, compressed = self._pending
                 self._pending = None
             try:
@@ -176,20 +175,21 @@ class SkyFilterNode(Node):
                 self._reject("internal_error", f"{type(exc).__name__}: {exc}")
 
     def process(self, msg: Any, compressed: bool) -> None:
-        f = self.filter  # one configuration for the whole frame
+        config = self.config  # one configuration for the whole frame
+        f = config.filter
         t0 = time.perf_counter()
         try:
             image = image_conversion.message_to_array(msg, compressed,
                                                       f.settings.max_image_pixels)
             result = f.process(image)
-        except image_conversion.ImageError as exc:
+        except InputError as exc:
             self._reject(exc.kind, str(exc))
             return
-        except FeatureError as exc:
-            self._reject("bad_image", str(exc))
+        except SettingsError as exc:  # e.g. an fov.mask_file of another size than the frames
+            self._reject("bad_settings", str(exc))
             return
         cloud, sky = frame_outputs.keypoint_clouds(MESSAGE_TYPES, msg.header, result,
-                                                   self.publish_sky)
+                                                   config.publish_sky)
         self.pub_keypoints.publish(cloud)
         if sky is not None:
             self.pub_sky.publish(sky)
@@ -197,53 +197,41 @@ class SkyFilterNode(Node):
         if self.pub_debug.get_subscription_count() > 0:  # drawn only when someone looks
             self.pub_debug.publish(frame_outputs.debug_image(MESSAGE_TYPES, msg.header, image,
                                                              result, ms))
-            self.counts["debug_images"] += 1
-        self.counts["processed"] += 1
-        self._times_ms.append(ms)
-        self._stamps.append(time.monotonic())
-        self._last_kept, self._last_removed = result.n_kept, result.n_sky
-        self.counts["kept_total"] += result.n_kept
-        self.counts["removed_total"] += result.n_sky
+            self.stats.add("debug_images")
+        self.stats.frame_done(ms, result.n_kept, result.n_sky)
         self._maybe_log()
 
     # ---- reporting ----------------------------------------------------------------------
-    def _rate_hz(self) -> float:
-        if len(self._stamps) < 2 or self._stamps[-1] == self._stamps[0]:
-            return 0.0
-        return (len(self._stamps) - 1) / (self._stamps[-1] - self._stamps[0])
-
     def _maybe_log(self) -> None:
         now = time.monotonic()
         if now - self._last_log < 5.0:
             return
         self._last_log = now
-        times = np.asarray(self._times_ms)
+        snap = self.stats.snapshot()
         self.get_logger().info(
-            f"{self.counts['processed']} frames, {self._rate_hz():.1f} Hz, "
-            f"{np.median(times):.1f} ms median; last frame kept {self._last_kept}, removed "
-            f"{self._last_removed}; dropped {self.dropped_total()}")
-
-    def dropped_total(self) -> int:
-        return sum(v for k, v in self.counts.items() if k.startswith("dropped_"))
+            f"{snap.counts.get('processed', 0)} frames, {snap.rate_hz:.1f} Hz, "
+            f"{snap.time_percentile(50):.1f} ms median; last frame kept {snap.last_kept}, "
+            f"removed {snap.last_removed}; dropped {snap.dropped_total}")
 
     def _publish_diagnostics(self) -> None:
-        times = np.asarray(self._times_ms) if self._times_ms else np.zeros(1)
+        snap = self.stats.snapshot()
+        f = self.config.filter
         status = DiagnosticStatus(name=f"{self.get_name()}: sky filter", hardware_id="",
                                   level=DiagnosticStatus.OK, message="ok")
-        if self.counts["processed"] == 0:
+        if snap.counts.get("processed", 0) == 0:
             status.level, status.message = DiagnosticStatus.WARN, "no frame processed yet"
-        elif any(k.startswith("dropped_") and k != "dropped_backlog" for k in self.counts):
+        elif snap.bad_frames:
             status.level, status.message = DiagnosticStatus.WARN, "bad frames dropped"
         values = {
-            "frequency_hz": f"{self._rate_hz():.2f}",
-            "processing_ms_median": f"{np.median(times):.2f}",
-            "processing_ms_p95": f"{np.percentile(times, 95):.2f}",
-            "keypoints_kept_last": str(self._last_kept),
-            "keypoints_removed_last": str(self._last_removed),
-            "sky_threshold": f"{self.filter.settings.sky_threshold:.3f}",
-            "model_id": self.filter.model.model_id,
-            "frames_dropped": str(self.dropped_total()),
-            **{k: str(v) for k, v in sorted(self.counts.items())},
+            "frequency_hz": f"{snap.rate_hz:.2f}",
+            "processing_ms_median": f"{snap.time_percentile(50):.2f}",
+            "processing_ms_p95": f"{snap.time_percentile(95):.2f}",
+            "keypoints_kept_last": str(snap.last_kept),
+            "keypoints_removed_last": str(snap.last_removed),
+            "sky_threshold": f"{f.settings.sky_threshold:.3f}",
+            "model_id": f.model.model_id,
+            "frames_dropped": str(snap.dropped_total),
+            **{k: str(v) for k, v in sorted(snap.counts.items())},
         }
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
@@ -266,7 +254,7 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except model.ModelError as exc:
+    except (ModelError, SettingsError) as exc:
         rclpy.logging.get_logger(parameters.NODE_NAME).fatal(f"cannot start: {exc}")
         code = 1
     finally:

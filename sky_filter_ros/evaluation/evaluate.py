@@ -16,11 +16,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import overlay, scoring, sky_detector
+from .. import overlay
+from ..features import FieldOfView
+from ..pipeline import SkyFilter
+from . import scoring, sky_detector
 from .datasets import LabelledImage
-from .features import FieldOfView
 from .labels import label_keypoints
-from .pipeline import SkyFilter
 
 STATIC_FRACTIONS = np.round(np.arange(0.05, 0.96, 0.05), 2)
 
@@ -73,7 +74,7 @@ def fit_static_fractions(scores: list[ImageScore]) -> dict[str, float]:
 
         def bacc(f: float, part=part, label=label) -> float:
             pred = np.concatenate([static_mask(s, f) for s in part]).astype(np.float32)
-            v = scoring.scores(label, pred, 0.5)["balanced_accuracy"]
+            v = scoring.scores(label, pred, 0.5).balanced_accuracy
             return -1.0 if np.isnan(v) else v
         chosen[source] = float(max(STATIC_FRACTIONS, key=bacc))
     return chosen
@@ -83,11 +84,10 @@ def _method_scores(label, predicted, distance) -> dict:
     out = {}
     for subset, keep in (("all", np.ones(len(label), bool)),
                          ("outside_boundary_band", distance > scoring.BOUNDARY_BAND_PX)):
-        s = scoring.scores(label[keep], predicted[keep].astype(np.float32), 0.5)
+        sc = scoring.scores(label[keep], predicted[keep].astype(np.float32), 0.5)
+        s = sc.as_dict()
         s["sky_removed_share"] = s.pop("sky_recall")
-        c = s["confusion"]
-        s["non_sky_kept_share"] = c["tn"] / (c["tn"] + c["fp"]) if c["tn"] + c["fp"] else \
-            float("nan")
+        s["non_sky_kept_share"] = sc.non_sky_kept
         s.pop("roc_auc")
         out[subset] = s
     return out

@@ -11,21 +11,21 @@ from pathlib import Path
 
 import cv2
 
-from . import image_conversion
+from .. import image_conversion, package_files
 
-SAMPLES = Path(__file__).resolve().parent.parent / "samples"
 TOPIC = "/camera/fisheye/image_raw"
 FRAME_ID = "fisheye_optical"
 
 
 def sample_images(sources: tuple[str, ...] = ("fisheye_gnss_sky", "wsiseg_allsky")) -> list:
     """(stem, BGR image, sky mask path) of the committed fisheye samples."""
+    samples = package_files.require("samples")
     out = []
-    with (SAMPLES / "manifest.tsv").open(newline="") as f:
+    with (samples / "manifest.tsv").open(newline="") as f:
         for row in csv.DictReader(f, delimiter="\t"):
             if row["source"] in sources:
-                out.append((row["stem"], cv2.imread(str(SAMPLES / row["image"])),
-                            SAMPLES / row["sky_mask"]))
+                out.append((row["stem"], cv2.imread(str(samples / row["image"])),
+                            samples / row["sky_mask"]))
     return out
 
 

@@ -9,21 +9,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from .. import package_files
+
 PROFILE_NAME = "fastdds_localhost.xml"
 
 
 def profile_path() -> Path | None:
     """The Fast DDS profile from the source tree, or from the installed share directory."""
-    here = Path(__file__).resolve().parent.parent / "config" / PROFILE_NAME
-    if here.exists():
-        return here
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        shared = Path(get_package_share_directory("sky_filter_ros")) / "config" / PROFILE_NAME
-        return shared if shared.exists() else None
-    except Exception:  # no ament index: not installed by colcon
-        return None
+    return package_files.find(f"config/{PROFILE_NAME}")
 
 
 def environment(domain_id: int | None = None, base: dict[str, str] | None = None) -> dict[str, str]:

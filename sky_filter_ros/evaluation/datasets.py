@@ -15,18 +15,16 @@ from __future__ import annotations
 import csv
 import json
 import re
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from ..errors import DatasetError
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
-
-
-class DatasetError(ValueError):
-    """A data set that cannot be read, with the reason."""
 
 
 @dataclass(frozen=True)
@@ -248,27 +246,24 @@ class _BagFrame:
         self._image, self._mask_path = image, mask_path
 
     def load(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        return self._image, _read_mask(self._mask_path, self._image.shape[:2], "sky mask") > 127, \
-            None
+        shape = (int(self._image.shape[0]), int(self._image.shape[1]))
+        return self._image, _read_mask(self._mask_path, shape, "sky mask") > 127, None
 
 
-def bag_frames(bag: str | Path, masks: str | Path, topic: str | None = None) -> list:
-    """Frames of a bag that have a sky mask in ``masks`` named <stamp ns>.png or <index>.png
-    (index counted from 0, zero-padded to 6 digits or not); frames without one are skipped."""
-    from .bag import frames
-    from .image_conversion import message_to_array
-
+def bag_frames(frames: Iterable[tuple[int, np.ndarray]], masks: str | Path,
+               bag_name: str) -> list[_BagFrame]:
+    """The frames of a bag that have a sky mask in ``masks`` named <stamp ns>.png or
+    <index>.png (index counted from 0, zero-padded to 6 digits or not); frames without one are
+    skipped. ``frames`` are (stamp ns, image) in bag order: the caller reads the bag, so this
+    layer needs no ROS."""
     masks = Path(masks)
     items = []
-    for i, (stamp, msg, compressed) in enumerate(frames(bag, topic)):
+    for i, (stamp, image) in enumerate(frames):
         for name in (f"{stamp}.png", f"{i:06d}.png", f"{i}.png"):
             if (masks / name).exists():
-                image = message_to_array(msg, compressed, 100_000_000)
-                if image.ndim == 2:
-                    image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-                items.append(_BagFrame(f"{Path(bag).name}/{stamp}", Path(bag).name, image,
-                                       masks / name))
+                bgr = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image
+                items.append(_BagFrame(f"{bag_name}/{stamp}", bag_name, bgr, masks / name))
                 break
     if not items:
-        raise DatasetError(f"no frame of {bag} has a mask in {masks}")
+        raise DatasetError(f"no frame of {bag_name} has a mask in {masks}")
     return items

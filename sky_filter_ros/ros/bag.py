@@ -1,0 +1,346 @@
+"""Bag replay: offline ``process`` (bag in, bag out) and live ``play`` (bag -> DDS).
+
+Bags are read and written with the pure-Python ``rosbags`` library (no rosbag2_py needed).
+Messages are deserialised and serialised with rclpy's own CDR code, and the outputs are built by
+:mod:`sky_filter_ros.frame_outputs`, so OUT holds byte for byte what the live node publishes for
+the same input. OUT is written to a hidden sibling folder and renamed into place at the end: an
+interrupted run leaves no OUT that looks whole.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor, wait
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import frame_outputs, image_conversion
+from ..errors import BagError, InputError, SettingsError
+from ..pipeline import FilterResult, SkyFilter
+
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+OUTPUT_TOPICS = {"keypoints": "sensor_msgs/msg/PointCloud2",
+                 "sky_keypoints": "sensor_msgs/msg/PointCloud2",
+                 "debug_image": "sensor_msgs/msg/Image"}
+
+__all__ = ["BagError", "ProcessOptions", "Summary", "choose_topic", "frames", "play", "process"]
+
+
+def _rclpy_types() -> tuple[Any, Any, dict[str, type], frame_outputs.MessageTypes]:
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import CompressedImage, Image, PointCloud2, PointField
+
+    return (deserialize_message, serialize_message,
+            {"sensor_msgs/msg/Image": Image, "sensor_msgs/msg/CompressedImage": CompressedImage},
+            frame_outputs.MessageTypes(Image, PointCloud2, PointField))
+
+
+def choose_topic(connections: Iterable[Any], topic: str | None) -> Any:
+    """The connection of ``topic``, or of the first image topic; BagError naming what exists."""
+    connections = list(connections)
+    images = [c for c in connections if c.msgtype in IMAGE_TYPES]
+    if topic:
+        for c in connections:
+            if c.topic == topic:
+                if c.msgtype not in IMAGE_TYPES:
+                    raise BagError(f"topic {topic} is {c.msgtype}, not an image topic")
+                return c
+        raise BagError(f"topic {topic} is not in the bag (image topics: "
+                       f"{', '.join(c.topic for c in images) or 'none'})")
+    if not images:
+        raise BagError("the bag has no sensor_msgs/Image or CompressedImage topic (topics: "
+                       f"{', '.join(sorted({c.topic for c in connections})) or 'none'})")
+    return sorted(images, key=lambda c: c.topic)[0]
+
+
+@dataclass
+class Summary:
+    frames: int = 0
+    bad: int = 0
+    kept: int = 0
+    removed: int = 0
+    ms: list[float] = field(default_factory=list)
+    wall_s: float = 0.0
+
+    def text(self) -> str:
+        times = np.asarray(self.ms) if self.ms else np.zeros(1)
+        fps = self.frames / self.wall_s if self.wall_s else 0.0
+        return (f"{self.frames} frames ({self.bad} bad), keypoints kept {self.kept}, removed "
+                f"{self.removed}; {np.mean(times):.1f} ms mean, {np.percentile(times, 95):.1f} "
+                f"ms p95 per frame; {fps:.1f} frames/s")
+
+
+@dataclass(frozen=True)
+class ProcessOptions:
+    """How ``bag process`` reads, processes and writes; the defaults are the CLI's."""
+
+    topic: str | None = None  # default: the first image topic
+    namespace: str = "sky_filter"  # output topics: /<namespace>/keypoints, ...
+    copy: bool = True  # copy every input topic into OUT
+    skip_bad: bool = False  # count bad messages and go on, instead of stopping
+    storage: str = "mcap"  # or sqlite3
+    debug_image: bool = True
+    publish_sky: bool = True
+    overwrite: bool = False
+    progress: bool = True
+    jobs: int = 2  # frames processed at once, on threads
+
+
+@dataclass
+class _Frame:
+    """One processed frame: its serialised outputs by output key, and the result."""
+
+    outputs: list[tuple[str, bytes]]
+    result: FilterResult
+    ms: float
+
+
+class _FrameProcessor:
+    """Turns a deserialised image message into serialised output messages, as the node does.
+
+    Each pool thread gets its own SkyFilter copy (cv2.ORB objects are not shared); the copies
+    share the field-of-view cache, so every thread sees the camera's first-frame FoV.
+    """
+
+    def __init__(self, sky_filter: SkyFilter, compressed: bool, options: ProcessOptions) -> None:
+        _, self._serialize, _, self._types = _rclpy_types()
+        self._filter, self._compressed, self._options = sky_filter, compressed, options
+        self._local = threading.local()
+
+    def __call__(self, msg: Any) -> _Frame:
+        if not hasattr(self._local, "filter"):
+            self._local.filter = self._filter.reconfigure()
+        t0 = time.perf_counter()
+        image = image_conversion.message_to_array(msg, self._compressed,
+                                                  self._filter.settings.max_image_pixels)
+        result = self._local.filter.process(image)
+        cloud, sky = frame_outputs.keypoint_clouds(self._types, msg.header, result,
+                                                   self._options.publish_sky)
+        out = [("keypoints", self._serialize(cloud))]
+        if sky is not None:
+            out.append(("sky_keypoints", self._serialize(sky)))
+        ms = (time.perf_counter() - t0) * 1e3
+        if self._options.debug_image:
+            out.append(("debug_image", self._serialize(frame_outputs.debug_image(
+                self._types, msg.header, image, result, ms))))
+        return _Frame(out, result, ms)
+
+
+def _read_frames(reader: Any, source: Any, copy_to: dict[int, Any], writer: Any,
+                 progress: bool) -> Iterator[tuple[int, Any]]:
+    """(stamp, deserialised message or the exception that prevented it) for each frame of
+    ``source``; messages of the connections in ``copy_to`` are copied to ``writer`` on the way."""
+    from tqdm import tqdm
+
+    deserialize, _, in_types, _ = _rclpy_types()
+    connections = [c for c in reader.connections if c.id in copy_to or c.id == source.id]
+    total = sum(c.msgcount for c in connections)
+    for conn, stamp, raw in tqdm(reader.messages(connections=connections), total=total,
+                                 unit="msg", disable=not progress, file=sys.stderr,
+                                 mininterval=1.0):
+        if conn.id in copy_to:
+            writer.write(copy_to[conn.id], stamp, raw)
+        if conn.id == source.id:
+            try:
+                yield stamp, deserialize(bytes(raw), in_types[source.msgtype])
+            except Exception as exc:  # rclpy raises several kinds for bad CDR data
+                yield stamp, InputError("undecodable", f"undecodable CDR data: {exc}")
+
+
+def _process_in_order(frames: Iterable[tuple[int, Any]], processor: _FrameProcessor,
+                      compressed: bool, jobs: int) -> Iterator[tuple[int, Future[_Frame]]]:
+    """(stamp, finished future) per frame, in input order, with ``jobs`` frames in flight.
+
+    The live node takes a camera's field of view from its first frame of a size: such a frame
+    finishes before any later one starts, so threads cannot race to detect it differently.
+    """
+    sizes_seen: set[tuple[int, int] | None] = set()
+    pending: deque[tuple[int, Future[_Frame]]] = deque()
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        try:
+            for stamp, msg in frames:
+                if isinstance(msg, Exception):
+                    future: Future[_Frame] = Future()
+                    future.set_exception(msg)
+                else:
+                    future = pool.submit(processor, msg)
+                    # a compressed frame's size is only known once decoded: its first one waits
+                    size = None if compressed else (int(msg.height), int(msg.width))
+                    if size not in sizes_seen:
+                        sizes_seen.add(size)
+                        wait([future])
+                pending.append((stamp, future))
+                while pending and (pending[0][1].done() or len(pending) > 2 * jobs):
+                    stamp0, done = pending.popleft()
+                    wait([done])
+                    yield stamp0, done
+            while pending:
+                stamp0, done = pending.popleft()
+                wait([done])
+                yield stamp0, done
+        except BaseException:
+            for _, f in pending:
+                f.cancel()
+            raise
+
+
+def process(bag_in: str | Path, bag_out: str | Path, sky_filter: SkyFilter,
+            options: ProcessOptions | None = None) -> Summary:
+    """Run every frame of the image topic through ``sky_filter`` and write the outputs to
+    ``bag_out``, in input order; BagError for a bad message unless ``options.skip_bad``."""
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    options = options or ProcessOptions()
+    plugin = StoragePlugin.MCAP if options.storage == "mcap" else StoragePlugin.SQLITE3
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    summary = Summary()
+    start = time.perf_counter()
+    with _atomic_output(Path(bag_out), options.overwrite) as partial, Reader(bag_in) as reader:
+        source = choose_topic(reader.connections, options.topic)
+        compressed = source.msgtype.endswith("CompressedImage")
+        with Writer(partial, version=9, storage_plugin=plugin) as writer:
+            copies = {c.id: writer.add_connection(
+                c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest,
+                serialization_format=c.ext.serialization_format,  # type: ignore[union-attr]
+                offered_qos_profiles=c.ext.offered_qos_profiles)  # type: ignore[union-attr]
+                for c in (reader.connections if options.copy else [])}
+            ns = "/" + options.namespace.strip("/") if options.namespace.strip("/") else ""
+            outs = {key: writer.add_connection(f"{ns}/{key}", msgtype, typestore=typestore)
+                    for key, msgtype in OUTPUT_TOPICS.items()}
+            frames_in = _read_frames(reader, source, copies, writer, options.progress)
+            processor = _FrameProcessor(sky_filter, compressed, options)
+            for stamp, future in _process_in_order(frames_in, processor, compressed,
+                                                    options.jobs):
+                try:
+                    frame = future.result()
+                except (InputError, SettingsError) as exc:
+                    where = f"{source.topic} at t={stamp} ns"
+                    if not options.skip_bad:
+                        raise BagError(f"bad message on {where}: {exc} (--skip-bad counts "
+                                       "such messages and goes on)") from exc
+                    summary.bad += 1
+                    print(f"skipped bad message on {where}: {exc}", file=sys.stderr)
+                    continue
+                for key, data in frame.outputs:
+                    writer.write(outs[key], stamp, data)
+                summary.frames += 1
+                summary.kept += frame.result.n_kept
+                summary.removed += frame.result.n_sky
+                summary.ms.append(frame.ms)
+    summary.wall_s = time.perf_counter() - start
+    return summary
+
+
+@contextmanager
+def _atomic_output(bag_out: Path, overwrite: bool) -> Iterator[Path]:
+    """A hidden sibling folder to write into, renamed to ``bag_out`` only when all went well."""
+    if bag_out.exists() and not overwrite:
+        raise BagError(f"{bag_out} exists (use --overwrite)")
+    partial = bag_out.parent / f".{bag_out.name}.partial-{os.getpid()}"
+    shutil.rmtree(partial, ignore_errors=True)
+    try:
+        yield partial
+        _rename_storage(partial, bag_out.name)
+        if bag_out.exists():
+            _replace_dir(partial, bag_out)
+        else:
+            os.replace(partial, bag_out)
+    finally:
+        shutil.rmtree(partial, ignore_errors=True)
+
+
+def _replace_dir(new: Path, old: Path) -> None:
+    trash = old.parent / f".{old.name}.old-{os.getpid()}"
+    os.replace(old, trash)
+    os.replace(new, old)
+    shutil.rmtree(trash, ignore_errors=True)
+
+
+def _rename_storage(bag: Path, final_name: str) -> None:
+    """rosbags names the storage file after the folder it writes; give it OUT's name."""
+    import yaml
+
+    meta_path = bag / "metadata.yaml"
+    meta = yaml.safe_load(meta_path.read_text())
+    info = meta["rosbag2_bagfile_information"]
+    renamed = []
+    for rel in info.get("relative_file_paths", []):
+        new = rel.replace(bag.name, final_name)
+        if new != rel:
+            os.replace(bag / rel, bag / new)
+        renamed.append(new)
+    info["relative_file_paths"] = renamed
+    for f in info.get("files", []):
+        f["path"] = f["path"].replace(bag.name, final_name)
+    meta_path.write_text(yaml.safe_dump(meta, sort_keys=False))
+
+
+def frames(bag: str | Path, topic: str | None = None) -> Iterator[tuple[int, Any, bool]]:
+    """(timestamp ns, deserialised rclpy message, compressed) for each frame of a bag's topic."""
+    from rosbags.rosbag2 import Reader
+
+    deserialize, _, in_types, _ = _rclpy_types()
+    with Reader(bag) as reader:
+        source = choose_topic(reader.connections, topic)
+        for _, stamp, raw in reader.messages(connections=[source]):
+            yield stamp, deserialize(bytes(raw), in_types[source.msgtype]), \
+                source.msgtype.endswith("CompressedImage")
+
+
+def play(bag: str | Path, topic: str | None = None, remap: str | None = None, rate: float = 1.0,
+         loop: bool = False, wait_subscribers: float = 5.0, max_loops: int = 0) -> int:
+    """Publish a bag's image topic over DDS with its recorded timing; returns frames sent.
+
+    Messages are published as their recorded CDR bytes, unchanged.
+    """
+    import rclpy
+    from rclpy.qos import QoSProfile
+    from rosbags.rosbag2 import Reader
+
+    _, _, in_types, _ = _rclpy_types()
+    if rate <= 0:
+        raise BagError("--rate must be > 0")
+    sent = 0
+    rclpy.init()
+    node = rclpy.create_node("sky_filter_bag_player")
+    try:
+        with Reader(bag) as reader:
+            source = choose_topic(reader.connections, topic)
+            out_topic = remap or source.topic
+            pub = node.create_publisher(in_types[source.msgtype], out_topic, QoSProfile(depth=10))
+            end = time.monotonic() + wait_subscribers
+            while pub.get_subscription_count() == 0 and time.monotonic() < end:
+                time.sleep(0.05)
+            loops = 0
+            while True:
+                first_stamp, first_wall = None, time.monotonic()
+                for _, stamp, raw in reader.messages(connections=[source]):
+                    if first_stamp is None:
+                        first_stamp = stamp
+                    due = first_wall + (stamp - first_stamp) / 1e9 / rate
+                    delay = due - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                    pub.publish(bytes(raw))
+                    sent += 1
+                loops += 1
+                if not loop or (max_loops and loops >= max_loops):
+                    break
+            time.sleep(0.2)  # let the last message leave before the participant goes
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return sent

@@ -1,0 +1,83 @@
+"""The node's counters and timings, shared by its worker thread and its diagnostics timer.
+
+Every change and every read goes through one lock: the worker adds a ``dropped_<kind>`` key the
+first time a frame of a new kind is refused, while the timer on the executor thread reports all
+keys; iterating a dict that another thread grows raises "dictionary changed size during
+iteration", which would end ``rclpy.spin`` and the node. Readers get a snapshot, never the live
+containers.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass
+
+import numpy as np
+
+DROPPED_PREFIX = "dropped_"
+BACKLOG = "dropped_backlog"
+
+
+@dataclass(frozen=True)
+class StatsSnapshot:
+    """A consistent copy of the statistics at one moment."""
+
+    counts: dict[str, int]
+    times_ms: tuple[float, ...]
+    rate_hz: float
+    last_kept: int
+    last_removed: int
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(v for k, v in self.counts.items() if k.startswith(DROPPED_PREFIX))
+
+    @property
+    def bad_frames(self) -> bool:
+        """Whether any frame was refused for being bad (a backlog drop is load, not a fault)."""
+        return any(k.startswith(DROPPED_PREFIX) and k != BACKLOG and v
+                   for k, v in self.counts.items())
+
+    def time_percentile(self, q: float) -> float:
+        return float(np.percentile(self.times_ms, q)) if self.times_ms else 0.0
+
+
+class NodeStats:
+    """Thread-safe counters, recent processing times and rate of the processed frames."""
+
+    def __init__(self, window: int = 300) -> None:
+        self._lock = threading.Lock()
+        self._counts: Counter[str] = Counter()
+        self._times_ms: deque[float] = deque(maxlen=window)
+        self._stamps: deque[float] = deque(maxlen=window)
+        self._last_kept = self._last_removed = 0
+
+    def add(self, key: str, n: int = 1) -> int:
+        """Add ``n`` to a counter; returns its new value."""
+        with self._lock:
+            self._counts[key] += n
+            return self._counts[key]
+
+    def dropped(self, kind: str) -> int:
+        """Count one frame dropped for ``kind``; returns how many so far."""
+        return self.add(DROPPED_PREFIX + kind)
+
+    def frame_done(self, ms: float, kept: int, removed: int) -> None:
+        with self._lock:
+            self._counts["processed"] += 1
+            self._counts["kept_total"] += kept
+            self._counts["removed_total"] += removed
+            self._times_ms.append(ms)
+            self._stamps.append(time.monotonic())
+            self._last_kept, self._last_removed = kept, removed
+
+    def snapshot(self) -> StatsSnapshot:
+        with self._lock:
+            stamps = tuple(self._stamps)
+            rate = 0.0
+            if len(stamps) >= 2 and stamps[-1] > stamps[0]:
+                rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+            return StatsSnapshot(dict(self._counts), tuple(self._times_ms), rate,
+                                 self._last_kept, self._last_removed)
