@@ -14,10 +14,13 @@ sky_filter:
       patch_size: 31
       score_type: harris
     fov:
-      mode: auto              # auto | circle | file | none
-      center_x: 0.0
+      mode: auto              # auto | circle | dual | file | none
+      center_x: 0.0           # circle / dual: the (first) lens circle, pixels
       center_y: 0.0
       radius: 0.0
+      center2_x: 0.0          # dual: the second lens circle, pixels
+      center2_y: 0.0
+      radius2: 0.0
       mask_file: ""
       margin: 8.0
     publish_sky_keypoints: false

@@ -143,7 +143,8 @@ def cmd_make_sample_bag(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from .ros import demo
 
-    return demo.run(Path(args.out), rate_hz=args.rate)
+    return demo.run(Path(args.out), rate_hz=args.rate,
+                    images=[Path(p) for p in args.images] if args.images else None)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -202,6 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the live node over DDS on the committed fisheye frames")
     p.add_argument("--out", default="out/demo", help="folder for the overlay PNGs")
     p.add_argument("--rate", type=float, default=2.0, help="replay rate, frames per second")
+    p.add_argument("--images", nargs="+", metavar="IMAGE",
+                   help="replay these image files instead of the samples (one camera)")
     p.set_defaults(func=cmd_demo)
     return parser
 

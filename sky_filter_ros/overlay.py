@@ -1,4 +1,5 @@
-"""The debug drawing: sky keypoints blue, the others red, as in the source paper's figure."""
+"""The debug drawing: sky keypoints blue, the others red, as in the source paper's figure, and
+the lens circle(s) of the field of view in yellow."""
 
 from __future__ import annotations
 
@@ -18,9 +19,9 @@ def draw(image: np.ndarray, points: np.ndarray, is_sky: np.ndarray,
     canvas = to_bgr(image).copy()
     scale = max(canvas.shape[:2]) / 1000.0
     radius = max(2, int(round(3 * scale)))
-    if fov is not None and fov.is_circle:
-        cv2.circle(canvas, (int(round(fov.center_x)), int(round(fov.center_y))),
-                   int(round(fov.radius)), FOV_BGR, max(1, int(round(2 * scale))), cv2.LINE_AA)
+    for circle in fov.circles if fov is not None else ():  # one lens, or both of a dual frame
+        cv2.circle(canvas, (int(round(circle.center_x)), int(round(circle.center_y))),
+                   int(round(circle.radius)), FOV_BGR, max(1, int(round(2 * scale))), cv2.LINE_AA)
     _stamp_discs(canvas, points[~is_sky], radius, KEPT_BGR)
     _stamp_discs(canvas, points[is_sky], radius, SKY_BGR)
     if legend:

@@ -23,7 +23,7 @@ def find(relative: str) -> Path | None:
         from ament_index_python.packages import get_package_share_directory
 
         shared = Path(get_package_share_directory(PACKAGE_NAME)) / relative
-    except Exception:  # no ament index: not installed by colcon
+    except (ImportError, LookupError, OSError):  # no ament index, or not installed by colcon
         return None
     return shared if shared.exists() else None
 

@@ -25,6 +25,14 @@ def fisheye_frames() -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
+@pytest.fixture(scope="module")
+def sky_filter():
+    """The shipped model with default settings (a module's own: FoV caches stay apart)."""
+    from sky_filter_ros.pipeline import SkyFilter
+
+    return SkyFilter.load()
+
+
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     if not (SHARED_DATA / "manifest.tsv").exists():

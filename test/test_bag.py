@@ -19,11 +19,6 @@ from sky_filter_ros.pipeline import SkyFilter
 from sky_filter_ros.ros import bag, local_dds, sample_bag
 
 
-@pytest.fixture(scope="module")
-def sky_filter() -> SkyFilter:
-    return SkyFilter.load()
-
-
 def read_topic(path, topic, msg_type):
     with Reader(path) as reader:
         conns = [c for c in reader.connections if c.topic == topic]
@@ -136,6 +131,19 @@ def test_cli_process_reads_the_node_yaml(tmp_path):
     clouds = read_topic(tmp_path / "out", "/sky_filter/keypoints", PointCloud2)
     sky = read_topic(tmp_path / "out", "/sky_filter/sky_keypoints", PointCloud2)
     assert all(c.width + s.width <= 200 for (_, c), (_, s) in zip(clouds, sky, strict=True))
+    assert max(c.width + s.width for (_, c), (_, s) in zip(clouds, sky, strict=True)) > 150
+    # every filter parameter is an option too, generated from the same table; it beats the YAML
+    run = subprocess.run([console_script("sky-filter"), "bag", "process", str(bag_in),
+                          str(tmp_path / "out2"), "--params", str(params), "--orb.n_features",
+                          "120", "--quiet"], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    clouds = read_topic(tmp_path / "out2", "/sky_filter/keypoints", PointCloud2)
+    sky = read_topic(tmp_path / "out2", "/sky_filter/sky_keypoints", PointCloud2)
+    assert all(c.width + s.width <= 120 for (_, c), (_, s) in zip(clouds, sky, strict=True))
+    run = subprocess.run([console_script("sky-filter"), "bag", "process", str(bag_in),
+                          str(tmp_path / "out4"), "--orb.first_level", "9"],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2 and "first_level=9 must be below n_levels=8" in run.stderr
     bad = tmp_path / "bad.yaml"
     bad.write_text("sky_filter:\n  ros__parameters:\n    sky_threshold: 3.0\n")
     run = subprocess.run([console_script("sky-filter"), "bag", "process", str(bag_in),

@@ -12,11 +12,6 @@ from sky_filter_ros.features import FovSettings, OrbSettings
 from sky_filter_ros.pipeline import SkyFilter
 
 
-@pytest.fixture(scope="module")
-def sky_filter() -> SkyFilter:
-    return SkyFilter.load()
-
-
 def synthetic_fisheye(border: int = 0) -> np.ndarray:
     """A textured disc of radius 150 at (210, 160) on a flat border of value ``border``."""
     rng = np.random.default_rng(1)
@@ -227,3 +222,32 @@ def test_patch_statistics_match_a_per_keypoint_reference(fisheye_frames):
                                                                     rel=1e-5)
         assert x[i, col["kp_size"]] == keypoints.size[i]
         assert x[i, col["kp_octave"]] == keypoints.octave[i]
+
+
+def test_cli_options_are_generated_from_the_parameter_table():
+    from sky_filter_ros import cli, parameters
+
+    text = cli.build_parser().parse_args(["bag", "process", "a", "b"])
+    options = {k[2:] for k in vars(text) if k.startswith("p:")}
+    assert options == {s.name for s in parameters.SPECS if not s.read_only}
+
+
+def test_build_filter_reuses_the_model_and_refuses_bad_values(sky_filter):
+    from sky_filter_ros import parameters
+
+    f = parameters.build_filter({"orb.n_features": 300, "fov.mode": "none"}, sky_filter)
+    assert f.model is sky_filter.model and f.settings.orb.n_features == 300
+    assert f.settings.sky_threshold == sky_filter.model.operating_threshold
+    for bad, reason in (({"orb.scale_factor": 1.005}, "outside"), ({"nope": 1}, "unknown"),
+                        ({"orb.first_level": 8}, "below n_levels")):
+        with pytest.raises(SettingsError, match=reason):
+            parameters.build_filter(bad, sky_filter)
+
+
+def test_every_feature_column_is_written(sky_filter, fisheye_frames):
+    """feature_matrix writes its columns by name: none of the schema is left at zero."""
+    image = fisheye_frames[0][0]
+    keypoints, x, _ = features.extract(image, OrbSettings(n_features=500))
+    assert x.shape == (len(keypoints), len(features.FEATURE_NAMES))
+    constant = [n for i, n in enumerate(features.FEATURE_NAMES) if np.all(x[:, i] == 0)]
+    assert constant == []

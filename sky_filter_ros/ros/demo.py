@@ -22,6 +22,13 @@ from .. import image_conversion, keypoint_cloud, package_files
 from . import local_dds, sample_bag
 
 
+def _read_image(path: Path) -> Any:
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise FileNotFoundError(f"cannot read image {path}")
+    return image
+
+
 def _script(name: str) -> str:
     """A sibling executable: beside the running one (colcon installs all of them into
     lib/sky_filter_ros/), else beside the interpreter (a venv's bin/), else on PATH."""
@@ -31,7 +38,11 @@ def _script(name: str) -> str:
     return name
 
 
-def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0) -> int:
+def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0,
+        images: list[Path] | None = None) -> int:
+    """The live node on the committed samples, or on ``images`` (one camera: the node takes the
+    field of view of each frame size from its first frame); returns 0 when every frame came
+    back."""
     domain = 180 + os.getpid() % 40
     env = local_dds.environment(domain)
     os.environ.update(env)
@@ -42,10 +53,16 @@ def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0) -> int:
 
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        bag = sample_bag.write(Path(tmp) / "fisheye_samples", rate_hz=rate_hz)
-        frames = len(sample_bag.sample_images())
-        print(f"sample bag: {frames} real fisheye frames from {package_files.require('samples')} "
-              f"on {sample_bag.TOPIC} (ROS_DOMAIN_ID={domain}, localhost only)")
+        if images:
+            arrays = [_read_image(p) for p in images]
+            bag = sample_bag.write(Path(tmp) / "frames", rate_hz=rate_hz, images=arrays)
+            frames, where = len(arrays), ", ".join(str(p) for p in images)
+        else:
+            bag = sample_bag.write(Path(tmp) / "fisheye_samples", rate_hz=rate_hz)
+            frames = len(sample_bag.sample_images())
+            where = f"real fisheye frames from {package_files.require('samples')}"
+        print(f"sample bag: {frames} {where} on {sample_bag.TOPIC} (ROS_DOMAIN_ID={domain}, "
+              "localhost only)")
         node = subprocess.Popen([_script("sky_filter_node"), "--ros-args", "-r",
                                  f"image:={sample_bag.TOPIC}", "-p",
                                  "publish_sky_keypoints:=true"], env=env,

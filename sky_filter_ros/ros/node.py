@@ -198,7 +198,7 @@ class SkyFilterNode(Node):
             self.pub_debug.publish(frame_outputs.debug_image(MESSAGE_TYPES, msg.header, image,
                                                              result, ms))
             self.stats.add("debug_images")
-        self.stats.frame_done(ms, result.n_kept, result.n_sky)
+        self.stats.frame_done(ms, result.n_kept, result.n_sky, result.fov.describe())
         self._maybe_log()
 
     # ---- reporting ----------------------------------------------------------------------
@@ -230,6 +230,7 @@ class SkyFilterNode(Node):
             "keypoints_removed_last": str(snap.last_removed),
             "sky_threshold": f"{f.settings.sky_threshold:.3f}",
             "model_id": f.model.model_id,
+            "field_of_view": snap.last_fov or "none yet",
             "frames_dropped": str(snap.dropped_total),
             **{k: str(v) for k, v in sorted(snap.counts.items())},
         }

@@ -29,6 +29,7 @@ class StatsSnapshot:
     rate_hz: float
     last_kept: int
     last_removed: int
+    last_fov: str  # the field of view of the last processed frame, as FieldOfView.describe()
 
     @property
     def dropped_total(self) -> int:
@@ -53,6 +54,7 @@ class NodeStats:
         self._times_ms: deque[float] = deque(maxlen=window)
         self._stamps: deque[float] = deque(maxlen=window)
         self._last_kept = self._last_removed = 0
+        self._last_fov = ""
 
     def add(self, key: str, n: int = 1) -> int:
         """Add ``n`` to a counter; returns its new value."""
@@ -64,14 +66,14 @@ class NodeStats:
         """Count one frame dropped for ``kind``; returns how many so far."""
         return self.add(DROPPED_PREFIX + kind)
 
-    def frame_done(self, ms: float, kept: int, removed: int) -> None:
+    def frame_done(self, ms: float, kept: int, removed: int, fov: str = "") -> None:
         with self._lock:
             self._counts["processed"] += 1
             self._counts["kept_total"] += kept
             self._counts["removed_total"] += removed
             self._times_ms.append(ms)
             self._stamps.append(time.monotonic())
-            self._last_kept, self._last_removed = kept, removed
+            self._last_kept, self._last_removed, self._last_fov = kept, removed, fov
 
     def snapshot(self) -> StatsSnapshot:
         with self._lock:
@@ -80,4 +82,4 @@ class NodeStats:
             if len(stamps) >= 2 and stamps[-1] > stamps[0]:
                 rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
             return StatsSnapshot(dict(self._counts), tuple(self._times_ms), rate,
-                                 self._last_kept, self._last_removed)
+                                 self._last_kept, self._last_removed, self._last_fov)

@@ -10,6 +10,7 @@ import csv
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from .. import image_conversion, package_files
 
@@ -30,8 +31,10 @@ def sample_images(sources: tuple[str, ...] = ("fisheye_gnss_sky", "wsiseg_allsky
 
 
 def write(path: Path, storage: str = "mcap", rate_hz: float = 5.0, repeat: int = 1,
-          compressed: bool = False, topic: str = TOPIC) -> Path:
-    """Write the sample frames as sensor_msgs/Image (or CompressedImage JPEG) at ``rate_hz``."""
+          compressed: bool = False, topic: str = TOPIC,
+          images: list[np.ndarray] | None = None) -> Path:
+    """Write the sample frames (or ``images``) as sensor_msgs/Image (or CompressedImage JPEG)
+    at ``rate_hz``."""
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
@@ -46,7 +49,7 @@ def write(path: Path, storage: str = "mcap", rate_hz: float = 5.0, repeat: int =
                                      typestore=typestore)
         i = 0
         for _ in range(repeat):
-            for _, image, _ in sample_images():
+            for image in images if images is not None else [im for _, im, _ in sample_images()]:
                 stamp = start_ns + int(i * 1e9 / rate_hz)
                 if compressed:
                     msg = CompressedImage(format="jpeg",
