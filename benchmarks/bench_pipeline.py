@@ -1,12 +1,14 @@
-"""Per-stage cost of the filter on real fisheye frames, one thread, beside ORB alone.
+"""Per-stage cost of the filter on real frames of every source, one thread, beside ORB alone.
 
-    .venv/bin/python benchmarks/bench_pipeline.py [--frames 8] [--repeats 15] [--json out.json]
+    .venv/bin/python benchmarks/bench_pipeline.py [--frames 6] [--repeats 10] [--json out.json]
+        [--features 2000] [--sources fisheye_gnss_sky wsiseg_allsky camvid ade20k]
 
-Frames: the upward fisheye photos of ../shared/data/fisheye_gnss_sky (the committed samples when
-it is absent), at their own size (926x926) and resized to 1280x966 (WoodScape's frame size).
-For each size and ORB keypoint budget (1000, 2000, 5000) it prints the median and p95 ms of
-every stage and the ratio of the whole per-frame cost (debug overlay off) to ORB alone
-(cv2.ORB.detectAndCompute on the grey image, measured in the same run).
+Frames: evenly spaced images of each source folder of ../shared/data (the committed samples
+when it is absent), resized to 1280x966 (WoodScape's frame size), and with --own-size also at
+their own size. ORB's own cost depends on the scene (about 10 ms on an all-sky frame, 25 ms on
+a street), so the ratio is taken per source. For each source and ORB keypoint budget it prints
+the median and p95 ms of every stage and the ratio of the whole per-frame cost (debug overlay
+off) to ORB alone (cv2.ORB.detectAndCompute on the grey image, measured in the same run).
 """
 
 from __future__ import annotations
@@ -33,11 +35,16 @@ ROOT = Path(__file__).resolve().parent.parent
 TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
 
 
-def load_frames(limit: int) -> tuple[list[np.ndarray], str]:
-    shared = ROOT.parent / "shared" / "data" / "fisheye_gnss_sky" / "images"
-    folder = shared if shared.is_dir() else ROOT / "samples" / "fisheye_gnss_sky" / "images"
-    paths = sorted(folder.glob("*.jpg"))[:: max(1, len(list(folder.glob("*.jpg"))) // limit)]
-    return [cv2.imread(str(p)) for p in paths[:limit]], str(folder)
+SOURCES = ("fisheye_gnss_sky", "wsiseg_allsky", "camvid", "ade20k")
+
+
+def load_frames(source: str, limit: int) -> tuple[list[np.ndarray], str]:
+    """Up to ``limit`` evenly spaced frames of one source (the committed samples as fallback)."""
+    shared = ROOT.parent / "shared" / "data" / source / "images"
+    folder = shared if shared.is_dir() else ROOT / "samples" / source / "images"
+    paths = sorted(p for p in folder.glob("*") if p.suffix.lower() in (".jpg", ".png"))
+    paths = paths[:: max(1, len(paths) // limit)][:limit]
+    return [cv2.imread(str(p)) for p in paths], str(folder)
 
 
 def timed(fn, *args):
@@ -79,37 +86,51 @@ def bench(frames: list[np.ndarray], n_features: int, repeats: int) -> dict[str, 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=8)
-    parser.add_argument("--repeats", type=int, default=15)
-    parser.add_argument("--features", type=int, nargs="*", default=[1000, 2000, 5000])
+    parser.add_argument("--frames", type=int, default=6, help="frames per source")
+    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--features", type=int, nargs="*", default=[2000])
+    parser.add_argument("--sources", nargs="*", default=list(SOURCES))
+    parser.add_argument("--own-size", action="store_true", help="also at the frames' own size")
     parser.add_argument("--json", help="also write the figures to this file")
     args = parser.parse_args()
     cv2.setNumThreads(1)
-    frames, folder = load_frames(args.frames)
-    print(f"frames: {len(frames)} from {folder}; one thread; OpenCV {cv2.__version__}, "
-          f"numpy {np.__version__}; {args.repeats} repeats per frame")
+    print(f"one thread; OpenCV {cv2.__version__}, numpy {np.__version__}; {args.repeats} repeats "
+          f"per frame; model {SkyFilter.load().model.model_id}")
     report = {}
-    sizes = {"own size": frames, "1280x966": [cv2.resize(f, (1280, 966)) for f in frames]}
-    for size, images in sizes.items():
-        for n in args.features:
-            stages = bench(images, n, args.repeats)
-            h, w = images[0].shape[:2]
-            label = f"{w}x{h} ({size}), orb.n_features={n}"
-            print(f"\n{label}: {np.mean(stages['keypoints']):.0f} keypoints per frame")
-            print(f"  {'stage':18s} {'median ms':>10s} {'p95 ms':>8s}")
-            for key, values in stages.items():
-                if key == "keypoints":
-                    continue
-                print(f"  {key:18s} {np.median(values):10.2f} {np.percentile(values, 95):8.2f}")
-            ratio = np.median(stages["whole_frame"]) / np.median(stages["orb_alone"])
-            extra = (np.median(stages["features"]) + np.median(stages["classification"])) / \
-                np.median(stages["orb_alone"])
-            print(f"  whole frame / ORB alone: {ratio:.2f}x; features + classification: "
-                  f"{extra:.0%} of ORB alone")
-            report[label] = {k: {"median": float(np.median(v)),
-                                 "p95": float(np.percentile(v, 95))} for k, v in stages.items()}
-            report[label]["ratio_whole_to_orb"] = float(ratio)
-            report[label]["features_classification_share_of_orb"] = float(extra)
+    ratios = []
+    for source in args.sources:
+        frames, folder = load_frames(source, args.frames)
+        if not frames:
+            continue
+        sizes = {"1280x966": [cv2.resize(f, (1280, 966)) for f in frames]}
+        if args.own_size:
+            sizes["own size"] = frames
+        for size, images in sizes.items():
+            for n in args.features:
+                stages = bench(images, n, args.repeats)
+                label = f"{source} ({len(images)} frames from {folder}), {size}, " \
+                        f"orb.n_features={n}"
+                print(f"\n{label}: {np.mean(stages['keypoints']):.0f} keypoints per frame")
+                print(f"  {'stage':18s} {'median ms':>10s} {'p95 ms':>8s}")
+                for key, values in stages.items():
+                    if key == "keypoints":
+                        continue
+                    print(f"  {key:18s} {np.median(values):10.2f} "
+                          f"{np.percentile(values, 95):8.2f}")
+                ratio = np.median(stages["whole_frame"]) / np.median(stages["orb_alone"])
+                extra = (np.median(stages["features"]) + np.median(stages["classification"])) \
+                    / np.median(stages["orb_alone"])
+                print(f"  whole frame / ORB alone: {ratio:.2f}x; features + classification: "
+                      f"{extra:.0%} of ORB alone")
+                ratios.append((source, size, n, ratio))
+                report[label] = {k: {"median": float(np.median(v)),
+                                     "p95": float(np.percentile(v, 95))}
+                                 for k, v in stages.items()}
+                report[label]["ratio_whole_to_orb"] = float(ratio)
+                report[label]["features_classification_share_of_orb"] = float(extra)
+    print("\nwhole frame / ORB alone, per source:")
+    for source, size, n, ratio in ratios:
+        print(f"  {source:18s} {size:9s} n_features={n}: {ratio:.2f}x")
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2))
     return 0

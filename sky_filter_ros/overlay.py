@@ -6,7 +6,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .features import FieldOfView, to_bgr
+from .features import to_bgr
+from .fov import FieldOfView
 
 SKY_BGR = (255, 0, 0)
 KEPT_BGR = (0, 0, 255)

@@ -15,7 +15,8 @@ from typing import Any
 
 from . import model
 from .errors import SettingsError
-from .features import FovSettings, OrbSettings
+from .features import OrbSettings
+from .fov import FovSettings
 from .pipeline import DEFAULT_MODEL_PATH, FilterSettings, SkyFilter
 from .settings import Spec, from_values, specs_of
 

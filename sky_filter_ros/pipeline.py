@@ -18,7 +18,8 @@ import numpy as np
 
 from . import features, model
 from .errors import IncompatibleModel, InputError, SettingsError
-from .features import FieldOfView, FovSettings, Keypoints, OrbSettings
+from .features import Keypoints, OrbSettings
+from .fov import FieldOfView, FovSettings, fov_from_settings
 from .settings import check_fields, setting
 
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "models" / "sky_filter_default.joblib"
@@ -33,7 +34,7 @@ def check_compatible(m: model.ModelFile, orb: OrbSettings) -> np.ndarray:
     keypoints, pyramid, FAST threshold) only change which keypoints are found and stay free to tune.
     """
     schema = m.metadata.get("feature_schema")
-    if schema != features.FEATURE_SCHEMA:
+    if schema not in features.READABLE_SCHEMAS:
         raise IncompatibleModel(f"model uses feature schema {schema!r}; this sky_filter_ros "
                                 f"computes {features.FEATURE_SCHEMA!r}: retrain it or update")
     try:
@@ -167,7 +168,7 @@ class SkyFilter:
         with self._fov_lock:
             fov = self._fov_cache.get(key)
             if fov is None:
-                fov = features.fov_from_settings(self.settings.fov, bgr)
+                fov = fov_from_settings(self.settings.fov, bgr)
                 self._fov_cache[key] = fov
         return fov
 

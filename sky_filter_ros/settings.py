@@ -1,6 +1,6 @@
 """One description per setting: its type, default, range and meaning, kept beside the field.
 
-Settings dataclasses (:class:`~sky_filter_ros.features.OrbSettings`, ``FovSettings``,
+Settings dataclasses (:class:`~sky_filter_ros.features.OrbSettings`, ``fov.FovSettings``,
 ``FilterSettings``) declare each field with :func:`setting`. Validation, the node's ROS parameter
 descriptors, the check of a parameter YAML and the ``sky-filter`` command-line options are all
 generated from that one declaration, so a range can never be written twice and disagree.

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 from helpers import ROOT
 
-from sky_filter_ros import features
-from sky_filter_ros.features import FovSettings
+from sky_filter_ros import fov as fov_module
+from sky_filter_ros.errors import SettingsError
+from sky_filter_ros.fov import Circle, FieldOfView, FovSettings, detect_fov
 
 DUAL = ROOT.parent / "shared" / "data_unlabelled" / "dual_fisheye"
 #: file -> ((x, y, r) left lens, (x, y, r) right lens), and how close detection must come (px)
@@ -45,7 +46,7 @@ def _frame(name: str) -> np.ndarray:
 def test_both_lens_circles_are_found(name):
     image = _frame(name)
     (left, right), tolerance = HAND_MEASURED[name]
-    fov = features.detect_fov(image)
+    fov = detect_fov(image)
     assert fov.kind == "dual", fov.describe()
     for found, hand in zip(fov.circles, (left, right), strict=True):
         got = (found.center_x, found.center_y, found.radius)
@@ -55,7 +56,7 @@ def test_both_lens_circles_are_found(name):
 @pytest.mark.parametrize("name", sorted(HAND_MEASURED))
 def test_no_keypoint_outside_the_lens_circles(name, sky_filter):
     image = _frame(name)
-    result = sky_filter.process(image, features.detect_fov(image))
+    result = sky_filter.process(image, detect_fov(image))
     assert len(result.points) > 500
     (left, right), tolerance = HAND_MEASURED[name]
     inside = np.zeros(len(result.points), bool)
@@ -69,7 +70,7 @@ def test_no_keypoint_outside_the_lens_circles(name, sky_filter):
 
 def test_single_lens_theta_frames_keep_one_circle():
     for name in ("thetaS_indoor_robinlab_ucm_front.png", "thetaS_indoor_robinlab_ucm_back.png"):
-        fov = features.detect_fov(_frame(name))
+        fov = detect_fov(_frame(name))
         assert fov.kind == "circle", (name, fov.describe())
         assert 300 <= fov.radius <= 335
 
@@ -86,7 +87,7 @@ def test_dual_mode_takes_both_circles_from_settings(sky_filter, fisheye_frames):
     d2 = np.hypot(r.points[:, 0] - 1389, r.points[:, 1] - 463)
     assert np.all((d1 <= 295) | (d2 <= 245))
     assert (d1 <= 295).sum() > 100 and (d2 <= 245).sum() > 100
-    with pytest.raises(features.SettingsError, match="radius2"):
+    with pytest.raises(SettingsError, match="radius2"):
         sky_filter.reconfigure(fov=FovSettings(mode="dual", radius=10))
 
 
@@ -114,7 +115,7 @@ def test_auto_invents_no_circle_on_an_equirectangular_frame(sky_filter):
     (left, right), _ = HAND_MEASURED[name]
     pano = _equirectangular(_frame(name), left, right)
     assert pano.shape[1] == 2 * pano.shape[0]
-    fov = features.detect_fov(pano)
+    fov = detect_fov(pano)
     assert fov.kind == "whole frame", fov.describe()
     r = sky_filter.reconfigure(fov=FovSettings(mode="none")).process(pano)
     assert len(r.points) > 500 and not r.fov.is_circle
@@ -125,8 +126,8 @@ def test_no_image_of_the_shared_data_is_taken_for_dual(shared_data):
     field of view is exactly the single-circle logic's."""
     for path in sorted(shared_data.glob("*/images/*")):
         image = cv2.imread(str(path))
-        circle = features._find_circle(image)
-        fov = features.detect_fov(image)
+        circle = fov_module._find_circle(image)
+        fov = detect_fov(image)
         assert fov.circles == ((circle,) if circle else ()), path
 
 
@@ -134,8 +135,8 @@ def test_overlay_draws_both_circles():
     from sky_filter_ros import overlay
 
     canvas = np.zeros((400, 800, 3), np.uint8)
-    fov = features.FieldOfView(800, 400, (features.Circle(200, 200, 150),
-                                          features.Circle(600, 200, 150)))
+    fov = FieldOfView(800, 400, (Circle(200, 200, 150),
+                                          Circle(600, 200, 150)))
     drawn = overlay.draw(canvas, np.zeros((0, 2), np.float32), np.zeros(0, bool), fov)
     yellow = np.all(drawn == overlay.FOV_BGR, axis=2)
     assert yellow[:, :400].sum() > 500 and yellow[:, 400:].sum() > 500

@@ -14,7 +14,8 @@ from sky_filter_ros import model
 from sky_filter_ros.evaluation import evaluate as evaluation
 from sky_filter_ros.evaluation import sky_detector
 from sky_filter_ros.evaluation.datasets import mask_folder
-from sky_filter_ros.features import FEATURE_SCHEMA, FovSettings, OrbSettings, whole_frame
+from sky_filter_ros.features import FEATURE_SCHEMA, OrbSettings
+from sky_filter_ros.fov import FovSettings, whole_frame
 from sky_filter_ros.pipeline import FilterSettings, SkyFilter
 
 

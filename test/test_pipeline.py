@@ -8,7 +8,8 @@ import pytest
 
 import sky_filter_ros.features as features
 from sky_filter_ros.errors import IncompatibleModel, InputError, SettingsError
-from sky_filter_ros.features import FovSettings, OrbSettings
+from sky_filter_ros.features import OrbSettings
+from sky_filter_ros.fov import FovSettings, detect_fov
 from sky_filter_ros.pipeline import SkyFilter
 
 
@@ -26,7 +27,7 @@ def synthetic_fisheye(border: int = 0) -> np.ndarray:
 
 @pytest.mark.parametrize("border", [0, 128, 255])
 def test_fov_circle_is_detected_on_any_flat_border(border):
-    fov = features.detect_fov(synthetic_fisheye(border))
+    fov = detect_fov(synthetic_fisheye(border))
     assert fov.is_circle
     assert abs(fov.center_x - 210) <= 3 and abs(fov.center_y - 160) <= 3
     assert abs(fov.radius - 150) <= 4
@@ -35,7 +36,7 @@ def test_fov_circle_is_detected_on_any_flat_border(border):
 def test_no_circle_on_a_perspective_frame():
     rng = np.random.default_rng(2)
     image = rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)
-    fov = features.detect_fov(image)
+    fov = detect_fov(image)
     assert not fov.is_circle
     assert fov.inside(np.array([[0, 0], [319, 239]], np.float32)).all()
 

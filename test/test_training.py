@@ -13,7 +13,8 @@ from helpers import SAMPLES, console_script, load_sample, sample_rows
 from sky_filter_ros.errors import IncompatibleModel
 from sky_filter_ros.evaluation import datasets, scoring
 from sky_filter_ros.evaluation.labels import label_keypoints
-from sky_filter_ros.features import OrbSettings, detect_fov
+from sky_filter_ros.features import OrbSettings
+from sky_filter_ros.fov import detect_fov
 from sky_filter_ros.pipeline import SkyFilter
 from sky_filter_training import extract, samples
 
@@ -130,12 +131,20 @@ def test_tiny_end_to_end_run(tmp_path):
     out, model_path = tmp_path / "run", tmp_path / "tiny.joblib"
     run = subprocess.run([console_script("sky-filter-train"), "run", str(SAMPLES), "--out",
                           str(out), "--model-out", str(model_path), "--n-iter", "2", "--jobs",
-                          "1", "--n-features", "800", "--quiet", "--name", "tiny"],
+                          "1", "--n-features", "800", "--quiet", "--name", "tiny", "--loso",
+                          "--compare-features", "colour"],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     assert "grouped validation: mean per-source balanced accuracy" in run.stdout
     report = (out / "report" / "report.md").read_text()
     assert "Grouped validation" in report and (out / "report" / "curves.png").exists()
+    # leave-one-source-out: every source scored by a model fitted without it
+    assert "## A camera it has never seen: leave-one-source-out" in report
+    assert "| colour | 36 | rf |" in report and (out / "report" / "tradeoff_loso.png").exists()
+    assert list((out / "report").glob("failure_*.png"))
+    summary = json.loads((out / "report" / "report.json").read_text())
+    assert set(summary["unseen_camera"]["loso"]) == {"camvid", "fisheye_gnss_sky",
+                                                     "wsiseg_allsky"}
     f = SkyFilter.load(model_path)
     assert f.settings.orb.n_features == 2000  # the node's own default unless told otherwise
     f = f.reconfigure(orb=OrbSettings(n_features=800))
@@ -150,6 +159,16 @@ def test_tiny_end_to_end_run(tmp_path):
         np.testing.assert_array_equal(f.process(image).sky_probability, trained)
     meta = f.model.metadata
     assert meta["training_data"]["images"] == 8 and meta["feature_schema"]
+    card = subprocess.run([console_script("sky-filter-train"), "card", str(out / "report" /
+                                                                          "report.json"),
+                           "--model", str(model_path), "--out", str(tmp_path / "card.md")],
+                          capture_output=True, text=True, timeout=60)
+    assert card.returncode == 0, card.stderr
+    text = (tmp_path / "card.md").read_text()
+    assert f"SHA-256 `{f.model.sha256}`" in text and "**Unseen cameras**" in text
+    held = meta["validation"]["leave_one_source_out"]["per_source"]
+    assert held["camvid"]["balanced_accuracy"] == pytest.approx(
+        summary["unseen_camera"]["loso"]["camvid"]["all"]["balanced_accuracy"])
     other = type(f.model)(f.model.ensemble, {**meta, "feature_schema": "other"}, f.model.sha256)
     with pytest.raises(IncompatibleModel):
         SkyFilter(other, f.settings)
@@ -176,3 +195,16 @@ def test_shipped_model_reproduces_its_recorded_validation(shared_data):
         meta["validation"]["mean_per_source_balanced_accuracy"], abs=1e-9)
     assert b.mean_per_source_balanced_accuracy >= 0.88
     assert b.min_per_source_balanced_accuracy >= 0.75
+
+
+def test_target_threshold_meets_both_targets_on_the_worst_source():
+    """Two sources; at 0.6 the worst source keeps 9/10 non-sky and removes 4/5 sky (both
+    targets exactly), at 0.5 it keeps only 8/10, at 0.65 it removes only 3/5."""
+    label = np.array([0] * 10 + [1] * 5 + [0] * 10 + [1] * 5, bool)
+    a = np.array([0.1] * 8 + [0.55, 0.62] + [0.95] * 3 + [0.62, 0.3])  # source a
+    b = np.array([0.1] * 10 + [0.9] * 5)  # source b: easy
+    source = np.array(["a"] * 15 + ["b"] * 15)
+    t = scoring.target_threshold(label, np.concatenate([a, b]), source)
+    assert t == 0.6
+    sc = scoring.scores(label[:15], a, t)
+    assert sc.non_sky_kept == pytest.approx(0.9) and sc.sky_recall == pytest.approx(0.8)

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from .. import overlay
-from ..features import FieldOfView
+from ..fov import FieldOfView
 from ..pipeline import SkyFilter
 from . import scoring, sky_detector
 from .datasets import LabelledImage

@@ -121,20 +121,33 @@ def breakdown_dict(b: dict[str, SubsetScores]) -> dict[str, Any]:
 THRESHOLD_FLOOR = 0.5
 
 
-def best_threshold(label: np.ndarray, probability: np.ndarray, source: np.ndarray,
-                   floor: float = THRESHOLD_FLOOR) -> float:
-    """The threshold in [floor, 0.8] (0.05 steps) that maximises the mean of per-source
-    balanced accuracy."""
-    candidates = np.round(np.arange(floor, 0.81, 0.05), 2)
+#: What the operating threshold aims for on every source: a vSLAM front end needs its non-sky
+#: keypoints more than it needs the sky ones gone.
+NON_SKY_KEPT_TARGET = 0.90
+SKY_REMOVED_TARGET = 0.80
 
-    def mean_bacc(t: float) -> float:
-        return float(np.nanmean([scores(label[source == s], probability[source == s], t)
-                                 .balanced_accuracy for s in np.unique(source)]))
-    return float(max(candidates, key=mean_bacc))
+
+def target_threshold(label: np.ndarray, probability: np.ndarray, source: np.ndarray,
+                     floor: float = THRESHOLD_FLOOR) -> float:
+    """The threshold in [floor, 0.95] (0.05 steps) whose worst source comes closest to both
+    targets: it maximises, over sources, the lowest of non-sky kept / NON_SKY_KEPT_TARGET and
+    sky removed / SKY_REMOVED_TARGET."""
+    candidates = np.round(np.arange(floor, 0.951, 0.05), 2)
+
+    def worst(t: float) -> float:
+        ratios = []
+        for s in np.unique(source):
+            sc = scores(label[source == s], probability[source == s], t)
+            for value, target in ((sc.non_sky_kept, NON_SKY_KEPT_TARGET),
+                                  (sc.sky_recall, SKY_REMOVED_TARGET)):
+                if not np.isnan(value):
+                    ratios.append(value / target)
+        return min(ratios) if ratios else 0.0
+    return float(max(candidates, key=worst))
 
 
 def threshold_table(label: np.ndarray, probability: np.ndarray, source: np.ndarray,
-                    thresholds: tuple[float, ...] = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9),
+                    thresholds: tuple[float, ...] = (0.3, 0.4, 0.5, 0.6, 0.7, 0.75, 0.8, 0.85, 0.9),
                     ) -> dict[str, dict[str, dict[str, float]]]:
     """Sky precision / recall and balanced accuracy per source over thresholds."""
     table: dict[str, dict[str, dict[str, float]]] = {}
@@ -143,7 +156,8 @@ def threshold_table(label: np.ndarray, probability: np.ndarray, source: np.ndarr
         table[s] = {}
         for t in thresholds:
             sc = scores(label[j], probability[j], t)
-            table[s][f"{t:.1f}"] = {"sky_precision": sc.sky_precision,
+            table[s][f"{t:.2f}"] = {"sky_precision": sc.sky_precision,
                                     "sky_recall": sc.sky_recall,
+                                    "non_sky_kept": sc.non_sky_kept,
                                     "balanced_accuracy": sc.balanced_accuracy}
     return table

@@ -21,7 +21,7 @@ from sky_filter_ros.evaluation import datasets
 from sky_filter_ros.evaluation import scoring as metrics
 from sky_filter_ros.features import OrbSettings, column_indices  # noqa: E402
 
-from . import extract, fit, report, samples  # noqa: E402
+from . import extract, fit, loso, report, samples  # noqa: E402
 
 
 def _orb_from_args(args) -> OrbSettings:
@@ -108,9 +108,6 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
                     **{k: v.balanced_accuracy for k, v in headline.per_source.items()}},
                 "predict_ms_per_2000": predict_ms, "threshold": 0.5, "split": args.split,
                 "groups": sorted(set(store.group[val])) if args.split == "group" else []}
-    digest = fit.write_model(model_out, result, names, OrbSettings(**_orb_args(args)),
-                             data_summary, val_meta, args.name,
-                             store.x[val[:: max(len(val) // 500, 1)]][:, columns])
     report_dir = Path(args.report_dir) if args.report_dir else out / "report"
     report_dir.mkdir(parents=True, exist_ok=True)
     where = f"{args.split} validation ({len(np.unique(store.image[val]))} images)"
@@ -124,7 +121,19 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     for name in report.overlay_figures(report_dir, out, store, p, val, 0.5):
         figures[name] = (f"{where}: model overlay at threshold 0.5 (sky blue, kept red) beside the "
                          "sky mask (orange = sky)")
+    unseen = _unseen_camera(args, store, names, columns, headline, out, report_dir, figures)
+    if unseen:
+        val_meta["leave_one_source_out"] = {
+            "mean_per_source_balanced_accuracy": unseen["loso_mean"],
+            "min_per_source_balanced_accuracy": unseen["loso_min"],
+            "per_source": {k: {m: v["all"][m] for m in ("balanced_accuracy", "roc_auc",
+                                                          "non_sky_kept", "sky_removed")}
+                           for k, v in unseen["loso"].items()}}
+    digest = fit.write_model(model_out, result, names, OrbSettings(**_orb_args(args)),
+                             data_summary, val_meta, args.name,
+                             store.x[val[:: max(len(val) // 500, 1)]][:, columns])
     summary = {
+        "unseen_camera": unseen,
         "name": args.name, "data": data_summary["data"], "images": len(store.image_ids),
         "keypoints": int(len(store)), "sources": data_summary["sources"],
         "estimator": type(result.estimator).__name__, "best_params": result.best_params,
@@ -148,6 +157,49 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
           ", ".join(f"{k} {v.balanced_accuracy:.3f}" for k, v in headline.per_source.items()) +
           f"; predict {predict_ms:.2f} ms per 2000 keypoints")
     return 0
+
+
+def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figures) -> dict:
+    """LOSO of the shipped feature set (with its failure gallery), and grouped + LOSO of the
+    feature sets of --compare-features, for the report's comparison table."""
+    if not args.loso:
+        return {}
+    print("leave-one-source-out ...", file=sys.stderr)
+    held = loso.run(store, columns, args.model, n_iter=args.n_iter, per_class=args.per_class,
+                    seed=args.seed, jobs=args.jobs)
+    mean, low = loso.mean_and_min(held)
+    lab = store.label[np.concatenate([h.rows for h in held])]
+    prob = np.concatenate([h.probability for h in held])
+    src = store.source[np.concatenate([h.rows for h in held])]
+    report.tradeoff_figure(report_dir / "tradeoff_loso.png", lab, prob, src,
+                           "each source left out of training: trade-off over the threshold")
+    figures["tradeoff_loso.png"] = ("leave-one-source-out: non-sky kept against sky removed per "
+                                    "source as the threshold moves; dashed: the targets")
+    figures.update(report.failure_gallery(report_dir, out, store, held))
+    comparison = [{"features": "shipped", "n_features": len(names), "model": args.model,
+                   "grouped_mean": grouped.mean_per_source_balanced_accuracy,
+                   "grouped_min": grouped.min_per_source_balanced_accuracy,
+                   "loso_mean": mean, "loso_min": low}]
+    for set_name in args.compare_features or []:
+        set_names = list(fit.FEATURE_SETS[set_name])
+        cols = column_indices(set_names)
+        train, val = samples.group_split(store, seed=args.seed)
+        bal = samples.balance(store, train, args.per_class, per_source=True, seed=args.seed)
+        r = fit.search_and_fit(store, bal, cols, args.model, n_iter=args.n_iter, seed=args.seed,
+                               jobs=args.jobs, verbose=False, threshold_rows=train)
+        g = metrics.breakdown(store.label[val], r.ensemble.predict_proba(store.x[val][:, cols]),
+                              store.source[val], store.boundary_distance[val], 0.5)["all"]
+        h = loso.run(store, cols, args.model, n_iter=args.n_iter, per_class=args.per_class,
+                     seed=args.seed, jobs=args.jobs)
+        m, lo = loso.mean_and_min(h)
+        comparison.append({"features": set_name, "n_features": len(set_names),
+                           "model": args.model, "grouped_mean": g.mean_per_source_balanced_accuracy,
+                           "grouped_min": g.min_per_source_balanced_accuracy, "loso_mean": m,
+                           "loso_min": lo})
+    print(f"leave-one-source-out: mean per-source balanced accuracy {mean:.3f} (lowest {low:.3f})",
+          file=sys.stderr)
+    return {"loso": {h.source: h.as_dict() for h in held}, "loso_mean": mean, "loso_min": low,
+            "comparison": comparison}
 
 
 def _orb_args(args) -> dict:
@@ -192,6 +244,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--name", default="sky_filter")
         p.add_argument("--terms", default="", help="licence / terms of the training data")
+        p.add_argument("--loso", action="store_true",
+                       help="also leave each source out in turn: the unseen-camera figure")
+        p.add_argument("--compare-features", action="append", choices=sorted(fit.FEATURE_SETS),
+                       help="with --loso: also fit this feature set, grouped and LOSO")
 
     p = sub.add_parser("extract", help="step 1: keypoints, features, labels per image")
     data_args(p)
@@ -200,6 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     fit_args(p)
     p.set_defaults(data=None)
+    p = sub.add_parser("card", help="the model card from a training report's report.json")
+    p.add_argument("report", help="report.json of the training run")
+    p.add_argument("--model", default="sky_filter_ros/models/sky_filter_default.joblib",
+                   help="the model file the report describes")
+    p.add_argument("--out", default="sky_filter_ros/models/MODEL_CARD.md")
     p = sub.add_parser("run", help="extract, then fit, write the model and the report")
     data_args(p)
     common(p)
@@ -210,6 +271,19 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.command == "card":
+            import json
+
+            from sky_filter_ros import model
+
+            meta = model.load(args.model).metadata
+            summary = {**json.loads(Path(args.report).read_text()),
+                       "feature_schema": meta["feature_schema"],
+                       "terms": meta["training_data"].get("terms", "")}
+            card = report.model_card(summary)
+            Path(args.out).write_text(card)
+            print(f"wrote {args.out}")
+            return 0
         if args.command == "extract":
             cmd_extract(args)
             return 0

@@ -25,7 +25,7 @@ from sklearn.ensemble import (
 from sklearn.model_selection import GroupKFold, RandomizedSearchCV
 
 import sky_filter_ros
-from sky_filter_ros import features, model
+from sky_filter_ros import features, model, structure
 from sky_filter_ros.errors import SettingsError
 from sky_filter_ros.evaluation import scoring as metrics
 from sky_filter_ros.features import OrbSettings
@@ -37,10 +37,20 @@ MAX_TREES = 24
 MAX_DEPTH = 10
 PREDICT_BUDGET_MS = 10.0  # per 2000 keypoints, one core
 
-#: The features the shipped model reads: colour and keypoint context, no raw position, no bits.
-#: Position means something else on every camera; descriptor bits alone score about 0.6.
-DEFAULT_FEATURES: tuple[str, ...] = tuple(n for n in features.CONTEXT_FEATURES
-                                          if n != "radius_norm")
+#: The colour and keypoint statistics of the first schema: no raw position (it means something
+#: else on every camera), no descriptor bits (alone they score about 0.6).
+COLOUR_FEATURES: tuple[str, ...] = tuple(n for n in features.CONTEXT_FEATURES
+                                         if n != "radius_norm" and n not in structure.NAMES)
+#: What the shipped model reads: those, and the density of the frame's keypoints around each
+#: one, the structure family that helped most on sources left out of training (the training
+#: report's feature-set table).
+DEFAULT_FEATURES: tuple[str, ...] = COLOUR_FEATURES + structure.DENSITY
+#: Feature sets the training report compares on seen (grouped) and unseen (LOSO) cameras.
+FEATURE_SETS: dict[str, tuple[str, ...]] = {
+    "colour": COLOUR_FEATURES,
+    "colour+texture": COLOUR_FEATURES + structure.TEXTURE,
+    "colour+structure": COLOUR_FEATURES + structure.NAMES,
+}
 
 
 def estimator_and_space(kind: str, seed: int):
@@ -105,7 +115,8 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
     The operating threshold is chosen the way the model is judged: per grouped fold, a model
     fitted on the other groups' balanced rows scores all keypoints of the held-out groups
     (``threshold_rows``: the unbalanced training part; default ``train_rows``), and the threshold
-    that maximises the mean of per-source balanced accuracy over these predictions is kept.
+    whose worst source comes closest to keeping 90% of the non-sky keypoints and removing 80% of
+    the sky ones (:func:`~sky_filter_ros.evaluation.scoring.target_threshold`) is kept.
     """
     x, y = samples.x[train_rows][:, columns], samples.label[train_rows]
     groups = samples.group[train_rows]
@@ -125,7 +136,7 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
         held_out = np.isin(judged_groups, np.unique(groups[va]))
         m = estimator.__class__(**{**estimator.get_params(), **best}).fit(x[tr], y[tr])
         oof[held_out] = m.predict_proba(samples.x[judged[held_out]][:, columns])[:, 1]
-    threshold = metrics.best_threshold(samples.label[judged], oof, samples.source[judged])
+    threshold = metrics.target_threshold(samples.label[judged], oof, samples.source[judged])
     final = estimator.__class__(**{**estimator.get_params(), **best}).fit(x, y)
     seconds = time.perf_counter() - t0
     results = [{"params": {k: (v if isinstance(v, (int, float, str)) else str(v))

@@ -118,6 +118,43 @@ def _mask_panel(image: np.ndarray, image_path: str) -> np.ndarray:
     return np.zeros_like(image)
 
 
+def _targets_row(name: str, block: dict) -> str:
+    """One source's line of the targets tables: what a vSLAM front end gets."""
+    def cell(subset: str) -> str:
+        b = block[subset]
+        return (f"{_fmt(b['balanced_accuracy'])} | {_fmt(b['roc_auc'])} | "
+                f"{_fmt(b['sky_removed'])} | {_fmt(b['non_sky_kept'])}")
+    outside = cell("outside_boundary_band")
+    return f"| {name} | {block['threshold']:.2f} | {cell('all')} | {outside} |"
+
+
+def _unseen_camera_lines(summary: dict) -> list[str]:
+    unseen = summary.get("unseen_camera") or {}
+    if not unseen:
+        return []
+    lines = ["## A camera it has never seen: leave-one-source-out",
+             "For each source, the whole fit (balancing, grouped search, operating threshold) "
+             "ran on the other sources only; the model then scored every keypoint of the left-out "
+             "source. Targets: balanced accuracy >= 0.85 on average and >= 0.75 on each source, "
+             "ROC AUC >= 0.90, non-sky kept >= 0.90 with sky removed >= 0.80.", "",
+             f"**Mean of per-source balanced accuracy, left-out sources, all keypoints, at each "
+             f"fold's operating threshold: {unseen['loso_mean']:.3f}** (lowest source "
+             f"{unseen['loso_min']:.3f}).", "",
+             "| left-out source | threshold | balanced accuracy | ROC AUC | sky removed | "
+             "non-sky kept | outside 5 px band: balanced accuracy | ROC AUC | sky removed | "
+             "non-sky kept |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [_targets_row(k, v) for k, v in sorted(unseen["loso"].items())]
+    lines += ["", "### Feature sets: seen cameras (grouped) and unseen ones (LOSO)",
+              "Mean (lowest) per-source balanced accuracy; grouped at threshold 0.5, LOSO at each "
+              "fold's operating threshold.", "",
+              "| features | n | model | grouped | leave-one-source-out |", "|---|---|---|---|---|"]
+    for r in unseen["comparison"]:
+        lines.append(f"| {r['features']} | {r['n_features']} | {r['model']} | "
+                     f"{r['grouped_mean']:.3f} ({r['grouped_min']:.3f}) | "
+                     f"{r['loso_mean']:.3f} ({r['loso_min']:.3f}) |")
+    return [*lines, ""]
+
+
 def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
     """report.md and report.json in ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -139,6 +176,7 @@ def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
         f"Predict time per 2000 keypoints (numpy traversal, one thread): "
         f"{summary['predict_ms_per_2000']:.2f} ms (budget {summary['predict_budget_ms']} ms).",
         "",
+        *_unseen_camera_lines(summary),
         "## Grouped validation (no group in both train and validation)",
         f"Validation groups: {', '.join(summary['validation_groups'])}. Training was balanced "
         "per source by undersampling; validation keypoints are all of those images, unbalanced.",
@@ -199,3 +237,124 @@ def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
     path.write_text("\n".join(lines) + "\n")
     return path
 
+
+
+GALLERY_COLOURS = {"wrongly removed (non-sky called sky)": (255, 0, 255),
+                   "wrongly kept (sky called non-sky)": (255, 255, 0),
+                   "right": (0, 200, 0)}
+
+
+def failure_gallery(out_dir: Path, store_dir: Path, samples, held_out,
+                    per_source: int = 2) -> dict[str, str]:
+    """Per held-out source, the frames with the most wrongly removed non-sky keypoints:
+    magenta wrongly removed, cyan wrongly kept, green right, beside the sky mask."""
+    figures = {}
+    for h in held_out:
+        images = samples.image[h.rows]
+        wrong = (~samples.label[h.rows]) & (h.probability >= h.threshold)
+        counts = np.bincount(images, weights=wrong, minlength=len(samples.image_ids))
+        for i in np.argsort(-counts)[:per_source]:
+            if counts[i] == 0:
+                break
+            image = cv2.imread(samples.image_paths[i])
+            with np.load(Path(store_dir) / "samples" /
+                         (samples.image_ids[i].replace("/", "__") + ".npz")) as d:
+                points = d["points"]
+            mine = images == i
+            label, called_sky = samples.label[h.rows][mine], (h.probability >= h.threshold)[mine]
+            canvas = image.copy()
+            radius = max(2, int(round(3 * max(image.shape[:2]) / 1000)))
+            for (_, colour), keep in zip(GALLERY_COLOURS.items(),
+                                         (~label & called_sky, label & ~called_sky,
+                                          label == called_sky), strict=True):
+                for x, y in points[keep]:
+                    cv2.circle(canvas, (int(round(x)), int(round(y))), radius, colour, -1)
+            pair = np.hstack([canvas, _mask_panel(image, samples.image_paths[i])])
+            scale = min(1.0, 960 / pair.shape[1])
+            pair = cv2.resize(pair, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            name = f"failure_{h.source}_{i:04d}.png"
+            cv2.imwrite(str(out_dir / name), pair)
+            figures[name] = (f"{h.source} left out of training, {samples.image_ids[i]}: "
+                             f"{int(counts[i])} of {int((~label).sum())} non-sky keypoints wrongly "
+                             f"removed at threshold {h.threshold:.2f} (magenta), sky wrongly kept "
+                             "(cyan), right (green); the sky mask beside it (orange = sky)")
+    return figures
+
+
+def tradeoff_figure(path: Path, label: np.ndarray, probability: np.ndarray,
+                    source: np.ndarray, title: str) -> None:
+    """Per source, non-sky kept against sky removed as the threshold moves (0.3 to 0.95)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    thresholds = np.round(np.arange(0.3, 0.951, 0.05), 2)
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for s in np.unique(source):
+        j = source == s
+        kept, removed = [], []
+        for t in thresholds:
+            sc = metrics.scores(label[j], probability[j], t)
+            kept.append(sc.non_sky_kept)
+            removed.append(sc.sky_recall)
+        ax.plot(removed, kept, marker=".", label=str(s))
+        for t, x, y in zip(thresholds, removed, kept, strict=True):
+            if t in (0.5, 0.7, 0.9):
+                ax.annotate(f"{t:.1f}", (x, y), fontsize=7)
+    ax.axhline(metrics.NON_SKY_KEPT_TARGET, color="grey", lw=0.8, ls="--")
+    ax.axvline(metrics.SKY_REMOVED_TARGET, color="grey", lw=0.8, ls="--")
+    ax.set_xlabel("sky keypoints removed")
+    ax.set_ylabel("non-sky keypoints kept")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def model_card(summary: dict) -> str:
+    """The model card shipped beside a model file, from its training report's summary."""
+    v = summary["validation"]["group"]
+    grouped = v["threshold_0.5"]["all"]
+    unseen = summary.get("unseen_camera") or {}
+    per_source = ", ".join(f"{k} {grouped[k]['balanced_accuracy']:.3f}"
+                           for k in sorted(grouped) if isinstance(grouped[k], dict)
+                           and k != "pooled")
+    lines = [
+        f"# Model card: {Path(summary['model_file']).name}",
+        "",
+        f"- **What**: classifies an ORB keypoint as sky (p >= `sky_threshold`) from "
+        f"{len(summary['feature_names'])} features of feature schema "
+        f"`{summary.get('feature_schema', '')}`: colour and keypoint statistics, and the density "
+        "of the frame's keypoints around each one (no pixel position, no descriptor bits).",
+        f"- **Model**: {summary['estimator']} {summary['best_params']}; {summary['n_trees']} "
+        f"trees, depth {summary['depth']}, {summary['n_nodes']} nodes, "
+        f"{summary['model_bytes']} bytes, stored as node arrays (no pickled estimator). Content "
+        f"SHA-256 `{summary['sha256']}`. Operating threshold (the node's default "
+        f"`sky_threshold`): {summary['operating_threshold']:.2f}.",
+        f"- **ORB settings of training**: {summary['orb']}.",
+        "- **Made by**: the command in the README's \"Training a model\" section; this card by "
+        "`sky-filter-train card docs/model_report/report.json` from the report and the file.",
+        f"- **Training data**: `{summary['data']}`, {summary['images']} real photos, "
+        f"{summary['keypoints']} labelled keypoints (void dropped), sources "
+        f"{', '.join(summary['sources'])}; balanced per source by undersampling.",
+        f"- **Terms of the data**: {summary.get('terms') or 'see the README'}. This model file "
+        "is made from them and is for research use.",
+        f"- **Seen cameras** (grouped split, held-out groups "
+        f"{', '.join(summary['validation_groups'])}; all keypoints, centre-pixel label, "
+        f"threshold 0.5): mean of per-source balanced accuracy "
+        f"**{grouped['mean_per_source_balanced_accuracy']:.3f}**; {per_source}.",
+    ]
+    if unseen:
+        held = ", ".join(f"{k} {h['all']['balanced_accuracy']:.3f} (AUC "
+                         f"{h['all']['roc_auc']:.3f}, non-sky kept {h['all']['non_sky_kept']:.2f},"
+                         f" sky removed {h['all']['sky_removed']:.2f})"
+                         for k, h in sorted(unseen["loso"].items()))
+        lines.append(f"- **Unseen cameras** (leave-one-source-out: each source scored by a model "
+                     f"fitted without it): mean of per-source balanced accuracy "
+                     f"**{unseen['loso_mean']:.3f}** (lowest {unseen['loso_min']:.3f}); {held}.")
+    lines += [f"- Predict time {summary['predict_ms_per_2000']:.2f} ms per 2000 keypoints "
+              "(numpy, one thread). Full report: `docs/model_report/report.md`.",
+              "- **Limits**: see the README's Accuracy section (where it still fails)."]
+    return "\n".join(lines) + "\n"

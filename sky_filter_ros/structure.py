@@ -1,0 +1,173 @@
+"""Per-frame maps that tell structure from sky, gathered at the keypoints: part of the one
+feature definition (:func:`sky_filter_ros.features.feature_matrix` calls :func:`columns`).
+
+Why these: a keypoint's colour alone cannot tell a white wall from a white sky, but sky is
+smooth and nearly free of corners except along its edge, while a facade is textured all around
+a keypoint; sky is one large connected smooth bright region of the frame, a window pane is
+small; and each frame has its own sky colour, so colour is also measured relative to the
+frame's largest smooth bright region.
+
+Every map is computed once per frame with OpenCV on the quarter- and eighth-size copies the
+colour statistics already use, and read at the keypoints by integral-image box sums in one
+indexing step each, so the cost stays near a millisecond at 1280x966.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+#: box half-widths in pixels of the quarter-size copy (x4 in the full frame: 8 to 96 px)
+TEXTURE_RADII = (2, 6, 12, 24)
+DENSITY_RADII = (6, 24)
+#: a quarter-size pixel is smooth below this |Sobel x| + |Sobel y| (3x3, 8-bit grey)
+SMOOTH_GRADIENT = 24.0
+EIGHTH_SMOOTH_GRADIENT = 48.0
+BRIGHT_PERCENTILE = 40.0  # a region pixel is at least as bright as this share of the frame
+CANNY_LOW, CANNY_HIGH = 50, 150
+
+NAMES: tuple[str, ...] = (
+    *(f"grad_mean_{4 * r}" for r in TEXTURE_RADII),
+    *(f"smooth_share_{4 * r}" for r in TEXTURE_RADII),
+    *(f"edge_density_{4 * r}" for r in TEXTURE_RADII),
+    *(f"kp_density_{4 * r}" for r in DENSITY_RADII),
+    "region_area",
+    "in_largest_region",
+    "sky_delta_b",
+    "sky_delta_g",
+    "sky_delta_r",
+    "sky_delta_v",
+    "sky_distance",
+)
+
+
+@dataclass(frozen=True)
+class _Boxes:
+    """Corner indices of boxes around points in an integral image, and the boxes' areas."""
+
+    corners: np.ndarray  # (4 * N,) flat indices: y1x1, y0x1, y1x0, y0x0
+    area: np.ndarray  # (N,) float64
+
+    def sums(self, integral: np.ndarray) -> np.ndarray:
+        c = integral.ravel().take(self.corners).reshape(4, -1)
+        return (c[0] - c[1] - c[2] + c[3]).astype(np.float64)
+
+
+def _boxes(x: np.ndarray, y: np.ndarray, radius: int, width: int, height: int) -> _Boxes:
+    x0, x1 = np.maximum(x - radius, 0), np.minimum(x + radius + 1, width)
+    y0, y1 = np.maximum(y - radius, 0), np.minimum(y + radius + 1, height)
+    row = width + 1
+    corners = np.concatenate([y1 * row + x1, y0 * row + x1, y1 * row + x0, y0 * row + x0])
+    return _Boxes(corners, ((x1 - x0) * (y1 - y0)).astype(np.float64))
+
+
+def _gradient(grey: np.ndarray) -> np.ndarray:
+    gx = cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3)
+    gy = cv2.Sobel(grey, cv2.CV_16S, 0, 1, ksize=3)
+    return (np.abs(gx.astype(np.float32)) + np.abs(gy.astype(np.float32)))
+
+
+def _regions(eighth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(area map, largest-region map, the largest region's mean B, G, R, V) at eighth size.
+
+    A region is a connected set of smooth pixels brighter than most of the frame; each map is
+    grown by two pixels (16 in the full frame) so that a keypoint on a region's edge, where the
+    gradient is high, reads the region beside it.
+    """
+    grey = cv2.cvtColor(eighth, cv2.COLOR_BGR2GRAY)
+    value = eighth.max(axis=2)
+    smooth = _gradient(grey) < EIGHTH_SMOOTH_GRADIENT
+    bright = value >= np.percentile(value, BRIGHT_PERCENTILE)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats((smooth & bright).astype(np.uint8),
+                                                           connectivity=8)
+    area = stats[:, cv2.CC_STAT_AREA].astype(np.float32) / float(labels.size)
+    area[0] = 0.0  # background
+    kernel = np.ones((5, 5), np.uint8)
+    area_map = cv2.dilate(area[labels], kernel)
+    if n <= 1:
+        return area_map, np.zeros_like(area_map), np.full(4, np.nan, np.float32)
+    largest = 1 + int(np.argmax(area[1:]))
+    inside = labels == largest
+    colour = eighth[inside].mean(axis=0)
+    sky = np.array([*colour, value[inside].mean()], np.float32)
+    return area_map, cv2.dilate(inside.astype(np.float32), kernel), sky
+
+
+TEXTURE: tuple[str, ...] = tuple(n for n in NAMES if n.startswith(("grad_", "smooth_", "edge_")))
+DENSITY: tuple[str, ...] = tuple(n for n in NAMES if n.startswith("kp_density_"))
+REGIONS: tuple[str, ...] = tuple(n for n in NAMES if n not in TEXTURE and n not in DENSITY)
+
+
+def columns(quarter: np.ndarray, points: np.ndarray, large_mean: np.ndarray,
+            wanted: set[str] | frozenset[str] = frozenset(NAMES)) -> dict[str, np.ndarray]:
+    """The structure columns of ``NAMES`` for keypoints at ``points`` (full-frame pixels), of
+    the families (texture, density, regions) that ``wanted`` names: each family's maps cost.
+
+    ``quarter``: the frame's quarter-size BGR copy; ``large_mean``: each keypoint's large-patch
+    mean of B, G, R, H, S, V (the colour statistics), compared with the frame's own sky colour.
+    """
+    height, width = quarter.shape[:2]
+    x = np.clip((points[:, 0] / 4.0).astype(np.intp), 0, width - 1)
+    y = np.clip((points[:, 1] / 4.0).astype(np.intp), 0, height - 1)
+    out: dict[str, np.ndarray] = {}
+    if wanted & set(TEXTURE):
+        out.update(_texture(quarter, x, y))
+    if wanted & set(DENSITY):
+        out.update(_density(x, y, width, height))
+    if wanted & set(REGIONS):
+        out.update(_region_columns(quarter, x, y, large_mean))
+    return out
+
+
+def _texture(quarter: np.ndarray, x: np.ndarray, y: np.ndarray) -> dict[str, np.ndarray]:
+    """Gradient energy, share of smooth pixels and edge density in boxes of 8 to 96 px."""
+    height, width = quarter.shape[:2]
+    grey = cv2.cvtColor(quarter, cv2.COLOR_BGR2GRAY)
+    gradient = _gradient(grey)
+    integrals = {
+        "grad_mean": cv2.integral(gradient, sdepth=cv2.CV_64F),
+        "smooth_share": cv2.integral((gradient < SMOOTH_GRADIENT).astype(np.uint8),
+                                     sdepth=cv2.CV_32S),
+        "edge_density": cv2.integral(cv2.Canny(grey, CANNY_LOW, CANNY_HIGH) // 255,
+                                     sdepth=cv2.CV_32S),
+    }
+    out = {}
+    for radius in TEXTURE_RADII:
+        boxes = _boxes(x, y, radius, width, height)
+        for name, integral in integrals.items():
+            out[f"{name}_{4 * radius}"] = boxes.sums(integral) / boxes.area
+    return out
+
+
+def _density(x: np.ndarray, y: np.ndarray, width: int, height: int) -> dict[str, np.ndarray]:
+    """How many of the frame's keypoints lie near each one, relative to the frame's mean
+    density: sky has almost none except along its edge, a facade has many."""
+    counts = np.bincount(y * width + x, minlength=width * height).reshape(height, width)
+    integral = cv2.integral(counts.astype(np.float64), sdepth=cv2.CV_64F)
+    mean_density = max(len(x), 1) / float(width * height)
+    out = {}
+    for radius in DENSITY_RADII:
+        boxes = _boxes(x, y, radius, width, height)
+        out[f"kp_density_{4 * radius}"] = boxes.sums(integral) / boxes.area / mean_density
+    return out
+
+
+def _region_columns(quarter: np.ndarray, x: np.ndarray, y: np.ndarray,
+                    large_mean: np.ndarray) -> dict[str, np.ndarray]:
+    """Where a keypoint sits among the frame's smooth bright regions, and its colour relative
+    to the largest one's (the frame's own sky, where it has one)."""
+    height, width = quarter.shape[:2]
+    eighth = cv2.resize(quarter[:height // 2 * 2, :width // 2 * 2], (width // 2, height // 2),
+                        interpolation=cv2.INTER_AREA)
+    area_map, largest_map, sky = _regions(eighth)
+    ex = np.clip(x // 2, 0, eighth.shape[1] - 1)
+    ey = np.clip(y // 2, 0, eighth.shape[0] - 1)
+    out = {"region_area": area_map[ey, ex], "in_largest_region": largest_map[ey, ex]}
+    delta = large_mean[:, [0, 1, 2, 5]] - sky[None, :]  # B, G, R, V; NaN when no region
+    delta = np.nan_to_num(delta, nan=255.0)
+    for i, c in enumerate(("b", "g", "r", "v")):
+        out[f"sky_delta_{c}"] = delta[:, i]
+    out["sky_distance"] = np.sqrt((delta[:, :3] ** 2).sum(axis=1))
+    return out

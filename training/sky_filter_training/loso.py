@@ -1,0 +1,69 @@
+"""Leave-one-source-out: the figure for "a camera it has never seen".
+
+For each source, the whole fitting pipeline (per-source balancing, grouped search, operating
+threshold from grouped out-of-fold predictions) runs on the other sources only, and the model
+scores every keypoint of the held-out source. A grouped validation split still shares cameras
+and places with training; this does not.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sky_filter_ros.evaluation import scoring as metrics
+
+from . import fit, samples
+from .samples import Samples
+
+
+@dataclass(frozen=True)
+class HeldOut:
+    """One source scored by a model that never saw it."""
+
+    source: str
+    threshold: float  # the operating threshold chosen without this source
+    rows: np.ndarray  # the source's rows in the store
+    probability: np.ndarray  # P(sky) for those rows
+    scores: dict[str, metrics.Scores]  # "all" and "outside_boundary_band", at the threshold
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"threshold": self.threshold,
+                **{k: {**v.as_dict(), "non_sky_kept": v.non_sky_kept,
+                       "sky_removed": v.sky_recall} for k, v in self.scores.items()}}
+
+
+def held_out_scores(store: Samples, rows: np.ndarray, probability: np.ndarray,
+                    threshold: float) -> dict[str, metrics.Scores]:
+    """Scores of one source's rows, on all keypoints and outside the boundary band."""
+    label, distance = store.label[rows], store.boundary_distance[rows]
+    outside = distance > metrics.BOUNDARY_BAND_PX
+    return {"all": metrics.scores(label, probability, threshold),
+            "outside_boundary_band": metrics.scores(label[outside], probability[outside],
+                                                    threshold)}
+
+
+def run(store: Samples, columns: np.ndarray, kind: str = "rf", n_iter: int = 8,
+        per_class: int | None = None, seed: int = 0, jobs: int = 1,
+        verbose: bool = False) -> list[HeldOut]:
+    """Train without each source in turn and score it."""
+    out = []
+    source = store.source
+    for held in sorted(set(store.sources)):
+        train = np.flatnonzero(source != held)
+        test = np.flatnonzero(source == held)
+        balanced = samples.balance(store, train, per_class, per_source=True, seed=seed)
+        result = fit.search_and_fit(store, balanced, columns, kind, n_iter=n_iter, seed=seed,
+                                    jobs=jobs, verbose=verbose, threshold_rows=train)
+        p = result.ensemble.predict_proba(store.x[test][:, columns])
+        out.append(HeldOut(held, result.operating_threshold, test, p,
+                           held_out_scores(store, test, p, result.operating_threshold)))
+    return out
+
+
+def mean_and_min(held_out: list[HeldOut], subset: str = "all") -> tuple[float, float]:
+    """Mean and lowest per-source balanced accuracy over the held-out sources."""
+    values = [h.scores[subset].balanced_accuracy for h in held_out]
+    return float(np.nanmean(values)), float(np.nanmin(values))
