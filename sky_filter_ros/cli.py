@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from . import parameters
-from .errors import BagError, ModelError, SkyFilterError
+from .errors import BagError, DatasetError, ModelError, SkyFilterError
 from .pipeline import SkyFilter
 from .settings import Spec
 
@@ -131,6 +131,75 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stamp(stem: str, index: int) -> float:
+    """A frame's time: its file name when that is a number (TUM-style), else its index."""
+    try:
+        return float(stem)
+    except ValueError:
+        return float(index)
+
+
+def _pose_eval_sequences(args: argparse.Namespace) -> dict[str, list[Any]]:
+    """Frames in time order per sequence: a bag's topic, or each group of a data folder."""
+    import cv2
+
+    from .evaluation import datasets, pose_eval
+
+    if args.bag:
+        return {Path(args.bag).name: [pose_eval.Frame(str(stamp), stamp / 1e9, image)
+                                      for stamp, image in _bag_images(args.bag, args.topic)]}
+    folder = Path(args.data)
+    if folder.is_dir() and not datasets.is_labelled(folder):  # plain images in time order
+        frames = []
+        for index, path in enumerate(datasets.images_in(folder)[:args.limit or None]):
+            image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if image is None:
+                raise DatasetError(f"{path}: unreadable image")
+            frames.append(pose_eval.Frame(path.name, _stamp(path.stem, index), image))
+        return {folder.name: frames}
+    groups: dict[str, list[datasets.LabelledImage]] = {}
+    for item in sorted(datasets.open_any(args.data).items, key=lambda i: i.image_id):
+        if (not args.source or item.source == args.source) and \
+                (not args.group or item.group == args.group):
+            groups.setdefault(f"{item.source}/{item.group}", []).append(item)
+    sequences = {}
+    for key, items in groups.items():
+        frames = []
+        for index, item in enumerate(items[:args.limit or None]):
+            image, sky, void = item.load()
+            frames.append(pose_eval.Frame(item.image_id, _stamp(item.image_path.stem, index),
+                                          image, sky, void))
+        sequences[key] = frames
+    return sequences
+
+
+def cmd_pose_eval(args: argparse.Namespace) -> int:
+    from .evaluation import pose_eval
+
+    sky_filter = filter_from_args(args)
+    camera = pose_eval.Camera.from_yaml(args.camera) if args.camera else None
+    poses = pose_eval.read_tum(args.poses) if args.poses else None
+    results = []
+    for key, frames in _pose_eval_sequences(args).items():
+        if len(frames) <= args.step:
+            continue
+        per_sequence = sky_filter.reconfigure()  # its own field of view: a camera of its own
+        cam = camera or pose_eval.Camera.from_fov(per_sequence.field_of_view(frames[0].image),
+                                                  args.field_deg)
+        print(f"{key}: {len(frames)} frames, camera {cam.model} f={cam.fx:.1f} "
+              f"c=({cam.cx:.1f}, {cam.cy:.1f})")
+        results += pose_eval.evaluate_pairs(per_sequence, frames, cam, args.step, poses,
+                                            args.static_camera, args.static_fraction)
+    if not results:
+        raise DatasetError("no frame pairs to evaluate")
+    summary = pose_eval.summarise(results)
+    print(pose_eval.table(summary))
+    if args.out:
+        pose_eval.write_outputs(Path(args.out), results, summary)
+        print(f"pairs.csv, summary.md and rotation_error_cdf.png in {args.out}")
+    return 0
+
+
 def cmd_make_sample_bag(args: argparse.Namespace) -> int:
     from .ros import sample_bag
 
@@ -192,6 +261,30 @@ def build_parser() -> argparse.ArgumentParser:
     _add_filter_options(p)
     p.set_defaults(func=cmd_evaluate)
 
+    p = sub.add_parser("pose-eval", help="relative pose error with and without sky keypoints")
+    p.add_argument("data", nargs="?", help="images in time order: a labelled data folder "
+                   "(manifest / images + sky_masks) or a folder of images")
+    p.add_argument("--bag", help="a bag's image topic instead")
+    p.add_argument("--topic")
+    p.add_argument("--source", help="only this source of DATA")
+    p.add_argument("--group", help="only this group of DATA (pairs never cross groups)")
+    p.add_argument("--limit", type=int, default=0, help="frames per group (0: all)")
+    p.add_argument("--step", type=int, default=1, help="pairs (k, k + step)")
+    p.add_argument("--camera", help="camera YAML: model (equidistant, fisheye, pinhole), fx, "
+                   "fy, cx, cy, distortion; default: equidistant from the lens circle")
+    p.add_argument("--field-deg", type=float, default=180.0,
+                   help="field of view of the lens circle for the default camera")
+    truth = p.add_mutually_exclusive_group()
+    truth.add_argument("--poses", help="ground-truth poses, TUM format (t tx ty tz qx qy qz qw)")
+    truth.add_argument("--static-camera", action="store_true",
+                       help="the camera stands still: any estimated rotation is an error")
+    p.add_argument("--static-fraction", type=float, default=0.85,
+                   help="static-mask baseline: sky within this share of the lens radius "
+                   "(or of the height, from the top, without a lens circle)")
+    p.add_argument("--out", help="folder for pairs.csv, summary.md and the error CDF")
+    _add_filter_options(p)
+    p.set_defaults(func=cmd_pose_eval)
+
     p = sub.add_parser("make-sample-bag", help="a small bag of the committed fisheye samples")
     p.add_argument("output")
     p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
@@ -214,6 +307,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "evaluate" and not args.data and not args.bag:
         parser.error("evaluate: give DATA or --bag with --masks")
+    if args.command == "pose-eval" and not args.data and not args.bag:
+        parser.error("pose-eval: give DATA or --bag")
     if args.command == "evaluate" and args.bag and not args.masks:
         parser.error("evaluate: --bag needs --masks (a folder of sky masks named by frame)")
     try:

@@ -79,7 +79,7 @@ def _find_by_stem(folder: Path, stem: str) -> Path | None:
     return None
 
 
-def _images_in(folder: Path) -> list[Path]:
+def images_in(folder: Path) -> list[Path]:
     """The image files of a folder, sorted by name."""
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
 
@@ -98,7 +98,7 @@ def mask_folder(root: str | Path, source: str | None = None) -> Collection:
         raise DatasetError(f"{root} needs images/ and sky_masks/ folders")
     source = source or root.name
     items, skipped = [], []
-    for image_path in _images_in(images_dir):
+    for image_path in images_in(images_dir):
         sky_path = _find_by_stem(sky_dir, image_path.stem)
         if sky_path is None:
             skipped.append((str(image_path), "no sky mask"))
@@ -148,7 +148,7 @@ def semantic_labels(images_dir: str | Path, labels_dir: str | Path, sky_class: i
     """Images with per-pixel class-id label images (same stem), e.g. Cityscapes sky = 23."""
     images_dir, labels_dir = Path(images_dir), Path(labels_dir)
     items, skipped = [], []
-    for image_path in _images_in(images_dir):
+    for image_path in images_in(images_dir):
         label_path = _find_by_stem(labels_dir, image_path.stem)
         if label_path is None:
             skipped.append((str(image_path), "no label image"))
@@ -194,7 +194,7 @@ def woodscape(root: str | Path, source: str = "woodscape") -> Collection:
     if not images_dir.is_dir() or not ann_dir.is_dir():
         raise DatasetError(f"{root} needs rgb_images/ and instance_annotations/")
     items, skipped = [], []
-    for image_path in _images_in(images_dir):
+    for image_path in images_in(images_dir):
         ann_path = ann_dir / f"{image_path.stem}.json"
         if not ann_path.exists():
             skipped.append((str(image_path), "no instance annotation"))
@@ -210,6 +210,13 @@ def woodscape(root: str | Path, source: str = "woodscape") -> Collection:
         group = image_path.stem.rsplit("_", 1)[-1] if "_" in image_path.stem else "all"
         items.append(LabelledImage(f"{source}/{image_path.stem}", source, group, image_path, load))
     return Collection(items, skipped)
+
+
+def is_labelled(path: Path) -> bool:
+    """Whether ``open_any`` finds labelled data at ``path`` (else it is a plain image folder)."""
+    return (path.is_file() and path.suffix == ".tsv") or (path / "manifest.tsv").exists() \
+        or (path / "images").is_dir() or (path / "rgb_images").is_dir() \
+        or any((p / "images").is_dir() for p in path.iterdir() if p.is_dir())
 
 
 def open_any(path: str | Path) -> Collection:
