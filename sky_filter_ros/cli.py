@@ -132,11 +132,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _stamp(stem: str, index: int) -> float:
-    """A frame's time: its file name when that is a number (TUM-style), else its index."""
+    """A frame's time in seconds: its file name when that is a number (seconds, or nanoseconds
+    as TUM-VI and EuRoC name their frames), else its index."""
     try:
-        return float(stem)
+        value = float(stem)
     except ValueError:
         return float(index)
+    return value / 1e9 if value > 1e12 else value
 
 
 def _pose_eval_sequences(args: argparse.Namespace) -> dict[str, list[Any]]:

@@ -11,6 +11,7 @@ from ros_helpers import NODE, Collector, FrameSender, image_msg, set_parameters
 from sensor_msgs.msg import Image
 
 from sky_filter_ros import image_conversion, keypoint_cloud
+from sky_filter_ros.fov import detect_fov
 from sky_filter_ros.pipeline import SkyFilter
 
 
@@ -121,6 +122,9 @@ def test_malformed_frames_are_counted_and_survived(ros, start_node, fisheye_fram
     # nobody subscribed to ~/debug_image here, so no overlay was drawn
     values = {kv.key: kv.value for s in report.status for kv in s.values}
     assert int(values["processed"]) >= 1 and "debug_images" not in values
+    # the field of view the node found on this upward fisheye frame: one lens circle
+    assert values["field_of_view"] == detect_fov(image).describe()
+    assert values["field_of_view"].startswith("circle: (")
     assert node.wait_for_line("frame dropped (unknown_encoding)")
     assert sum("frame dropped (unknown_encoding)" in line for line in node.lines) == 1
 

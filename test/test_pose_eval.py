@@ -79,7 +79,7 @@ def test_cli_on_a_folder_of_static_all_sky_frames(tmp_path):
                           "--static-camera", "--out", str(out)],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
-    assert "| no_filter | 1 |" in run.stdout and "camera equidistant" in run.stdout
+    assert "| no_filter | 1 | " in run.stdout and "camera equidistant" in run.stdout
     assert "ground_truth_mask" not in run.stdout  # no masks in a plain folder
     rows = (out / "pairs.csv").read_text().splitlines()
     assert rows[0].startswith("first,second,method") and len(rows) == 4  # 3 methods, 1 pair

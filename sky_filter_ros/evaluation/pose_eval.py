@@ -261,6 +261,7 @@ class MethodSummary:
     translation_median_deg: float
     inlier_ratio_median: float
     matches_median: float
+    within_1deg: float  # share of all pairs (failures included) with rotation error <= 1 deg
 
 
 def summarise(results: Iterable[PairResult]) -> list[MethodSummary]:
@@ -284,17 +285,19 @@ def summarise(results: Iterable[PairResult]) -> list[MethodSummary]:
             float(np.percentile(rot, 90)),
             float(np.median(trans)) if len(trans) else float("nan"),
             float(np.median(ratios)) if ratios else float("nan"),
-            float(np.median([r.matches for r in rows]))))
+            float(np.median([r.matches for r in rows])),
+            sum(1 for r in ok if r.rotation_error_deg <= 1.0) / len(rows)))
     return out
 
 
 def table(summary: list[MethodSummary]) -> str:
-    lines = ["| method | pairs | failures | rotation error median / mean / p90 (deg) | "
-             "translation direction error median (deg) | inlier ratio median | matches median |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| method | pairs | failures | pairs within 1 deg | rotation error median / mean / "
+             "p90 (deg) | translation direction error median (deg) | inlier ratio median | "
+             "matches median |", "|---|---|---|---|---|---|---|---|"]
     for s in summary:
         trans = "n/a" if math.isnan(s.translation_median_deg) else f"{s.translation_median_deg:.2f}"
-        lines.append(f"| {s.method} | {s.pairs} | {s.failures} | {s.rotation_median_deg:.3f} / "
+        lines.append(f"| {s.method} | {s.pairs} | {s.failures} | {s.within_1deg:.0%} | "
+                     f"{s.rotation_median_deg:.3f} / "
                      f"{s.rotation_mean_deg:.3f} / {s.rotation_p90_deg:.3f} | {trans} | "
                      f"{s.inlier_ratio_median:.2f} | {s.matches_median:.0f} |")
     return "\n".join(lines)
@@ -321,13 +324,14 @@ def write_outputs(out_dir: Path, results: list[PairResult], summary: list[Method
         return
     fig, ax = plt.subplots(figsize=(6, 4))
     for method in METHODS:
-        errors = np.sort([r.rotation_error_deg for r in results if r.method == method
-                          and not r.failed and not math.isnan(r.rotation_error_deg)])
-        if len(errors):
-            ax.step(errors, np.arange(1, len(errors) + 1) / len(errors), where="post",
-                    label=method)
-    ax.set_xlabel("rotation error (degrees)")
-    ax.set_ylabel("share of frame pairs")
+        rows = [r for r in results if r.method == method]
+        errors = np.sort([r.rotation_error_deg for r in rows
+                          if not r.failed and not math.isnan(r.rotation_error_deg)])
+        if len(errors):  # failures never arrive: the curve ends below 1 by their share
+            ax.step(np.maximum(errors, 1e-3), np.arange(1, len(errors) + 1) / len(rows),
+                    where="post", label=method)
+    ax.set_xlabel("rotation error (degrees; 0.001 and below drawn at 0.001)")
+    ax.set_ylabel("share of all frame pairs")
     ax.set_xscale("log")
     ax.legend(fontsize=8)
     fig.tight_layout()
