@@ -141,7 +141,7 @@ def test_tiny_end_to_end_run(tmp_path):
     # leave-one-source-out: every source scored by a model fitted without it
     assert "## A camera it has never seen: leave-one-source-out" in report
     assert "| colour | 36 | rf |" in report and (out / "report" / "tradeoff_loso.png").exists()
-    assert list((out / "report").glob("failure_*.png"))
+    assert list((out / "report").glob("failure_*.jpg"))
     summary = json.loads((out / "report" / "report.json").read_text())
     assert set(summary["unseen_camera"]["loso"]) == {"camvid", "fisheye_gnss_sky",
                                                      "wsiseg_allsky"}

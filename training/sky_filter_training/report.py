@@ -96,11 +96,11 @@ def overlay_figures(out_dir: Path, store_dir: Path, samples, probability_by_row,
             points = d["points"]
         drawn = overlay.draw(image, points, p >= threshold, legend=f"{samples.image_ids[i]}")
         mask_panel = _mask_panel(image, samples.image_paths[i])
-        name = f"overlay_{i:04d}.png"
+        name = f"overlay_{i:04d}.jpg"
         pair = np.hstack([drawn, mask_panel])
         scale = min(1.0, 960 / pair.shape[1])  # keeps the report small
         pair = cv2.resize(pair, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        cv2.imwrite(str(out_dir / name), pair)
+        cv2.imwrite(str(out_dir / name), pair, [cv2.IMWRITE_JPEG_QUALITY, 88])  # photos: JPEG
         names.append(name)
     return names
 
@@ -272,8 +272,8 @@ def failure_gallery(out_dir: Path, store_dir: Path, samples, held_out,
             pair = np.hstack([canvas, _mask_panel(image, samples.image_paths[i])])
             scale = min(1.0, 960 / pair.shape[1])
             pair = cv2.resize(pair, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-            name = f"failure_{h.source}_{i:04d}.png"
-            cv2.imwrite(str(out_dir / name), pair)
+            name = f"failure_{h.source}_{i:04d}.jpg"
+            cv2.imwrite(str(out_dir / name), pair, [cv2.IMWRITE_JPEG_QUALITY, 88])  # photos: JPEG
             figures[name] = (f"{h.source} left out of training, {samples.image_ids[i]}: "
                              f"{int(counts[i])} of {int((~label).sum())} non-sky keypoints wrongly "
                              f"removed at threshold {h.threshold:.2f} (magenta), sky wrongly kept "
