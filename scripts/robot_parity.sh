@@ -21,7 +21,7 @@ echo "opencv-python-headless==4.6.0.66" >> "$venv/requirements-robot.txt"
   test/test_image_conversion.py
 code='
 import json, sys, cv2, numpy as np, sklearn
-from sky_filter_ros.sample_bag import sample_images
+from sky_filter_ros.ros.sample_bag import sample_images
 from sky_filter_ros.pipeline import SkyFilter
 f = SkyFilter.load()
 out = {stem: np.concatenate([r.points.ravel(), r.sky_probability]).tolist()
