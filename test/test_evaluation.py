@@ -115,3 +115,19 @@ def test_evaluate_a_bag_with_masks(tmp_path):
     assert run.returncode == 0, run.stderr
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["images"] == 3
+
+
+def test_tree_convention_turns_sky_between_branches_into_tree():
+    """A 200x200 mask: open sky above row 60, a crown below with a 3 px wide gap of sky through
+    it and a 40x40 clearing. The gap becomes tree; open sky and the clearing (wider than twice
+    the 2 px disc radius of a 200 px frame) stay sky."""
+    from sky_filter_ros.evaluation.labels import tree_convention
+
+    sky = np.zeros((200, 200), bool)
+    sky[:60] = True
+    sky[60:200, 100:103] = True  # a narrow gap through the crown
+    sky[120:160, 20:60] = True  # a clearing
+    tree = tree_convention(sky)
+    assert tree[:58].all() and tree[122:158, 22:58].all()  # open sky and the clearing
+    assert not tree[70:200, 100:103].any()  # the gap is tree now
+    assert not (tree & ~sky).any()  # nothing becomes sky

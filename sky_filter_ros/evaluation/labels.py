@@ -42,3 +42,24 @@ def label_keypoints(points: np.ndarray, sky: np.ndarray, void: np.ndarray | None
     keep = np.ones(len(points), bool) if void is None else ~void[ys, xs]
     return KeypointLabels(sky[ys, xs], (total / count).astype(np.float32),
                           distance[ys, xs].astype(np.float32), keep)
+
+
+LABEL_CONVENTIONS = ("as-labelled", "tree")
+#: gaps of sky narrower than about twice this share of the frame's short side count as tree
+TREE_GAP_SHARE = 0.01
+
+
+def tree_convention(sky: np.ndarray) -> np.ndarray:
+    """A sky mask relabelled the way CamVid and ADE20K label trees: the sky seen through a tree
+    crown or between branches becomes non-sky.
+
+    A morphological closing of the non-sky region with a disc of radius TREE_GAP_SHARE of the
+    short side (9 px on a 926 px frame) fills sky gaps narrower than about twice that. Why it
+    matters: a corner made by a branch against the sky lies on the branch, a usable point while
+    the tree stands still, and the upward fisheye masks call it sky.
+    """
+    radius = max(2, int(round(TREE_GAP_SHARE * min(sky.shape))))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    non_sky = cv2.morphologyEx((~sky).astype(np.uint8), cv2.MORPH_CLOSE, disc,
+                               borderType=cv2.BORDER_REPLICATE)
+    return (non_sky == 0) & sky
