@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from helpers import SAMPLES, console_script, load_sample, sample_rows
 
-from sky_filter_ros.errors import IncompatibleModel
+from sky_filter_ros.errors import DatasetError, IncompatibleModel
 from sky_filter_ros.evaluation import datasets, scoring
-from sky_filter_ros.evaluation.labels import label_keypoints
+from sky_filter_ros.evaluation.labels import label_keypoints, tree_convention
 from sky_filter_ros.features import OrbSettings
 from sky_filter_ros.fov import detect_fov
 from sky_filter_ros.pipeline import SkyFilter
@@ -54,6 +54,27 @@ def test_extraction_drops_void_and_uses_the_node_features(tmp_path):
         np.testing.assert_array_equal(d["label"], sky[ys, xs][~in_void])
     again = extract.extract_one(item, OrbSettings(), tmp_path)
     assert again["resumed"]
+    with pytest.raises(DatasetError, match="labelled 'as-labelled', not 'tree'"):
+        extract.extract_one(item, OrbSettings(), tmp_path, convention="tree")
+
+
+def test_extraction_in_the_tree_convention(tmp_path):
+    """An upward fisheye frame whose mask calls the sky between leaves sky: relabelled, those
+    keypoints become non-sky, exactly as tree_convention says, and no keypoint becomes sky."""
+    row = next(r for r in sample_rows() if r["source"] == "fisheye_gnss_sky")
+    items = datasets.manifest(SAMPLES / "manifest.tsv").items
+    item = next(i for i in items if i.image_id == f"fisheye_gnss_sky/{row['stem']}")
+    extract.extract_one(item, OrbSettings(), tmp_path / "as", convention="as-labelled")
+    extract.extract_one(item, OrbSettings(), tmp_path / "tree", convention="tree")
+    _, sky, _ = load_sample(row)
+    tree = tree_convention(sky)
+    with np.load(extract.sample_path(tmp_path / "as", item)) as a, \
+            np.load(extract.sample_path(tmp_path / "tree", item)) as t:
+        np.testing.assert_array_equal(a["points"], t["points"])
+        xs, ys = t["points"][:, 0].astype(int), t["points"][:, 1].astype(int)
+        np.testing.assert_array_equal(t["label"], tree[ys, xs])
+        assert (a["label"] & ~t["label"]).sum() > 0 and not (t["label"] & ~a["label"]).any()
+        assert str(t["label_convention"]) == "tree"
 
 
 def _store(tmp_path):

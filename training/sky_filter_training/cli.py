@@ -44,7 +44,8 @@ def cmd_extract(args) -> dict:
         items = [i for s in datasets.iter_sources(items)
                  for i in [j for j in items if j.source == s][:args.limit_per_source]]
     summary = extract.run(items, _orb_from_args(args), Path(args.out), jobs=args.jobs,
-                          progress=not args.quiet)
+                          progress=not args.quiet,
+                          convention=args.label_convention)
     summary["skipped_at_read"] = col.skipped
     summary["image_ids"] = [i.image_id for i in items]
     return summary
@@ -220,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--woodscape", action="store_true", help="read the WoodScape layout")
         p.add_argument("--limit-per-source", type=int, default=0,
                        help="use only the first N images of each source (quick runs)")
+        p.add_argument("--label-convention", choices=["as-labelled", "tree"],
+                       default="as-labelled", help="tree: relabel the masks as CamVid and "
+                       "ADE20K label trees first (sky between branches counts as tree)")
 
     def common(p):
         p.add_argument("--out", required=True, help="work folder: samples/ and report/")

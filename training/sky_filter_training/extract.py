@@ -24,7 +24,7 @@ from joblib import Parallel, delayed
 from sky_filter_ros import features
 from sky_filter_ros.errors import DatasetError
 from sky_filter_ros.evaluation.datasets import LabelledImage
-from sky_filter_ros.evaluation.labels import label_keypoints
+from sky_filter_ros.evaluation.labels import label_keypoints, tree_convention
 from sky_filter_ros.features import OrbSettings
 
 
@@ -32,17 +32,29 @@ def sample_path(out_dir: Path, item: LabelledImage) -> Path:
     return out_dir / "samples" / (item.image_id.replace("/", "__") + ".npz")
 
 
-def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path) -> dict:
-    """Extract one image into its sample file; returns counts or the reason it was skipped."""
+def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path,
+                convention: str = "as-labelled") -> dict:
+    """Extract one image into its sample file; returns counts or the reason it was skipped.
+
+    ``convention``: ``tree`` relabels the mask first as CamVid and ADE20K label trees (the sky
+    between branches becomes tree, :func:`~sky_filter_ros.evaluation.labels.tree_convention`).
+    """
     target = sample_path(out_dir, item)
     if target.exists():
         with np.load(target) as done:
+            made_with = str(done["label_convention"]) if "label_convention" in done \
+                else "as-labelled"
+            if made_with != convention:
+                raise DatasetError(f"{target} was labelled {made_with!r}, not {convention!r}: "
+                                   "extract into another --out")
             return {"image_id": item.image_id, "keypoints": int(len(done["label"])),
                     "resumed": True}
     try:
         image, sky, void = item.load()
     except DatasetError as exc:
         return {"image_id": item.image_id, "skipped": str(exc)}
+    if convention == "tree":
+        sky = tree_convention(sky)
     keypoints, x, fov = features.extract(image, orb)
     labels = label_keypoints(keypoints.points, sky, void)
     k = labels.keep
@@ -53,21 +65,21 @@ def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path) -> dict:
         tmp, x=x[k], label=labels.is_sky[k], sky_share=labels.sky_share[k],
         boundary_distance=labels.boundary_distance[k], points=keypoints.points[k],
         descriptors=keypoints.descriptors[k], image_id=item.image_id, source=item.source,
-        group=item.group, image_path=str(item.image_path),
+        group=item.group, image_path=str(item.image_path), label_convention=convention,
         fov=np.array([fov.center_x, fov.center_y, fov.radius, float(fov.is_circle)]))
     os.replace(tmp, target)
     return {"image_id": item.image_id, "keypoints": int(k.sum()), "void_dropped": int((~k).sum())}
 
 
 def run(items: list[LabelledImage], orb: OrbSettings, out_dir: Path, jobs: int = 1,
-        progress: bool = True) -> dict:
+        progress: bool = True, convention: str = "as-labelled") -> dict:
     """Extract every item (in parallel over images); print keypoints/s and peak memory."""
     from tqdm import tqdm
 
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     results = []
-    tasks = (delayed(extract_one)(item, orb, out_dir) for item in items)
+    tasks = (delayed(extract_one)(item, orb, out_dir, convention) for item in items)
     runner = Parallel(n_jobs=jobs, return_as="generator", batch_size=1)
     for r in tqdm(runner(tasks), total=len(items), desc="extract", unit="img",
                   disable=not progress, file=sys.stderr):
