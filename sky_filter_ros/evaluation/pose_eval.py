@@ -211,8 +211,8 @@ def evaluate_pairs(sky_filter: SkyFilter, frames: Sequence[Frame], camera: Camer
     ``static_camera`` (no motion at all), else none (only counts are reported).
     """
     cv2.setRNGSeed(seed)
-    if not frames:
-        raise DatasetError("pose-eval needs at least two frames")
+    if len(frames) < step + 1:
+        raise DatasetError(f"pose-eval needs more than {step} frames, got {len(frames)}")
     camera = camera or Camera.from_fov(sky_filter.field_of_view(
         frames[0].image if frames[0].image.ndim == 3 else
         cv2.cvtColor(frames[0].image, cv2.COLOR_GRAY2BGR)))
