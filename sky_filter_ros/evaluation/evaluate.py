@@ -63,9 +63,14 @@ def score_image(sky_filter: SkyFilter, item: LabelledImage,
         (t1 - t0) * 1e3, (t2 - t1) * 1e3), image, fov
 
 
-def static_mask(score: ImageScore, fraction: float) -> np.ndarray:
+def static_region(radius_norm: np.ndarray, y_norm: np.ndarray, is_circle: bool,
+                  fraction: float) -> np.ndarray:
     """The static region called sky: centre disc (fisheye) or upper part (forward camera)."""
-    return score.radius_norm < fraction if score.is_circle else score.y_norm < fraction
+    return radius_norm < fraction if is_circle else y_norm < fraction
+
+
+def static_mask(score: ImageScore, fraction: float) -> np.ndarray:
+    return static_region(score.radius_norm, score.y_norm, score.is_circle, fraction)
 
 
 def fit_static_fractions(scores: list[ImageScore]) -> dict[str, float]:

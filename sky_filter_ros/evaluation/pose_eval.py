@@ -21,8 +21,10 @@ import cv2
 import numpy as np
 
 from ..errors import DatasetError, SettingsError
+from ..features import to_bgr
 from ..fov import FieldOfView
 from ..pipeline import SkyFilter
+from .evaluate import static_region
 from .labels import label_keypoints
 
 METHODS = ("no_filter", "model", "static_mask", "ground_truth_mask")
@@ -165,9 +167,9 @@ def _detect(sky_filter: SkyFilter, frame: Frame, camera: Camera,
     result = sky_filter.process(frame.image)
     bearings = camera.bearings(result.points)
     on_plane = bearings[:, 2] > math.cos(math.radians(MAX_OFF_AXIS_DEG))
-    radius = result.fov.radius_norm(result.points)
-    static_sky = radius < static_fraction if result.fov.is_circle else \
-        result.points[:, 1] / frame.image.shape[0] < static_fraction
+    static_sky = static_region(result.fov.radius_norm(result.points),
+                               result.points[:, 1] / frame.image.shape[0],
+                               result.fov.is_circle, static_fraction)
     keep = {"no_filter": on_plane, "model": on_plane & ~result.is_sky,
             "static_mask": on_plane & ~static_sky}
     if frame.sky is not None:
@@ -213,9 +215,7 @@ def evaluate_pairs(sky_filter: SkyFilter, frames: Sequence[Frame], camera: Camer
     cv2.setRNGSeed(seed)
     if len(frames) < step + 1:
         raise DatasetError(f"pose-eval needs more than {step} frames, got {len(frames)}")
-    camera = camera or Camera.from_fov(sky_filter.field_of_view(
-        frames[0].image if frames[0].image.ndim == 3 else
-        cv2.cvtColor(frames[0].image, cv2.COLOR_GRAY2BGR)))
+    camera = camera or Camera.from_fov(sky_filter.field_of_view(to_bgr(frames[0].image)))
     threshold = RANSAC_PX / camera.fx
     stamps = np.array(sorted(poses)) if poses else np.zeros(0)
     detected = [_detect(sky_filter, f, camera, static_fraction) for f in frames]
