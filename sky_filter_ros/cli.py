@@ -6,7 +6,7 @@ Every filter setting of the node is also an option here (``--orb.n_features 1000
 from the same declarations as the node's parameters.
 
     sky-filter bag process IN OUT [--topic T] [--params config/sky_filter.yaml] [--skip-bad]
-    sky-filter bag play IN [--topic T] [--remap /image] [--rate 1.0] [--loop]
+    sky-filter bag play IN [--topic T] [--remap /image] [--rate 1.0] [--loop] [--delay 1.0]
     sky-filter evaluate DATA [--out DIR]     (DATA like shared/data; or --bag B --masks DIR)
     sky-filter make-sample-bag OUT                a small bag of the committed fisheye samples
     sky-filter demo [--out out/demo]              the live node on the samples, over DDS
@@ -85,6 +85,7 @@ def cmd_bag_play(args: argparse.Namespace) -> int:
 
     local_dds.apply()
     sent = bag.play(args.input, topic=args.topic, remap=args.remap, rate=args.rate,
+                    delay=args.delay,
                     loop=args.loop)
     print(f"published {sent} frames")
     return 0
@@ -248,6 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--remap", help="publish on this topic instead of the recorded one")
     p.add_argument("--rate", type=float, default=1.0)
     p.add_argument("--loop", action="store_true")
+    p.add_argument("--delay", type=float, default=1.0,
+                   help="seconds between seeing a subscriber and the first frame, so that "
+                   "a best-effort subscriber has matched the player (default 1.0)")
     p.set_defaults(func=cmd_bag_play)
 
     p = sub.add_parser("evaluate", help="score the filter and baselines on labelled images")

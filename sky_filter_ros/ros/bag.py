@@ -299,10 +299,14 @@ def frames(bag: str | Path, topic: str | None = None) -> Iterator[tuple[int, Any
 
 
 def play(bag: str | Path, topic: str | None = None, remap: str | None = None, rate: float = 1.0,
-         loop: bool = False, wait_subscribers: float = 5.0, max_loops: int = 0) -> int:
+         loop: bool = False, wait_subscribers: float = 5.0, max_loops: int = 0,
+         delay: float = 1.0) -> int:
     """Publish a bag's image topic over DDS with its recorded timing; returns frames sent.
 
-    Messages are published as their recorded CDR bytes, unchanged.
+    Messages are published as their recorded CDR bytes, unchanged. Publishing starts ``delay``
+    seconds after a subscriber is seen: the publisher sees the subscriber before the
+    subscriber has matched the publisher, and a sensor-data (best effort) subscriber drops
+    what arrives before that, so without the delay the first frames of a bag can be lost.
     """
     import rclpy
     from rclpy.qos import QoSProfile
@@ -311,6 +315,8 @@ def play(bag: str | Path, topic: str | None = None, remap: str | None = None, ra
     _, _, in_types, _ = _rclpy_types()
     if rate <= 0:
         raise BagError("--rate must be > 0")
+    if delay < 0:
+        raise BagError("--delay must be >= 0")
     sent = 0
     rclpy.init()
     node = rclpy.create_node("sky_filter_bag_player")
@@ -322,6 +328,7 @@ def play(bag: str | Path, topic: str | None = None, remap: str | None = None, ra
             end = time.monotonic() + wait_subscribers
             while pub.get_subscription_count() == 0 and time.monotonic() < end:
                 time.sleep(0.05)
+            time.sleep(delay)
             loops = 0
             while True:
                 first_stamp, first_wall = None, time.monotonic()
