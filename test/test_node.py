@@ -115,13 +115,15 @@ def test_malformed_frames_are_counted_and_survived(ros, start_node, fisheye_fram
 
     def counted(msg) -> bool:
         values = {kv.key: kv.value for s in msg.status for kv in s.values}
-        return all(int(values.get(f"dropped_{k}", 0)) >= 1 for k in
-                   ("unknown_encoding", "short_data", "zero_size", "bad_step"))
+        # the cloud is published before the frame is counted, so a report can fall in between
+        return int(values["processed"]) >= 1 and all(
+            int(values.get(f"dropped_{k}", 0)) >= 1
+            for k in ("unknown_encoding", "short_data", "zero_size", "bad_step"))
     report = diagnostics.wait(counted, timeout=5.0)
     assert report is not None, node.output()
     # nobody subscribed to ~/debug_image here, so no overlay was drawn
     values = {kv.key: kv.value for s in report.status for kv in s.values}
-    assert int(values["processed"]) >= 1 and "debug_images" not in values
+    assert "debug_images" not in values
     # the field of view the node found on this upward fisheye frame: one lens circle
     assert values["field_of_view"] == detect_fov(image).describe()
     assert values["field_of_view"].startswith("circle: (")

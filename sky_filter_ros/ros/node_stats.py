@@ -50,7 +50,8 @@ class NodeStats:
 
     def __init__(self, window: int = 300) -> None:
         self._lock = threading.Lock()
-        self._counts: Counter[str] = Counter()
+        # present from the start so a monitor sees "processed: 0", not a key that appears later
+        self._counts: Counter[str] = Counter(processed=0, kept_total=0, removed_total=0)
         self._times_ms: deque[float] = deque(maxlen=window)
         self._stamps: deque[float] = deque(maxlen=window)
         self._last_kept = self._last_removed = 0
