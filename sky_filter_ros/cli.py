@@ -74,7 +74,8 @@ def cmd_bag_process(args: argparse.Namespace) -> int:
                                  copy=not args.no_copy, skip_bad=args.skip_bad,
                                  storage=args.storage, debug_image=not args.no_debug_image,
                                  overwrite=args.overwrite, progress=not args.quiet,
-                                 jobs=args.jobs)
+                                 jobs=args.jobs, masks=args.masks,
+                                 image_masked=args.image_masked)
     summary = bag.process(args.input, args.output, filter_from_args(args), options)
     print(f"wrote {args.output}: {summary.text()}")
     return 0
@@ -234,6 +235,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--namespace", default="sky_filter", help="output topics' namespace")
     p.add_argument("--no-copy", action="store_true", help="do not copy the input topics")
     p.add_argument("--no-debug-image", action="store_true")
+    p.add_argument("--masks", action="store_true",
+                   help="also write <namespace>/mask and <namespace>/ignore_mask (mono8)")
+    p.add_argument("--image-masked", action="store_true",
+                   help="also write <namespace>/image_masked and the image's camera_info "
+                   "relayed as <namespace>/camera_info")
     p.add_argument("--skip-bad", action="store_true", help="count bad messages and go on")
     p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
     p.add_argument("--overwrite", action="store_true")

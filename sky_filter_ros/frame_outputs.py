@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from . import image_conversion, keypoint_cloud, overlay
+from . import image_conversion, keypoint_cloud, masked_image, overlay
 from .pipeline import FilterResult
 
 
@@ -40,5 +40,37 @@ def debug_image(types: MessageTypes, header: Any, image: Any, result: FilterResu
     drawn = overlay.draw(image, result.points, result.is_sky, result.fov,
                          overlay.legend_text(result.n_kept, result.n_sky, ms))
     msg = image_conversion.fill_image(types.image(), drawn, "bgr8")
+    msg.header = header
+    return msg
+
+
+def mask_images(types: MessageTypes, header: Any, usable: Any, want_usable: bool,
+                want_ignore: bool) -> tuple[Any | None, Any | None]:
+    """(``~/mask``: 255 = usable, ``~/ignore_mask``: 255 = ignore), mono8, the input header."""
+    out = []
+    for wanted, values in ((want_usable, usable), (want_ignore, None)):
+        if not wanted:
+            out.append(None)
+            continue
+        if values is None:
+            values = 255 - usable
+        msg = image_conversion.fill_image(types.image(), values, "mono8")
+        msg.header = header
+        out.append(msg)
+    return out[0], out[1]
+
+
+def image_masked(types: MessageTypes, header: Any, pixels: Any, encoding: str,
+                 pipeline_image: Any, usable: Any) -> Any:
+    """``~/image_masked``: the input with sky and out-of-view pixels smoothly filled, in the
+    input's encoding; Bayer and compressed input come out as the bgr8 / mono8 the filter saw
+    (filling a mosaic would mix colour channels)."""
+    if encoding in image_conversion.ENCODINGS and not image_conversion.is_bayer(encoding):
+        source, out_encoding = pixels, encoding
+    else:
+        source = pipeline_image
+        out_encoding = "mono8" if pipeline_image.ndim == 2 else "bgr8"
+    msg = image_conversion.fill_image(types.image(), masked_image.apply(source, usable),
+                                      out_encoding)
     msg.header = header
     return msg

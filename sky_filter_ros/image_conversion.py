@@ -33,8 +33,9 @@ _LAYOUT: dict[str, tuple[int, int]] = {
 ENCODINGS = tuple(sorted(_LAYOUT))
 
 
-def image_to_array(msg: Any, max_pixels: int = 16_000_000) -> np.ndarray:
-    """A sensor_msgs/Image as uint8 HxW or HxWx3 BGR; InputError for anything malformed."""
+def native_pixels(msg: Any, max_pixels: int = 16_000_000) -> tuple[np.ndarray, str]:
+    """The pixels of a sensor_msgs/Image in its own encoding (channel order and bit depth kept,
+    padding dropped), and that encoding; InputError for anything malformed."""
     encoding = str(msg.encoding)
     if encoding not in _LAYOUT:
         raise InputError("unknown_encoding", f"unknown encoding {encoding!r} (accepted: "
@@ -65,11 +66,17 @@ def image_to_array(msg: Any, max_pixels: int = 16_000_000) -> np.ndarray:
     if depth == 2:
         dtype = ">u2" if msg.is_bigendian else "<u2"
         values = np.ascontiguousarray(rows).view(dtype).reshape(height, width)
-        plane = (values >> 8).astype(np.uint8)
+        return values.astype(np.uint16), encoding
+    return (rows.reshape(height, width, channels) if channels > 1 else rows), encoding
+
+
+def to_pipeline_array(pixels: np.ndarray, encoding: str) -> np.ndarray:
+    """Native pixels as what the pipeline reads: uint8 mono or BGR."""
+    if pixels.dtype == np.uint16:
+        plane = (pixels >> 8).astype(np.uint8)
         if encoding in _BAYER16:
             return cv2.cvtColor(plane, _BAYER16[encoding])
         return plane
-    pixels = rows.reshape(height, width, channels) if channels > 1 else rows
     if encoding in _BAYER:
         return cv2.cvtColor(np.ascontiguousarray(pixels), _BAYER[encoding])
     if encoding in ("rgb8",):
@@ -79,6 +86,15 @@ def image_to_array(msg: Any, max_pixels: int = 16_000_000) -> np.ndarray:
     if encoding == "rgba8":
         return cv2.cvtColor(pixels, cv2.COLOR_RGBA2BGR)
     return np.ascontiguousarray(pixels)
+
+
+def is_bayer(encoding: str) -> bool:
+    return encoding in _BAYER or encoding in _BAYER16
+
+
+def image_to_array(msg: Any, max_pixels: int = 16_000_000) -> np.ndarray:
+    """A sensor_msgs/Image as uint8 HxW or HxWx3 BGR; InputError for anything malformed."""
+    return to_pipeline_array(*native_pixels(msg, max_pixels))
 
 
 def compressed_to_array(msg: Any, max_pixels: int = 16_000_000) -> np.ndarray:

@@ -30,10 +30,13 @@ import numpy as np
 
 from .errors import ModelError
 
-__all__ = ["ModelError", "ModelFile", "TreeEnsemble", "from_trees", "load", "save"]
+__all__ = ["ModelError", "ModelFile", "TreeEnsemble", "from_trees", "load", "save",
+           "with_mask"]
 
 FILE_FORMAT = "sky_filter_ros.model"
 FILE_FORMAT_VERSION = 1
+#: array-name prefix of the optional mask forest (a file without one is still format 1)
+MASK_PREFIX = "mask."
 KINDS = ("mean_probability", "logit_sum")
 
 
@@ -163,6 +166,14 @@ class ModelFile:
     ensemble: TreeEnsemble
     metadata: dict[str, Any] = field(default_factory=dict)
     sha256: str = ""
+    #: the grid-cell forest of the dense sky mask, when the file has one
+    mask: TreeEnsemble | None = None
+    #: the self-check rows stored in the file (kept so :func:`with_mask` can rewrite it)
+    checks: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    @property
+    def mask_metadata(self) -> dict[str, Any]:
+        return dict(self.metadata.get("mask", {}))
 
     @property
     def feature_names(self) -> list[str]:
@@ -203,23 +214,37 @@ def _digest(metadata_json: str, arrays: dict[str, dict[str, Any]]) -> str:
 SELF_CHECK_TOLERANCE = 1e-6
 
 
+def _ensemble_metadata(e: TreeEnsemble) -> dict[str, Any]:
+    return {"kind": e.kind, "depth": e.depth, "baseline": e.baseline,
+            "n_model_features": e.n_features, "n_trees": e.n_trees, "n_nodes": e.n_nodes}
+
+
 def save(path: str | os.PathLike[str], ensemble: TreeEnsemble, metadata: dict[str, Any],
-         check_x: np.ndarray | None = None, check_p: np.ndarray | None = None) -> str:
+         check_x: np.ndarray | None = None, check_p: np.ndarray | None = None,
+         mask: TreeEnsemble | None = None, mask_metadata: dict[str, Any] | None = None,
+         mask_check: tuple[np.ndarray, np.ndarray] | None = None) -> str:
     """Write the model file atomically; return its content SHA-256.
 
     ``check_x`` / ``check_p``: feature rows and the probabilities the training library gave
     for them; :func:`load` recomputes them with the numpy traversal and refuses a file where
     they differ, so every load proves the arrays still mean what the estimator meant.
+    ``mask``: the optional second forest that classifies grid cells for the dense sky mask
+    (:mod:`sky_filter_ros.dense_mask`), with its own metadata and self-check rows.
     """
     meta = dict(metadata)
-    meta.update(kind=ensemble.kind, depth=ensemble.depth, baseline=ensemble.baseline,
-                n_model_features=ensemble.n_features, n_trees=ensemble.n_trees,
-                n_nodes=ensemble.n_nodes)
-    meta_json = json.dumps(meta, sort_keys=True)
+    meta.pop("mask", None)
+    meta.update(_ensemble_metadata(ensemble))
     arrays = {k: _encode_array(v) for k, v in ensemble.arrays().items()}
     if check_x is not None and check_p is not None:
         arrays["check_x"] = _encode_array(np.asarray(check_x, np.float32))
         arrays["check_p"] = _encode_array(np.asarray(check_p, np.float64))
+    if mask is not None:
+        meta["mask"] = {**(mask_metadata or {}), **_ensemble_metadata(mask)}
+        arrays.update({MASK_PREFIX + k: _encode_array(v) for k, v in mask.arrays().items()})
+        if mask_check is not None:
+            arrays[MASK_PREFIX + "check_x"] = _encode_array(np.asarray(mask_check[0], np.float32))
+            arrays[MASK_PREFIX + "check_p"] = _encode_array(np.asarray(mask_check[1], np.float64))
+    meta_json = json.dumps(meta, sort_keys=True)
     digest = _digest(meta_json, arrays)
     payload = {"format": FILE_FORMAT, "format_version": FILE_FORMAT_VERSION,
                "metadata": meta_json, "arrays": arrays, "sha256": digest}
@@ -234,6 +259,16 @@ def save(path: str | os.PathLike[str], ensemble: TreeEnsemble, metadata: dict[st
         if os.path.exists(tmp):
             os.unlink(tmp)
     return digest
+
+
+def with_mask(source: str | os.PathLike[str], out: str | os.PathLike[str], mask: TreeEnsemble,
+              mask_metadata: dict[str, Any], mask_check: tuple[np.ndarray, np.ndarray]) -> str:
+    """Write ``source``'s keypoint model, unchanged, with this mask forest beside it (replacing
+    any it had): the keypoint model and the mask stay one file that loads one safe way."""
+    m = load(source)
+    checks = m.checks
+    return save(out, m.ensemble, m.metadata, checks.get("check_x"), checks.get("check_p"),
+                mask, mask_metadata, mask_check)
 
 
 class _PlainDataUnpickler(pickle.Unpickler):
@@ -275,22 +310,34 @@ def load(path: str | os.PathLike[str]) -> ModelFile:
                          "written")
     meta = json.loads(meta_json)
     a = {name: _decode_array(name, spec) for name, spec in arrays.items()}
+    ensemble = _ensemble(path, meta, a, "")
+    mask = _ensemble(path, meta["mask"], a, MASK_PREFIX) if "mask" in meta else None
+    checks = {k: v for k, v in a.items() if k.endswith("check_x") or k.endswith("check_p")}
+    return ModelFile(ensemble, meta, digest, mask, checks)
+
+
+def _ensemble(path: Path, meta: dict[str, Any], a: dict[str, np.ndarray],
+              prefix: str) -> TreeEnsemble:
+    """One verified ensemble of the file: structure checked, self-check rows recomputed."""
+    what = "mask forest" if prefix else "model"
     try:
-        ensemble = TreeEnsemble(meta["kind"], a["feature"].astype(np.int32),
-                                a["threshold"].astype(np.float32), a["left"].astype(np.int32),
-                                a["value"].astype(np.float64), a["roots"].astype(np.int32),
+        ensemble = TreeEnsemble(meta["kind"], a[prefix + "feature"].astype(np.int32),
+                                a[prefix + "threshold"].astype(np.float32),
+                                a[prefix + "left"].astype(np.int32),
+                                a[prefix + "value"].astype(np.float64),
+                                a[prefix + "roots"].astype(np.int32),
                                 int(meta["depth"]), float(meta["baseline"]),
                                 int(meta["n_model_features"]))
-    except KeyError as exc:
-        raise ModelError(f"{path} lacks {exc}") from exc
+    except (KeyError, TypeError) as exc:
+        raise ModelError(f"{path}: {what} lacks {exc}") from exc
     _check_structure(path, ensemble)
-    if "check_x" in a and "check_p" in a:
-        got = ensemble.predict_proba(a["check_x"]).astype(np.float64)
-        worst = float(np.max(np.abs(got - a["check_p"]), initial=0.0))
+    if prefix + "check_x" in a and prefix + "check_p" in a:
+        got = ensemble.predict_proba(a[prefix + "check_x"]).astype(np.float64)
+        worst = float(np.max(np.abs(got - a[prefix + "check_p"]), initial=0.0))
         if not worst <= SELF_CHECK_TOLERANCE:
-            raise ModelError(f"{path}: self-check failed, probabilities differ from the "
+            raise ModelError(f"{path}: {what} self-check failed, probabilities differ from the "
                              f"training library's by {worst:.2e}")
-    return ModelFile(ensemble, meta, digest)
+    return ensemble
 
 
 def _check_structure(path: Path, e: TreeEnsemble) -> None:

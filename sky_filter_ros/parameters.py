@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from . import model
+from .dense_mask import MaskSettings
 from .errors import SettingsError
 from .features import OrbSettings
 from .fov import FovSettings
@@ -30,8 +31,11 @@ SPECS: tuple[Spec, ...] = (
     dataclasses.replace(_filter_specs["sky_threshold"], default=None),
     *specs_of(OrbSettings, "orb."),
     *specs_of(FovSettings, "fov."),
+    *specs_of(MaskSettings, "mask."),
     Spec("publish_sky_keypoints", False, bool, "also publish the removed keypoints on "
          "~/sky_keypoints"),
+    Spec("publish_image_masked", False, bool, "publish ~/image_masked (the input with sky and "
+         "out-of-view pixels smoothly filled) while it has subscribers"),
     _filter_specs["max_image_pixels"],
     Spec("qos.reliable", False, bool, "subscribe with reliable QoS instead of sensor data "
          "(best effort); read at start", read_only=True),
@@ -67,7 +71,8 @@ def filter_settings(values: Mapping[str, Any], default_threshold: float) -> Filt
         flat["sky_threshold"] = float(default_threshold)
     settings = dataclasses.replace(from_values(FilterSettings, flat),
                                    orb=from_values(OrbSettings, flat, "orb."),
-                                   fov=from_values(FovSettings, flat, "fov."))
+                                   fov=from_values(FovSettings, flat, "fov."),
+                                   mask=from_values(MaskSettings, flat, "mask."))
     settings.validate()
     return settings
 

@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from . import features, model
+from . import dense_mask, features, model
+from .dense_mask import MaskSettings
 from .errors import IncompatibleModel, InputError, SettingsError
 from .features import Keypoints, OrbSettings
 from .fov import FieldOfView, FovSettings, fov_from_settings
@@ -66,6 +67,8 @@ class FilterResult:
     is_sky: np.ndarray  # (N,) bool
     fov: FieldOfView
     timings_ms: dict[str, float] = field(default_factory=dict)
+    #: mono8 dense mask, 255 = usable, 0 = sky or outside the FoV (when it was asked for)
+    usable: np.ndarray | None = None
 
     @property
     def points(self) -> np.ndarray:
@@ -111,10 +114,12 @@ class FilterSettings:
                                    low=0.0, high=1.0)
     max_image_pixels: int = setting(DEFAULT_MAX_IMAGE_PIXELS, "larger images are refused and "
                                     "counted", low=1, high=200_000_000)
+    mask: MaskSettings = MaskSettings()
 
     def validate(self) -> None:
         self.orb.validate()
         self.fov.validate()
+        self.mask.validate()
         check_fields(self)
 
 
@@ -133,6 +138,13 @@ class SkyFilter:
         # a copy see one field of view per frame size
         self._fov_cache: dict[tuple[int, int], FieldOfView] = {}
         self._fov_lock = threading.Lock()
+        self._mask_forest: model.TreeEnsemble | None = None
+        self._mask_problem = ""
+        try:
+            self._mask_forest = dense_mask.check_mask_model(model_file)
+        except IncompatibleModel as exc:  # keypoints still work; a mask request says why not
+            self._mask_problem = str(exc)
+        self._fov_masks: dict[tuple[int, int], np.ndarray | None] = {}
 
     @classmethod
     def load(cls, path: str | Path | None = None, sky_threshold: float | None = None,
@@ -160,7 +172,30 @@ class SkyFilter:
                         self.model_path if model_path is None else model_path)
         if settings.fov == self.settings.fov:
             new._fov_cache, new._fov_lock = self._fov_cache, self._fov_lock
+            new._fov_masks = self._fov_masks
         return new
+
+    @property
+    def has_mask(self) -> bool:
+        """Whether the model file holds a usable mask forest (:attr:`mask_problem`: why not)."""
+        return self._mask_forest is not None
+
+    @property
+    def mask_problem(self) -> str:
+        return self._mask_problem
+
+    def usable_mask(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView) -> np.ndarray:
+        """The dense mask of one frame: 255 = usable, 0 = sky or outside the field of view."""
+        if self._mask_forest is None:
+            raise IncompatibleModel(self._mask_problem)
+        height, width = bgr.shape[:2]
+        key = (height, width)
+        with self._fov_lock:
+            if key not in self._fov_masks:
+                self._fov_masks[key] = dense_mask.fov_mask(fov, height, width)
+            inside = self._fov_masks[key]
+        cell_p = dense_mask.sky_probability(self._mask_forest, bgr, keypoints.points)
+        return dense_mask.usable_mask(cell_p, (height, width), self.settings.mask, inside)
 
     def field_of_view(self, bgr: np.ndarray) -> FieldOfView:
         """The lens circle for frames of this size: detected once per frame size, then reused."""
@@ -183,8 +218,12 @@ class SkyFilter:
             timings["classify"] = (time.perf_counter() - t1) * 1e3
         return p
 
-    def process(self, image: np.ndarray, fov: FieldOfView | None = None) -> FilterResult:
+    def process(self, image: np.ndarray, fov: FieldOfView | None = None,
+                with_mask: bool = False) -> FilterResult:
         """Keypoints, sky probabilities and decisions for one uint8 image (mono or BGR).
+
+        ``with_mask``: also the dense mask (IncompatibleModel when the model file has no mask
+        forest).
 
         ``fov``: this image's field of view; by default the one of its frame size (detected on
         the first frame of that size, as a node sees one camera). Training detects it on every
@@ -206,7 +245,12 @@ class SkyFilter:
         keypoints = features.detect(self._orb, bgr, fov)
         t2 = time.perf_counter()
         p = self.classify(bgr, keypoints, fov, timings)
+        usable = None
+        if with_mask:
+            t3 = time.perf_counter()
+            usable = self.usable_mask(bgr, keypoints, fov)
+            timings["mask"] = (time.perf_counter() - t3) * 1e3
         timings["fov"] = (t1 - t0) * 1e3
         timings["orb"] = (t2 - t1) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return FilterResult(keypoints, p, p >= self.settings.sky_threshold, fov, timings)
+        return FilterResult(keypoints, p, p >= self.settings.sky_threshold, fov, timings, usable)

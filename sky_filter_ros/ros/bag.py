@@ -31,7 +31,11 @@ from ..pipeline import FilterResult, SkyFilter
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 OUTPUT_TOPICS = {"keypoints": "sensor_msgs/msg/PointCloud2",
                  "sky_keypoints": "sensor_msgs/msg/PointCloud2",
-                 "debug_image": "sensor_msgs/msg/Image"}
+                 "debug_image": "sensor_msgs/msg/Image",
+                 "mask": "sensor_msgs/msg/Image",
+                 "ignore_mask": "sensor_msgs/msg/Image",
+                 "image_masked": "sensor_msgs/msg/Image",
+                 "camera_info": "sensor_msgs/msg/CameraInfo"}
 
 __all__ = ["BagError", "ProcessOptions", "Summary", "choose_topic", "frames", "play", "process"]
 
@@ -91,6 +95,8 @@ class ProcessOptions:
     storage: str = "mcap"  # or sqlite3
     debug_image: bool = True
     publish_sky: bool = True
+    masks: bool = False  # ~/mask and ~/ignore_mask (the model file needs a mask forest)
+    image_masked: bool = False  # ~/image_masked, and the image's camera_info relayed beside it
     overwrite: bool = False
     progress: bool = True
     jobs: int = 2  # frames processed at once, on threads
@@ -121,25 +127,53 @@ class _FrameProcessor:
         if not hasattr(self._local, "filter"):
             self._local.filter = self._filter.reconfigure()
         t0 = time.perf_counter()
-        image = image_conversion.message_to_array(msg, self._compressed,
-                                                  self._filter.settings.max_image_pixels)
-        result = self._local.filter.process(image)
+        limit = self._filter.settings.max_image_pixels
+        if self._compressed:
+            image = image_conversion.compressed_to_array(msg, limit)
+            pixels, encoding = image, "compressed"
+        else:
+            pixels, encoding = image_conversion.native_pixels(msg, limit)
+            image = image_conversion.to_pipeline_array(pixels, encoding)
+        opts = self._options
+        result = self._local.filter.process(image, with_mask=opts.masks or opts.image_masked)
         cloud, sky = frame_outputs.keypoint_clouds(self._types, msg.header, result,
-                                                   self._options.publish_sky)
+                                                   opts.publish_sky)
         out = [("keypoints", self._serialize(cloud))]
         if sky is not None:
             out.append(("sky_keypoints", self._serialize(sky)))
+        if result.usable is not None:
+            mask, ignore = frame_outputs.mask_images(self._types, msg.header, result.usable,
+                                                     opts.masks, opts.masks)
+            out += [(k, self._serialize(m)) for k, m in (("mask", mask), ("ignore_mask", ignore))
+                    if m is not None]
+            if opts.image_masked:
+                out.append(("image_masked", self._serialize(frame_outputs.image_masked(
+                    self._types, msg.header, pixels, encoding, image, result.usable))))
         ms = (time.perf_counter() - t0) * 1e3
-        if self._options.debug_image:
+        if opts.debug_image:
             out.append(("debug_image", self._serialize(frame_outputs.debug_image(
                 self._types, msg.header, image, result, ms))))
         return _Frame(out, result, ms)
 
 
-def _read_frames(reader: Any, source: Any, copy_to: dict[int, Any], writer: Any,
+def camera_info_of(connections: Iterable[Any], image_topic: str) -> Any | None:
+    """The CameraInfo connection beside an image topic (``.../image_raw`` -> ``.../camera_info``,
+    and ``.../image_raw/compressed`` too), or None."""
+    parent = image_topic.rstrip("/")
+    if parent.endswith("/compressed"):
+        parent = parent[:-len("/compressed")]
+    wanted = parent.rsplit("/", 1)[0] + "/camera_info"
+    for c in connections:
+        if c.topic == wanted and c.msgtype == "sensor_msgs/msg/CameraInfo":
+            return c
+    return None
+
+
+def _read_frames(reader: Any, source: Any, copy_to: dict[int, list[Any]], writer: Any,
                  progress: bool) -> Iterator[tuple[int, Any]]:
     """(stamp, deserialised message or the exception that prevented it) for each frame of
-    ``source``; messages of the connections in ``copy_to`` are copied to ``writer`` on the way."""
+    ``source``; messages of the connections in ``copy_to`` are copied, unchanged, to each of
+    their output connections on the way."""
     from tqdm import tqdm
 
     deserialize, _, in_types, _ = _rclpy_types()
@@ -148,8 +182,8 @@ def _read_frames(reader: Any, source: Any, copy_to: dict[int, Any], writer: Any,
     for conn, stamp, raw in tqdm(reader.messages(connections=connections), total=total,
                                  unit="msg", disable=not progress, file=sys.stderr,
                                  mininterval=1.0):
-        if conn.id in copy_to:
-            writer.write(copy_to[conn.id], stamp, raw)
+        for out in copy_to.get(conn.id, ()):
+            writer.write(out, stamp, raw)
         if conn.id == source.id:
             try:
                 yield stamp, deserialize(bytes(raw), in_types[source.msgtype])
@@ -210,14 +244,23 @@ def process(bag_in: str | Path, bag_out: str | Path, sky_filter: SkyFilter,
         source = choose_topic(reader.connections, options.topic)
         compressed = source.msgtype.endswith("CompressedImage")
         with Writer(partial, version=9, storage_plugin=plugin) as writer:
-            copies = {c.id: writer.add_connection(
+            copies = {c.id: [writer.add_connection(
                 c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest,
                 serialization_format=c.ext.serialization_format,  # type: ignore[union-attr]
-                offered_qos_profiles=c.ext.offered_qos_profiles)  # type: ignore[union-attr]
+                offered_qos_profiles=c.ext.offered_qos_profiles)]  # type: ignore[union-attr]
                 for c in (reader.connections if options.copy else [])}
             ns = "/" + options.namespace.strip("/") if options.namespace.strip("/") else ""
+            wanted = {"keypoints", "sky_keypoints", "debug_image"}
+            wanted |= {"mask", "ignore_mask"} if options.masks else set()
+            info = camera_info_of(reader.connections, source.topic)
+            if options.image_masked:
+                wanted.add("image_masked")
+                if info is not None:
+                    wanted.add("camera_info")
             outs = {key: writer.add_connection(f"{ns}/{key}", msgtype, typestore=typestore)
-                    for key, msgtype in OUTPUT_TOPICS.items()}
+                    for key, msgtype in OUTPUT_TOPICS.items() if key in wanted}
+            if "camera_info" in outs:
+                copies.setdefault(info.id, []).append(outs["camera_info"])
             frames_in = _read_frames(reader, source, copies, writer, options.progress)
             processor = _FrameProcessor(sky_filter, compressed, options)
             for stamp, future in _process_in_order(frames_in, processor, compressed,

@@ -28,7 +28,7 @@ from rcl_interfaces.msg import (
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CompressedImage, Image, PointCloud2, PointField
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 
 from .. import frame_outputs, image_conversion, parameters
 from ..errors import InputError, ModelError, SettingsError
@@ -61,6 +61,7 @@ class NodeConfig:
 
     filter: SkyFilter
     publish_sky: bool
+    publish_image_masked: bool
 
 
 class SkyFilterNode(Node):
@@ -83,6 +84,10 @@ class SkyFilterNode(Node):
         self.pub_keypoints = self.create_publisher(PointCloud2, "~/keypoints", 10)
         self.pub_sky = self.create_publisher(PointCloud2, "~/sky_keypoints", 10)
         self.pub_debug = self.create_publisher(Image, "~/debug_image", 2)
+        self.pub_mask = self.create_publisher(Image, "~/mask", 5)
+        self.pub_ignore = self.create_publisher(Image, "~/ignore_mask", 5)
+        self.pub_masked = self.create_publisher(Image, "~/image_masked", 2)
+        self.pub_info = self.create_publisher(CameraInfo, "~/camera_info", 5)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         qos = qos_profile_sensor_data
         depth = int(self.get_parameter("qos.depth").value)
@@ -95,6 +100,9 @@ class SkyFilterNode(Node):
             self.create_subscription(CompressedImage, "image/compressed", self._on_compressed, qos)
         else:
             self.create_subscription(Image, "image", self._on_image, qos)
+        # relayed as received (its header is the camera's), so consumers of ~/image_masked find
+        # the calibration beside it
+        self.create_subscription(CameraInfo, "camera_info", self.pub_info.publish, qos)
 
         self.stats = NodeStats()
         self._last_warning: dict[str, float] = {}
@@ -118,7 +126,8 @@ class SkyFilterNode(Node):
     def _config(self, values: dict[str, Any], current: SkyFilter) -> NodeConfig:
         """The configuration for these parameter values; raises, changing nothing, if invalid."""
         return NodeConfig(parameters.build_filter(values, current),
-                          bool(values["publish_sky_keypoints"]))
+                          bool(values["publish_sky_keypoints"]),
+                          bool(values["publish_image_masked"]))
 
     def _on_set_parameters(self, params: list[rclpy.parameter.Parameter]) -> SetParametersResult:
         values = self._values()
@@ -178,10 +187,20 @@ class SkyFilterNode(Node):
         config = self.config  # one configuration for the whole frame
         f = config.filter
         t0 = time.perf_counter()
+        want_mask = self.pub_mask.get_subscription_count() > 0
+        want_ignore = self.pub_ignore.get_subscription_count() > 0
+        want_masked = (config.publish_image_masked
+                       and self.pub_masked.get_subscription_count() > 0)
+        with_mask = (want_mask or want_ignore or want_masked) and self._mask_possible(f)
         try:
-            image = image_conversion.message_to_array(msg, compressed,
-                                                      f.settings.max_image_pixels)
-            result = f.process(image)
+            if compressed:
+                image = image_conversion.compressed_to_array(msg, f.settings.max_image_pixels)
+                pixels, encoding = image, "compressed"
+            else:
+                pixels, encoding = image_conversion.native_pixels(msg,
+                                                                  f.settings.max_image_pixels)
+                image = image_conversion.to_pipeline_array(pixels, encoding)
+            result = f.process(image, with_mask=with_mask)
         except InputError as exc:
             self._reject(exc.kind, str(exc))
             return
@@ -193,6 +212,17 @@ class SkyFilterNode(Node):
         self.pub_keypoints.publish(cloud)
         if sky is not None:
             self.pub_sky.publish(sky)
+        if result.usable is not None:
+            mask, ignore = frame_outputs.mask_images(MESSAGE_TYPES, msg.header, result.usable,
+                                                     want_mask, want_ignore)
+            for pub, out in ((self.pub_mask, mask), (self.pub_ignore, ignore)):
+                if out is not None:
+                    pub.publish(out)
+            self.stats.add("masks")
+            if want_masked:
+                self.pub_masked.publish(frame_outputs.image_masked(
+                    MESSAGE_TYPES, msg.header, pixels, encoding, image, result.usable))
+                self.stats.add("masked_images")
         ms = (time.perf_counter() - t0) * 1e3
         if self.pub_debug.get_subscription_count() > 0:  # drawn only when someone looks
             self.pub_debug.publish(frame_outputs.debug_image(MESSAGE_TYPES, msg.header, image,
@@ -200,6 +230,19 @@ class SkyFilterNode(Node):
             self.stats.add("debug_images")
         self.stats.frame_done(ms, result.n_kept, result.n_sky, result.fov.describe())
         self._maybe_log()
+
+    def _mask_possible(self, f: SkyFilter) -> bool:
+        """Whether this model can make masks; if not, count it and warn now and then (the
+        keypoints are still published)."""
+        if f.has_mask:
+            return True
+        so_far = self.stats.add("masks_unavailable")
+        now = time.monotonic()
+        if now - self._last_warning.get("masks_unavailable", -1e9) >= WARN_EVERY_S:
+            self._last_warning["masks_unavailable"] = now
+            self.get_logger().warning(f"no mask published: {f.mask_problem} "
+                                      f"[{so_far} frames so far]")
+        return False
 
     # ---- reporting ----------------------------------------------------------------------
     def _maybe_log(self) -> None:

@@ -21,7 +21,7 @@ from sky_filter_ros.evaluation import datasets
 from sky_filter_ros.evaluation import scoring as metrics
 from sky_filter_ros.features import OrbSettings, column_indices  # noqa: E402
 
-from . import extract, fit, loso, report, samples  # noqa: E402
+from . import extract, fit, loso, mask, report, samples  # noqa: E402
 
 
 def _orb_from_args(args) -> OrbSettings:
@@ -203,6 +203,25 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
             "comparison": comparison}
 
 
+def cmd_mask(args) -> int:
+    col = datasets.open_any(args.data)
+    col.check_not_empty(str(args.data))
+    items = col.items
+    if args.limit_per_source:
+        items = [i for s in datasets.iter_sources(items)
+                 for i in [j for j in items if j.source == s][:args.limit_per_source]]
+    dilations = tuple(args.dilate) if args.dilate else mask.DILATIONS
+    if 0 not in dilations:
+        dilations = (0, *dilations)
+    summary = mask.run(items, Path(args.model_in), Path(args.model_out or args.model_in),
+                       Path(args.report_dir), _orb_from_args(args), n_iter=args.n_iter,
+                       per_class=args.per_class, seed=args.seed, jobs=args.jobs,
+                       loso=not args.no_loso, dilations=dilations, progress=not args.quiet)
+    print((Path(args.report_dir) / "mask_report.md").read_text())
+    print(f"wrote {summary['model']['path']} ({summary['seconds']} s)")
+    return 0
+
+
 def _orb_args(args) -> dict:
     return {"n_features": args.n_features, "fast_threshold": args.fast_threshold}
 
@@ -265,6 +284,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="sky_filter_ros/models/sky_filter_default.joblib",
                    help="the model file the report describes")
     p.add_argument("--out", default="sky_filter_ros/models/MODEL_CARD.md")
+    p = sub.add_parser("mask", help="train the dense-mask forest and add it to a model file")
+    data_args(p)
+    p.add_argument("--model-in", default="sky_filter_ros/models/sky_filter_default.joblib",
+                   help="the keypoint model file the mask forest is added to")
+    p.add_argument("--model-out", help="file to write (default: --model-in, replaced)")
+    p.add_argument("--report-dir", default="docs/mask_report")
+    p.add_argument("--n-iter", type=int, default=8, help="random search candidates")
+    p.add_argument("--per-class", type=int, default=6000, help="cells per class per source")
+    p.add_argument("--no-loso", action="store_true", help="skip the sources-left-out figures")
+    p.add_argument("--dilate", type=int, action="append",
+                   help="mask.dilate_px values to judge (default 0 2 4 8 16)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--n-features", type=int, default=OrbSettings().n_features)
+    p.add_argument("--fast-threshold", type=int, default=OrbSettings().fast_threshold)
+    p.add_argument("--quiet", action="store_true")
     p = sub.add_parser("run", help="extract, then fit, write the model and the report")
     data_args(p)
     common(p)
@@ -291,6 +326,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "extract":
             cmd_extract(args)
             return 0
+        if args.command == "mask":
+            return cmd_mask(args)
         if args.command == "fit":
             return cmd_fit(args)
         summary = cmd_extract(args)

@@ -91,14 +91,13 @@ def balance(samples: Samples, rows: np.ndarray, per_class: int | None = None,
     return np.sort(np.concatenate(picked))
 
 
-def group_split(samples: Samples, validation_share: float = 0.34,
-                seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Train / validation rows with no group on both sides: per source, whole groups are held
-    out until about ``validation_share`` of its images are in validation (at least one group)."""
+def held_out_groups(sources: np.ndarray, groups: np.ndarray, validation_share: float = 0.34,
+                    seed: int = 0) -> set[str]:
+    """The validation groups: per source, whole groups (one entry per image in ``sources`` /
+    ``groups``) are held out until about ``validation_share`` of its images are (at least one)."""
     rng = np.random.default_rng(seed)
     validation_groups: set[str] = set()
-    sources = np.asarray(samples.sources)
-    groups = np.asarray(samples.groups)
+    sources, groups = np.asarray(sources), np.asarray(groups)
     for source in np.unique(sources):
         names, counts = np.unique(groups[sources == source], return_counts=True)
         if len(names) < 2:
@@ -112,6 +111,13 @@ def group_split(samples: Samples, validation_share: float = 0.34,
             taken += counts[j]
             if taken / counts.sum() >= validation_share:
                 break
+    return validation_groups
+
+
+def group_split(samples: Samples, validation_share: float = 0.34,
+                seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Train / validation rows with no group on both sides (:func:`held_out_groups`)."""
+    validation_groups = held_out_groups(samples.sources, samples.groups, validation_share, seed)
     in_validation = np.isin(samples.group, list(validation_groups))
     return np.flatnonzero(~in_validation), np.flatnonzero(in_validation)
 

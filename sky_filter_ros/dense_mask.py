@@ -1,0 +1,206 @@
+"""The dense sky mask: every pixel of a frame as usable by a front end or not, for SLAM stacks
+that take a mask instead of keypoints (the node's ``~/mask`` and ``~/ignore_mask``).
+
+Why a grid and a second forest: the keypoint model only decides at ORB keypoints, and a mask
+needs a decision at every pixel. Classifying every pixel costs far too much; the frame is cut
+into CELL_PX x CELL_PX cells (80 x 60 at 1280x966), each cell gets features that exist anywhere
+(its colour, its texture, its context, how many of the frame's keypoints lie near it) and a
+small forest stored in the same model file gives P(sky) per cell. The cleaned cell map is
+interpolated to full resolution, so the mask edge runs smoothly between cell centres instead of
+along cell borders. Both training and the node call :func:`cell_features`: one definition.
+
+Polarity: ``usable`` is 255 where a front end may use a pixel and 0 on sky and outside the
+field of view (OpenCV's ``detect(image, mask)``, VINS-Mono, SVO); its complement is the
+"ignore" mask (Isaac ROS Visual SLAM, OpenVINS).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .errors import IncompatibleModel
+from .fov import FieldOfView
+from .model import ModelFile, TreeEnsemble
+from .settings import check_fields, setting
+
+CELL_PX = 16
+CELL_SCHEMA = "sky-cells-1"
+_CHANNELS = ("b", "g", "r", "h", "s", "v")
+
+#: The columns of a cell, in order (the mask forest records the names it was trained on).
+CELL_FEATURE_NAMES: tuple[str, ...] = (
+    *(f"cell_{c}" for c in _CHANNELS),
+    "cell_grey_std",
+    "cell_grad",
+    *(f"context_{c}" for c in _CHANNELS),
+    "context_grey_std",
+    "context_grad",
+    "wide_grad",
+    "cell_blue_minus_red",
+    "context_blue_minus_red",
+    "context_v_over_image_v",
+    "kp_density_near",
+    "kp_density_wide",
+)
+
+
+@dataclass(frozen=True)
+class MaskSettings:
+    """How the cell probabilities become the published mask."""
+
+    threshold: float = setting(0.5, "a cell with mask P(sky) >= this is sky in ~/mask",
+                               low=0.0, high=1.0)
+    dilate_px: int = setting(0, "grow the sky region of ~/mask by this many pixels (excludes "
+                             "keypoints whose patch reaches into sky; costs non-sky keypoints "
+                             "along the skyline)", low=0, high=64)
+
+    def validate(self) -> None:
+        check_fields(self)
+
+
+def _area(image: np.ndarray, factor: int) -> np.ndarray:
+    """Area-average by an integer factor over the rows / columns that fill whole blocks."""
+    height, width = image.shape[:2]
+    h, w = max(height // factor, 1), max(width // factor, 1)
+    return cv2.resize(image[:h * factor, :w * factor], (w, h), interpolation=cv2.INTER_AREA)
+
+
+def grid_shape(height: int, width: int) -> tuple[int, int]:
+    """Rows and columns of cells for a frame: only whole cells, at least one."""
+    return max(height // CELL_PX, 1), max(width // CELL_PX, 1)
+
+
+def cell_features(bgr: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The (rows * cols, len(CELL_FEATURE_NAMES)) float32 features of every cell, row-major.
+
+    ``points``: the frame's ORB keypoints (x, y), which the keypoint path found anyway.
+    """
+    quarter = _area(_area(bgr, 2), 2)
+    rows, cols = grid_shape(*bgr.shape[:2])
+    qh, qw = rows * 4, cols * 4
+    quarter = cv2.resize(quarter, (qw, qh), interpolation=cv2.INTER_AREA) \
+        if quarter.shape[:2] != (qh, qw) else quarter
+    cell = cv2.resize(quarter, (cols, rows), interpolation=cv2.INTER_AREA)
+    cell_f = cell.astype(np.float32)
+    hsv = cv2.cvtColor(cell, cv2.COLOR_BGR2HSV).astype(np.float32)
+    grey = cv2.cvtColor(quarter, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    grey_mean = cv2.resize(grey, (cols, rows), interpolation=cv2.INTER_AREA)
+    grey_sq = cv2.resize(grey * grey, (cols, rows), interpolation=cv2.INTER_AREA)
+    grey_std = np.sqrt(np.maximum(grey_sq - grey_mean * grey_mean, 0.0))
+    grad_q = np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0)) + np.abs(cv2.Sobel(grey, cv2.CV_32F, 0, 1))
+    grad = cv2.resize(grad_q, (cols, rows), interpolation=cv2.INTER_AREA)
+    colour = np.dstack([cell_f, hsv])
+    context = cv2.blur(colour, (3, 3), borderType=cv2.BORDER_REFLECT)
+    c_mean = cv2.blur(grey_mean, (3, 3), borderType=cv2.BORDER_REFLECT)
+    c_sq = cv2.blur(grey_sq, (3, 3), borderType=cv2.BORDER_REFLECT)
+    context_std = np.sqrt(np.maximum(c_sq - c_mean * c_mean, 0.0))
+    context_grad = cv2.blur(grad, (3, 3), borderType=cv2.BORDER_REFLECT)
+    wide_grad = cv2.blur(grad, (7, 7), borderType=cv2.BORDER_REFLECT)
+    image_v = float(hsv[:, :, 2].mean()) + 1.0
+    pts = np.asarray(points, np.float32).reshape(-1, 2)
+    xs = np.clip((pts[:, 0] / CELL_PX).astype(np.intp), 0, cols - 1)
+    ys = np.clip((pts[:, 1] / CELL_PX).astype(np.intp), 0, rows - 1)
+    counts = np.bincount(ys * cols + xs, minlength=rows * cols).reshape(rows, cols)
+    counts = counts.astype(np.float32)
+    mean_density = max(len(pts), 1) / float(rows * cols)
+    near = cv2.blur(counts, (3, 3), borderType=cv2.BORDER_REFLECT) / mean_density
+    wide = cv2.blur(counts, (5, 5), borderType=cv2.BORDER_REFLECT) / mean_density
+    planes = [*np.moveaxis(colour, 2, 0), grey_std, grad, *np.moveaxis(context, 2, 0),
+              context_std, context_grad, wide_grad, cell_f[:, :, 0] - cell_f[:, :, 2],
+              context[:, :, 0] - context[:, :, 2], context[:, :, 5] / image_v, near, wide]
+    out = np.empty((rows * cols, len(planes)), np.float32, order="F")
+    for i, plane in enumerate(planes):
+        out[:, i] = plane.ravel()
+    return out
+
+
+def cell_centres(height: int, width: int) -> np.ndarray:
+    """(rows * cols, 2) pixel coordinates of the cell centres, row-major like the features."""
+    rows, cols = grid_shape(height, width)
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    return np.stack([(xx.ravel() + 0.5) * CELL_PX, (yy.ravel() + 0.5) * CELL_PX], 1)
+
+
+def cell_fraction(mask: np.ndarray) -> np.ndarray:
+    """The share of each cell's pixels that are set in a boolean full-resolution mask."""
+    rows, cols = grid_shape(*mask.shape[:2])
+    m = mask[:rows * CELL_PX, :cols * CELL_PX].astype(np.float32)
+    return cv2.resize(m, (cols, rows), interpolation=cv2.INTER_AREA).ravel()
+
+
+def check_mask_model(m: ModelFile) -> TreeEnsemble:
+    """The file's mask forest; IncompatibleModel when it has none or reads other features."""
+    if m.mask is None:
+        raise IncompatibleModel("the model file has no mask forest (train one with "
+                                "`sky-filter-train mask`), so ~/mask cannot be computed")
+    meta = m.mask_metadata
+    if meta.get("schema") != CELL_SCHEMA or tuple(meta.get("feature_names", ())) != \
+            CELL_FEATURE_NAMES or int(meta.get("cell_px", 0)) != CELL_PX:
+        raise IncompatibleModel(f"the mask forest reads cell features {meta.get('schema')!r} "
+                                f"of {meta.get('cell_px')} px; this sky_filter_ros computes "
+                                f"{CELL_SCHEMA!r} of {CELL_PX} px: retrain the mask")
+    return m.mask
+
+
+def _clean(sky: np.ndarray) -> np.ndarray:
+    """No speckle: a lone cell that disagrees with all its neighbours is flipped (3x3 open then
+    close on the cell grid), so the mask has no isolated islands or pinholes."""
+    kernel = np.ones((3, 3), np.uint8)
+    s = cv2.morphologyEx(sky, cv2.MORPH_OPEN, kernel, borderType=cv2.BORDER_REPLICATE)
+    return cv2.morphologyEx(s, cv2.MORPH_CLOSE, kernel, borderType=cv2.BORDER_REPLICATE)
+
+
+def sky_probability(forest: TreeEnsemble, bgr: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """P(sky) per cell as a (rows, cols) float32 map."""
+    rows, cols = grid_shape(*bgr.shape[:2])
+    return forest.predict_proba(cell_features(bgr, points)).reshape(rows, cols)
+
+
+def usable_mask(cell_p: np.ndarray, shape: tuple[int, int], settings: MaskSettings,
+                fov_mask: np.ndarray | None) -> np.ndarray:
+    """The mono8 mask (255 = usable, 0 = sky or outside the field of view) at ``shape``.
+
+    ``fov_mask``: uint8 255 inside the field of view at ``shape`` (None: the whole frame).
+    """
+    height, width = shape
+    rows, cols = cell_p.shape
+    raw = (cell_p >= settings.threshold).astype(np.uint8)
+    cleaned = _clean(raw)
+    # the probability is interpolated, not the decision, so the edge falls between cell centres
+    # where P(sky) crosses the threshold; cells the cleaning flipped are pinned to their side
+    p = np.where(cleaned == raw, cell_p, cleaned.astype(np.float32))
+    # 8-bit probabilities: OpenCV's uint8 resize and threshold are several times faster
+    p8 = np.clip(np.rint(p * 254.0), 0, 254).astype(np.uint8)
+    up = cv2.resize(p8, (cols * CELL_PX, rows * CELL_PX), interpolation=cv2.INTER_LINEAR)
+    if up.shape != (height, width):  # the last partial cell repeats the border
+        up = cv2.copyMakeBorder(up, 0, height - up.shape[0], 0, width - up.shape[1],
+                                cv2.BORDER_REPLICATE)
+    level = float(np.ceil(settings.threshold * 254.0)) - 1.0  # up > level <=> p >= threshold
+    if settings.dilate_px > 0:
+        _, sky_px = cv2.threshold(up, level, 255, cv2.THRESH_BINARY)
+        k = 2 * settings.dilate_px + 1
+        sky_px = cv2.dilate(sky_px, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+        usable = cv2.bitwise_not(sky_px)
+    else:
+        _, usable = cv2.threshold(up, level, 255, cv2.THRESH_BINARY_INV)
+    if fov_mask is not None:
+        cv2.bitwise_and(usable, fov_mask, dst=usable)
+    return usable
+
+
+def fov_mask(fov: FieldOfView, height: int, width: int) -> np.ndarray | None:
+    """uint8 255 where the keypoint path keeps keypoints (inside a lens, ``margin`` from its
+    rim, or the FoV mask file); None when that is the whole frame."""
+    if fov.mask is not None:
+        return np.where(fov.mask, np.uint8(255), np.uint8(0))
+    if not fov.is_circle:
+        return None
+    out = np.zeros((height, width), np.uint8)
+    for c in fov.circles:
+        radius = int(np.floor(max(c.radius - fov.margin, 0.0)))
+        cv2.circle(out, (int(round(c.center_x)), int(round(c.center_y))), radius, 255, -1,
+                   lineType=cv2.LINE_8)
+    return out

@@ -1,0 +1,280 @@
+"""``sky-filter-train mask``: the dense-mask forest, trained on grid cells and judged as a
+SLAM front end uses a mask, then written into the model file beside the keypoint model.
+
+Cells: :func:`sky_filter_ros.dense_mask.cell_features`, the node's own code, on every labelled
+image (with the image's detected field of view and ORB keypoints, as the node has them).
+Training takes only clean cells (at least 95% one class, no void, inside the field of view),
+balanced per source by undersampling; the search is a small randomized search with grouped
+folds, capped so the forest stays cheap per frame. Judged grouped (the shipped forest, trained
+on the grouped training part) and with each source left out (a forest trained on the others),
+per source, by :mod:`sky_filter_ros.evaluation.mask_scoring` at every ``dilate_px`` asked for.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from scipy.stats import randint
+from sklearn.ensemble import RandomForestClassifier
+from sklearn.model_selection import GroupKFold, RandomizedSearchCV
+
+from sky_filter_ros import dense_mask, features, model
+from sky_filter_ros.dense_mask import CELL_FEATURE_NAMES, MaskSettings
+from sky_filter_ros.evaluation import datasets, mask_scoring
+from sky_filter_ros.features import OrbSettings
+from sky_filter_ros.fov import FieldOfView, detect_fov
+
+from .convert import to_ensemble
+from .fit import cheapest_within
+from .samples import held_out_groups
+
+PURE = 0.95  # a training cell is at least this share one class
+PER_IMAGE = 80  # clean cells per class and image, at most
+MAX_TREES, MAX_DEPTH = 10, 9  # ~4800 cells at 1280x966: keeps the forest near a millisecond
+DILATIONS = (0, 2, 4, 8, 16)
+
+
+@dataclass
+class Frame:
+    """One labelled image's cells (inside its field of view, not void)."""
+
+    item: datasets.LabelledImage
+    x: np.ndarray
+    sky_fraction: np.ndarray
+    keep: np.ndarray  # which cells of the frame's grid are rows of x
+
+    @property
+    def group(self) -> str:
+        return f"{self.item.source}/{self.item.group}"
+
+
+def _fov_and_points(bgr: np.ndarray, orb) -> tuple[FieldOfView, np.ndarray]:
+    fov = detect_fov(bgr)
+    return fov, features.detect(orb, bgr, fov).points
+
+
+def extract(items: list[datasets.LabelledImage], orb_settings: OrbSettings,
+            progress: bool = True) -> list[Frame]:
+    orb = orb_settings.create()
+    frames = []
+    for n, item in enumerate(items):
+        bgr, sky, void = item.load()
+        fov, points = _fov_and_points(bgr, orb)
+        x = dense_mask.cell_features(bgr, points)
+        h, w = bgr.shape[:2]
+        inside = fov.inside(dense_mask.cell_centres(h, w))
+        void_frac = dense_mask.cell_fraction(void) if void is not None else 0.0
+        keep = inside & (np.asarray(void_frac) < 0.05)
+        frames.append(Frame(item, x[keep], dense_mask.cell_fraction(sky)[keep], keep))
+        if progress and (n + 1) % 100 == 0:
+            print(f"  cells of {n + 1}/{len(items)} images", file=sys.stderr)
+    return frames
+
+
+def training_rows(frames: list[Frame], per_class: int, seed: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Clean cells, PER_IMAGE per class and image at most, then balanced per source."""
+    rng = np.random.default_rng(seed)
+    by_source: dict[str, list[tuple[np.ndarray, int, str]]] = {}
+    for f in frames:
+        for label, chosen in ((1, f.sky_fraction >= PURE), (0, f.sky_fraction <= 1 - PURE)):
+            idx = np.flatnonzero(chosen)
+            if len(idx) > PER_IMAGE:
+                idx = rng.choice(idx, PER_IMAGE, replace=False)
+            by_source.setdefault(f.item.source, []).append((f.x[idx], label, f.group))
+    xs, ys, gs = [], [], []
+    for parts in by_source.values():
+        x = np.concatenate([p[0] for p in parts])
+        y = np.concatenate([np.full(len(p[0]), p[1]) for p in parts])
+        g = np.concatenate([np.full(len(p[0]), p[2], dtype=object) for p in parts])
+        n = min(per_class, int((y == 1).sum()), int((y == 0).sum()))
+        if n == 0:
+            continue
+        pick = np.concatenate([rng.choice(np.flatnonzero(y == c), n, replace=False)
+                               for c in (0, 1)])
+        xs.append(x[pick])
+        ys.append(y[pick])
+        gs.append(g[pick])
+    return np.concatenate(xs), np.concatenate(ys), np.concatenate(gs)
+
+
+def fit(x: np.ndarray, y: np.ndarray, groups: np.ndarray, n_iter: int, seed: int,
+        jobs: int, params: dict[str, Any] | None = None) -> tuple[RandomForestClassifier, dict]:
+    """The searched forest (or one with ``params``, as the folds reuse the shipped ones)."""
+    base = RandomForestClassifier(random_state=seed, n_jobs=1)
+    if params is None:
+        space = {"n_estimators": randint(4, MAX_TREES + 1), "max_depth": randint(6, MAX_DEPTH + 1),
+                 "min_samples_leaf": randint(1, 40), "max_features": ["sqrt", 0.3, 0.5]}
+        cv = GroupKFold(n_splits=min(3, len(np.unique(groups))))
+        search = RandomizedSearchCV(base, space, n_iter=n_iter, cv=cv,
+                                    scoring="balanced_accuracy", random_state=seed, n_jobs=jobs,
+                                    refit=False)
+        search.fit(x, y, groups=groups)
+        params = {k: (v.item() if hasattr(v, "item") else v)
+                  for k, v in cheapest_within(search.cv_results_, "rf").items()}
+    return RandomForestClassifier(**{**base.get_params(), **params}).fit(x, y), params
+
+
+def judge(frames: list[Frame], forest: model.TreeEnsemble, orb_settings: OrbSettings,
+          dilations: tuple[int, ...], gallery: list | None = None
+          ) -> dict[int, list[tuple[str, dict[str, float]]]]:
+    """Per dilation, the mask_scoring counts of every frame (the forest has not seen them)."""
+    orb = orb_settings.create()
+    out: dict[int, list[tuple[str, dict[str, float]]]] = {d: [] for d in dilations}
+    for f in frames:
+        bgr, sky, void = f.item.load()
+        h, w = bgr.shape[:2]
+        fov, points = _fov_and_points(bgr, orb)
+        inside = dense_mask.fov_mask(fov, h, w)
+        valid = np.ones((h, w), bool) if inside is None else inside > 0
+        if void is not None:
+            valid &= ~void
+        grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+        baseline = mask_scoring.detect_points(orb, grey, inside)
+        cell_p = dense_mask.sky_probability(forest, bgr, points)
+        for d in dilations:
+            usable = dense_mask.usable_mask(cell_p, (h, w), MaskSettings(dilate_px=d), inside)
+            masked = mask_scoring.detect_points(orb, grey, usable)
+            counts = mask_scoring.frame_counts(sky, valid, usable, baseline, masked)
+            out[d].append((f.item.source, counts))
+            if gallery is not None and d == 0:
+                union = counts["iou_union"]
+                iou = counts["iou_intersection"] / union if union else 1.0
+                gallery.append((f.item.source, iou, f.item.image_id, bgr, sky, usable))
+    return out
+
+
+def _worst_frames_figure(path: Path, gallery: list, per_source: int = 2) -> None:
+    """The frames with the lowest sky IoU per source: image | truth | mask (sky in blue)."""
+    rows = []
+    for source in sorted({g[0] for g in gallery}):
+        worst = sorted((g for g in gallery if g[0] == source), key=lambda g: g[1])[:per_source]
+        for _, iou, image_id, bgr, sky, usable in worst:
+            scale = 240.0 / bgr.shape[0]
+            size = (int(bgr.shape[1] * scale), 240)
+            panels = []
+            for sky_px in (sky, usable == 0):
+                shaded = bgr.copy()
+                shaded[sky_px] = (0.5 * shaded[sky_px] + (127, 0, 0)).astype(np.uint8)
+                panels.append(cv2.resize(shaded, size))
+            panel = np.hstack([cv2.resize(bgr, size), *panels])
+            cv2.putText(panel, f"{image_id} IoU {iou:.2f}", (6, 20), cv2.FONT_HERSHEY_SIMPLEX,
+                        0.5, (0, 255, 255), 1, cv2.LINE_AA)
+            rows.append(panel)
+    width = max(r.shape[1] for r in rows)
+    rows = [cv2.copyMakeBorder(r, 0, 4, 0, width - r.shape[1], cv2.BORDER_CONSTANT) for r in rows]
+    cv2.imwrite(str(path), np.vstack(rows), [cv2.IMWRITE_JPEG_QUALITY, 80])
+
+
+def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, report_dir: Path,
+        orb_settings: OrbSettings, n_iter: int = 8, per_class: int = 6000, seed: int = 0,
+        jobs: int = 1, loso: bool = True, dilations: tuple[int, ...] = DILATIONS,
+        progress: bool = True) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    frames = extract(items, orb_settings, progress)
+    validation = held_out_groups([f.item.source for f in frames], [f.group for f in frames],
+                                 seed=seed)
+    train = [f for f in frames if f.group not in validation]
+    val = [f for f in frames if f.group in validation]
+    x, y, g = training_rows(train, per_class, seed)
+    estimator, params = fit(x, y, g, n_iter, seed, jobs)
+    forest = to_ensemble(estimator)
+    if progress:
+        print(f"mask forest {params} from {len(y)} cells", file=sys.stderr)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    gallery: list = []
+    summary: dict[str, Any] = {
+        "cell_px": dense_mask.CELL_PX, "params": params, "training_cells": int(len(y)),
+        "validation_groups": sorted(validation), "band_px": mask_scoring.BAND_PX,
+        "targets": {"sky_share_outside_band_max": mask_scoring.SKY_SHARE_TARGET,
+                    "non_sky_found_outside_band_min": mask_scoring.NON_SKY_FOUND_TARGET},
+        "grouped": {str(d): mask_scoring.summarise(c)
+                    for d, c in judge(val, forest, orb_settings, dilations).items()},
+    }
+    if loso:
+        held: dict[int, list] = {d: [] for d in dilations}
+        for source in sorted({f.item.source for f in frames}):
+            others = [f for f in frames if f.item.source != source]
+            xs, ys, gs = training_rows(others, per_class, seed)
+            fold, _ = fit(xs, ys, gs, n_iter, seed, jobs, params)
+            counts = judge([f for f in frames if f.item.source == source], to_ensemble(fold),
+                           orb_settings, dilations, gallery)
+            for d in dilations:
+                held[d].extend(counts[d])
+            if progress:
+                print(f"  left out {source}", file=sys.stderr)
+        summary["leave_one_source_out"] = {str(d): mask_scoring.summarise(held[d])
+                                           for d in dilations}
+        _worst_frames_figure(report_dir / "mask_worst_frames.jpg", gallery)
+    rng = np.random.default_rng(seed)
+    check_x = x[rng.choice(len(x), min(64, len(x)), replace=False)]
+    meta = {"schema": dense_mask.CELL_SCHEMA, "feature_names": list(CELL_FEATURE_NAMES),
+            "cell_px": dense_mask.CELL_PX, "hyperparameters": params,
+            "training_cells": int(len(y)), "validation_groups": sorted(validation)}
+    digest = model.with_mask(model_in, model_out, forest, meta,
+                             (check_x, estimator.predict_proba(check_x)[:, 1]))
+    summary["model"] = {"path": str(model_out), "sha256": digest, "n_trees": forest.n_trees,
+                        "depth": forest.depth}
+    summary["seconds"] = round(time.perf_counter() - t0, 1)
+    (report_dir / "mask_report.json").write_text(json.dumps(summary, indent=1))
+    (report_dir / "mask_report.md").write_text(markdown(summary))
+    return summary
+
+
+def _pct(v: float) -> str:
+    return f"{100 * v:.1f}%"
+
+
+def markdown(summary: dict[str, Any]) -> str:
+    """The report: per source, grouped and left out, at dilate_px 0, then the dilation table."""
+    band = summary["band_px"]
+    lines = ["# Dense sky mask: accuracy as a SLAM front end uses it", "",
+             f"Cells of {summary['cell_px']} px, forest {summary['params']}, "
+             f"{summary['training_cells']} training cells. ORB (the node's settings) detects with "
+             f"the mask (`detectAndCompute(image, mask)`); *sky share*: detected keypoints in "
+             f"true sky; *non-sky found*: non-sky keypoints of the unmasked run still found. "
+             f"*outside* / *band*: more / less than {band} px from the true sky boundary. "
+             f"Targets outside the band: sky share <= {_pct(mask_scoring.SKY_SHARE_TARGET)}, "
+             f"non-sky found >= {_pct(mask_scoring.NON_SKY_FOUND_TARGET)}.", ""]
+    header = ("| source | frames | sky IoU | sky share outside | non-sky found outside | "
+              "sky share band | non-sky found band | sky share all | non-sky found all | "
+              "targets |")
+    for key, title in (("grouped", "Grouped split (the shipped forest, validation groups)"),
+                       ("leave_one_source_out", "Each source left out of training")):
+        if key not in summary:
+            continue
+        lines += [f"## {title}, dilate_px 0", "", header, "|" + "---|" * 10]
+        for source, r in summary[key]["0"].items():
+            lines.append(
+                f"| {source} | {r['frames']} | {r['sky_iou']:.3f} | "
+                f"{_pct(r['sky_share_outside_band'])} | {_pct(r['non_sky_found_outside_band'])} | "
+                f"{_pct(r['sky_share_in_band'])} | {_pct(r['non_sky_found_in_band'])} | "
+                f"{_pct(r['sky_share_all'])} | {_pct(r['non_sky_found_all'])} | "
+                f"{'met' if r['meets_targets'] else 'not met'} |")
+        lines.append("")
+    for key in ("grouped", "leave_one_source_out"):
+        if key not in summary:
+            continue
+        lines += [f"## Trade-off over mask.dilate_px ({key.replace('_', ' ')}): sky share / "
+                  "non-sky found, in the band and outside it", "",
+                  "| dilate_px | source | band: sky share | band: non-sky found | "
+                  "outside: sky share | outside: non-sky found |", "|---|---|---|---|---|---|"]
+        for d, block in summary[key].items():
+            for source, r in block.items():
+                lines.append(f"| {d} | {source} | {_pct(r['sky_share_in_band'])} | "
+                             f"{_pct(r['non_sky_found_in_band'])} | "
+                             f"{_pct(r['sky_share_outside_band'])} | "
+                             f"{_pct(r['non_sky_found_outside_band'])} |")
+        lines.append("")
+    if "leave_one_source_out" in summary:
+        lines += ["Worst frames per source (sky IoU, sources left out; image | truth | mask, sky "
+                  "shaded blue): `mask_worst_frames.jpg`.", ""]
+    return "\n".join(lines)
+
