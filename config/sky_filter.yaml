@@ -23,7 +23,11 @@ sky_filter:
       radius2: 0.0
       mask_file: ""
       margin: 8.0
+    mask:
+      threshold: 0.5          # a grid cell with mask P(sky) >= this is sky in ~/mask
+      dilate_px: 0            # grow the masked sky by this many pixels (see README: trade-off)
     publish_sky_keypoints: false
+    publish_image_masked: false   # ~/image_masked, computed only while subscribed
     max_image_pixels: 16000000
     qos:
       reliable: false         # false = sensor-data QoS (best effort)

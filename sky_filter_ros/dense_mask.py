@@ -145,12 +145,27 @@ def check_mask_model(m: ModelFile) -> TreeEnsemble:
     return m.mask
 
 
+MIN_REGION_CELLS = 4
+
+
+def _drop_small(binary: np.ndarray, value: int) -> np.ndarray:
+    """``binary`` with the regions of ``value`` smaller than MIN_REGION_CELLS cells flipped."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(
+        (binary == value).astype(np.uint8), connectivity=8)
+    small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < MIN_REGION_CELLS)
+    small = small[small > 0]  # label 0 is the other value
+    if len(small) == 0:
+        return binary
+    out = binary.copy()
+    out[np.isin(labels, small)] = 1 - value
+    return out
+
+
 def _clean(sky: np.ndarray) -> np.ndarray:
-    """No speckle: a lone cell that disagrees with all its neighbours is flipped (3x3 open then
-    close on the cell grid), so the mask has no isolated islands or pinholes."""
-    kernel = np.ones((3, 3), np.uint8)
-    s = cv2.morphologyEx(sky, cv2.MORPH_OPEN, kernel, borderType=cv2.BORDER_REPLICATE)
-    return cv2.morphologyEx(s, cv2.MORPH_CLOSE, kernel, borderType=cv2.BORDER_REPLICATE)
+    """No speckle: sky islands and ground pinholes of fewer than MIN_REGION_CELLS cells are
+    flipped (a morphological opening would also erase real sky strips narrower than three
+    cells, such as a street canyon seen from below)."""
+    return _drop_small(_drop_small(sky, 1), 0)
 
 
 def sky_probability(forest: TreeEnsemble, bgr: np.ndarray, points: np.ndarray) -> np.ndarray:

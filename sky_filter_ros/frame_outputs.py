@@ -47,7 +47,7 @@ def debug_image(types: MessageTypes, header: Any, image: Any, result: FilterResu
 def mask_images(types: MessageTypes, header: Any, usable: Any, want_usable: bool,
                 want_ignore: bool) -> tuple[Any | None, Any | None]:
     """(``~/mask``: 255 = usable, ``~/ignore_mask``: 255 = ignore), mono8, the input header."""
-    out = []
+    out: list[Any | None] = []
     for wanted, values in ((want_usable, usable), (want_ignore, None)):
         if not wanted:
             out.append(None)

@@ -103,7 +103,7 @@ class _Interrupting(SkyFilter):
 
     calls = 0
 
-    def process(self, image):
+    def process(self, image, fov=None, with_mask=False):
         type(self).calls += 1
         if type(self).calls == 3:
             raise KeyboardInterrupt
@@ -192,3 +192,36 @@ def test_undecodable_message_bytes(tmp_path, sky_filter):
     summary = bag.process(bag_in, tmp_path / "out", sky_filter,
                           bag.ProcessOptions(skip_bad=True, progress=False))
     assert summary.bad == 1 and summary.frames == 1
+
+
+def test_process_writes_masks_masked_image_and_camera_info(tmp_path, sky_filter):
+    from sensor_msgs.msg import CameraInfo
+
+    from sky_filter_ros import masked_image
+
+    bag_in = sample_bag.write(tmp_path / "in", camera_info=True)
+    out = tmp_path / "out"
+    bag.process(bag_in, out, sky_filter, bag.ProcessOptions(progress=False, masks=True,
+                                                            image_masked=True, jobs=2))
+    frames = sample_bag.sample_images()
+    counts = topic_counts(out)
+    for name in ("mask", "ignore_mask", "image_masked", "camera_info"):
+        assert counts[f"/sky_filter/{name}"] == len(frames), counts
+    inputs = read_topic(out, sample_bag.TOPIC, Image)
+    masks = read_topic(out, "/sky_filter/mask", Image)
+    ignores = read_topic(out, "/sky_filter/ignore_mask", Image)
+    filled = read_topic(out, "/sky_filter/image_masked", Image)
+    infos = read_topic(out, "/sky_filter/camera_info", CameraInfo)
+    for (_, msg_in), (_, mask), (_, ignore), (_, image_out), (_, info), (_, image, _) in zip(
+            inputs, masks, ignores, filled, infos, frames, strict=True):
+        assert mask.header == msg_in.header == info.header == image_out.header
+        usable = sky_filter.process(image, with_mask=True).usable
+        np.testing.assert_array_equal(image_conversion.image_to_array(mask), usable)
+        np.testing.assert_array_equal(image_conversion.image_to_array(ignore), 255 - usable)
+        np.testing.assert_array_equal(image_conversion.image_to_array(image_out),
+                                      masked_image.apply(image, usable))
+        assert info.distortion_model == "equidistant" and info.width == image.shape[1]
+    # without the flags, none of them
+    plain = tmp_path / "plain"
+    bag.process(bag_in, plain, sky_filter, bag.ProcessOptions(progress=False))
+    assert not {"/sky_filter/mask", "/sky_filter/image_masked"} & set(topic_counts(plain))

@@ -48,10 +48,14 @@ def test_every_parameter_is_in_the_default_yaml_or_comes_from_the_model():
     assert set(values) | {"sky_threshold"} == {s.name for s in parameters.SPECS}
 
 
-def test_topics_are_documented():
-    for topic in ("`image`", "`image/compressed`", "`~/keypoints`", "`~/sky_keypoints`",
-                  "`~/debug_image`", "`/diagnostics`"):
-        assert topic in _section("Topics"), topic
+def test_every_topic_the_node_uses_is_documented():
+    source = (ROOT / "sky_filter_ros" / "ros" / "node.py").read_text()
+    topics = set(re.findall(r'create_(?:publisher|subscription)\(\s*\w+,\s*"([^"]+)"', source))
+    assert {"image", "image/compressed", "camera_info", "~/keypoints", "~/mask",
+            "~/ignore_mask", "~/image_masked", "~/camera_info", "/diagnostics"} <= topics
+    table = {cells[1].strip().strip("`") for line in _section("Topics").splitlines()
+             if line.startswith("| `") for cells in [line.split("|")]}
+    assert topics == table, (topics ^ table)
 
 
 def test_no_placeholder_is_left():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 
+import cv2
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -200,3 +201,72 @@ def keypoint_cloud_type():
     from sensor_msgs.msg import PointCloud2
 
     return PointCloud2
+
+
+def test_masks_masked_image_and_camera_info_over_dds(ros, start_node, fisheye_frames, reference):
+    from sensor_msgs.msg import CameraInfo
+
+    from sky_filter_ros import masked_image
+
+    node = start_node()
+    sender = FrameSender(ros)
+    masks = Collector(ros, Image, f"{NODE}/mask")
+    ignores = Collector(ros, Image, f"{NODE}/ignore_mask")
+    filled = Collector(ros, Image, f"{NODE}/image_masked")
+    infos = Collector(ros, CameraInfo, f"{NODE}/camera_info")
+    info_pub = ros.create_publisher(CameraInfo, "/test/camera_info", 5)
+    assert sender.wait_connected(), node.output()
+    image, _ = fisheye_frames[0]
+    sender.send(image_msg(image, 4000), collectors=(masks, ignores))
+    expected = reference.process(image, with_mask=True).usable
+    got = image_conversion.image_to_array(masks.find(lambda m: m.header.stamp.sec == 4000))
+    np.testing.assert_array_equal(got, expected)
+    ignore = ignores.find(lambda m: m.header.stamp.sec == 4000)
+    assert ignore.encoding == "mono8" and ignore.header.frame_id == "fisheye_optical"
+    np.testing.assert_array_equal(image_conversion.image_to_array(ignore), 255 - expected)
+    assert filled.find(lambda m: True) is None  # publish_image_masked is off by default
+    assert set_parameters(ros, {"publish_image_masked": True})[0].successful
+    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    for sec, frame, encoding in ((4001, image, "bgr8"), (4002, grey, "mono8"),
+                                 (4003, image[:, :, ::-1].copy(), "rgb8"),
+                                 (4004, grey.astype(np.uint16) * 257, "mono16")):
+        msg = image_msg(frame, sec, encoding)
+        sender.send(msg, collectors=(filled,))
+        out = filled.find(lambda m, s=sec: m.header.stamp.sec == s)
+        assert out.encoding == encoding and (out.height, out.width) == frame.shape[:2]
+        usable = reference.process(image_conversion.image_to_array(msg), with_mask=True).usable
+        pixels, _ = image_conversion.native_pixels(out)
+        np.testing.assert_array_equal(pixels, masked_image.apply(frame, usable))
+    # camera_info is relayed unchanged, header included
+    info = CameraInfo(width=image.shape[1], height=image.shape[0], distortion_model="equidistant")
+    info.header.frame_id, info.header.stamp.sec = "fisheye_optical", 4100
+    for _ in range(50):
+        info_pub.publish(info)
+        relayed = infos.wait(lambda m: m.header.stamp.sec == 4100, timeout=0.2)
+        if relayed is not None:
+            break
+    assert relayed is not None and relayed.distortion_model == "equidistant"
+    assert relayed.header.frame_id == "fisheye_optical" and relayed.width == image.shape[1]
+
+
+def test_mask_asked_of_a_model_without_mask_forest_is_counted(ros, start_node, fisheye_frames,
+                                                              reference, tmp_path):
+    from sky_filter_ros import model
+
+    m = reference.model
+    path = tmp_path / "keypoints_only.joblib"
+    model.save(path, m.ensemble, m.metadata, m.checks["check_x"], m.checks["check_p"])
+    node = start_node(["-p", f"model_path:={path}"])
+    sender = FrameSender(ros)
+    Collector(ros, Image, f"{NODE}/mask")
+    diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
+    assert sender.wait_connected(), node.output()
+    image, _ = fisheye_frames[0]
+    cloud = sender.send(image_msg(image, 5000))  # the keypoints still come
+    assert len(keypoint_cloud.decode(cloud)) == reference.process(image).n_kept
+    assert node.wait_for_line("no mask published: the model file has no mask forest")
+
+    def counted(msg) -> bool:
+        values = {kv.key: kv.value for s in msg.status for kv in s.values}
+        return int(values.get("masks_unavailable", 0)) >= 1
+    assert diagnostics.wait(counted, timeout=5.0) is not None, node.output()

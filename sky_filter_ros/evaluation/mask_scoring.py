@@ -84,7 +84,7 @@ def frame_counts(sky: np.ndarray, valid: np.ndarray, usable: np.ndarray,
     b_valid = _at(baseline, valid)
     b = baseline[b_valid]
     b_sky, b_band = _at(b, sky), _at(b, band)
-    found = _found(b, masked, sky.shape)
+    found = _found(b, masked, (sky.shape[0], sky.shape[1]))
     for name, sel_m, sel_b in (("all", np.ones_like(m_sky), np.ones_like(b_sky)),
                                ("outside_band", ~m_band, ~b_band), ("in_band", m_band, b_band)):
         out[f"detected_{name}"] = float(np.count_nonzero(sel_m))

@@ -259,7 +259,7 @@ def process(bag_in: str | Path, bag_out: str | Path, sky_filter: SkyFilter,
                     wanted.add("camera_info")
             outs = {key: writer.add_connection(f"{ns}/{key}", msgtype, typestore=typestore)
                     for key, msgtype in OUTPUT_TOPICS.items() if key in wanted}
-            if "camera_info" in outs:
+            if info is not None and "camera_info" in outs:
                 copies.setdefault(info.id, []).append(outs["camera_info"])
             frames_in = _read_frames(reader, source, copies, writer, options.progress)
             processor = _FrameProcessor(sky_filter, compressed, options)

@@ -32,13 +32,14 @@ def sample_images(sources: tuple[str, ...] = ("fisheye_gnss_sky", "wsiseg_allsky
 
 def write(path: Path, storage: str = "mcap", rate_hz: float = 5.0, repeat: int = 1,
           compressed: bool = False, topic: str = TOPIC,
-          images: list[np.ndarray] | None = None) -> Path:
+          images: list[np.ndarray] | None = None, camera_info: bool = False) -> Path:
     """Write the sample frames (or ``images``) as sensor_msgs/Image (or CompressedImage JPEG)
-    at ``rate_hz``."""
+    at ``rate_hz``; ``camera_info``: with a CameraInfo of the same stamp beside each frame (an
+    equidistant model with a 180-degree field over the frame's shorter side)."""
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
-    from sensor_msgs.msg import CompressedImage, Image
+    from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
@@ -47,6 +48,10 @@ def write(path: Path, storage: str = "mcap", rate_hz: float = 5.0, repeat: int =
     with Writer(path, version=9, storage_plugin=plugin) as writer:
         conn = writer.add_connection(topic + ("/compressed" if compressed else ""), msgtype,
                                      typestore=typestore)
+        info_conn = None
+        if camera_info:
+            info_conn = writer.add_connection(topic.rsplit("/", 1)[0] + "/camera_info",
+                                              "sensor_msgs/msg/CameraInfo", typestore=typestore)
         i = 0
         for _ in range(repeat):
             for image in images if images is not None else [im for _, im, _ in sample_images()]:
@@ -59,5 +64,22 @@ def write(path: Path, storage: str = "mcap", rate_hz: float = 5.0, repeat: int =
                 msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10**9)
                 msg.header.frame_id = FRAME_ID
                 writer.write(conn, stamp, serialize_message(msg))
+                if info_conn is not None:
+                    info = _camera_info(image.shape[1], image.shape[0], CameraInfo())
+                    info.header = msg.header
+                    writer.write(info_conn, stamp, serialize_message(info))
                 i += 1
     return path
+
+
+def _camera_info(width: int, height: int, msg):
+    """An equidistant fisheye model whose 180-degree circle fills the shorter side."""
+    f = min(width, height) / np.pi  # r = f * theta, r = min/2 at theta = pi/2
+    cx, cy = (width - 1) / 2, (height - 1) / 2
+    msg.width, msg.height = width, height
+    msg.distortion_model = "equidistant"
+    msg.d = [0.0, 0.0, 0.0, 0.0]
+    msg.k = [f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0]
+    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    msg.p = [f, 0.0, cx, 0.0, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return msg

@@ -9,6 +9,7 @@ frames are near-duplicates, so a random keypoint split leaks the validation scen
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -91,7 +92,8 @@ def balance(samples: Samples, rows: np.ndarray, per_class: int | None = None,
     return np.sort(np.concatenate(picked))
 
 
-def held_out_groups(sources: np.ndarray, groups: np.ndarray, validation_share: float = 0.34,
+def held_out_groups(sources: Sequence[str] | np.ndarray, groups: Sequence[str] | np.ndarray,
+                    validation_share: float = 0.34,
                     seed: int = 0) -> set[str]:
     """The validation groups: per source, whole groups (one entry per image in ``sources`` /
     ``groups``) are held out until about ``validation_share`` of its images are (at least one)."""

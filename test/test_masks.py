@@ -1,0 +1,135 @@
+"""The dense sky mask, the masked image and their model-file forest, without DDS."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from sky_filter_ros import dense_mask, masked_image, model
+from sky_filter_ros.dense_mask import MaskSettings
+from sky_filter_ros.errors import IncompatibleModel, ModelError
+from sky_filter_ros.evaluation import mask_scoring
+from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH, SkyFilter
+
+
+def test_shipped_model_has_a_mask_forest(sky_filter):
+    assert sky_filter.has_mask, sky_filter.mask_problem
+    meta = sky_filter.model.mask_metadata
+    assert meta["schema"] == dense_mask.CELL_SCHEMA and meta["cell_px"] == dense_mask.CELL_PX
+    assert meta["feature_names"] == list(dense_mask.CELL_FEATURE_NAMES)
+    assert sky_filter.model.mask.n_features == len(dense_mask.CELL_FEATURE_NAMES)
+
+
+def test_mask_shape_values_and_field_of_view(sky_filter, fisheye_frames):
+    for image, sky in fisheye_frames:
+        result = sky_filter.process(image, with_mask=True)
+        usable = result.usable
+        assert usable.dtype == np.uint8 and usable.shape == image.shape[:2]
+        assert set(np.unique(usable)) <= {0, 255}
+        inside = dense_mask.fov_mask(result.fov, *image.shape[:2])
+        assert inside is not None  # an upward fisheye frame: the lens circle was found
+        assert not usable[inside == 0].any()  # nothing outside the lens is usable
+        # a property of a working mask on these frames: most true sky is masked, most of the
+        # ground is kept
+        valid = inside > 0
+        masked_sky = np.mean(usable[sky & valid] == 0)
+        kept_ground = np.mean(usable[~sky & valid] == 255)
+        assert masked_sky > 0.6 and kept_ground > 0.6, (masked_sky, kept_ground)
+        # the keypoint path is the same with or without the mask
+        plain = sky_filter.process(image)
+        np.testing.assert_array_equal(plain.sky_probability, result.sky_probability)
+        assert plain.usable is None
+
+
+def test_dilation_only_grows_the_sky(sky_filter, fisheye_frames):
+    image, _ = fisheye_frames[0]
+    masks = {d: sky_filter.reconfigure(mask=MaskSettings(dilate_px=d)).process(
+        image, with_mask=True).usable for d in (0, 4, 16)}
+    assert np.all(masks[4][masks[0] == 0] == 0) and np.all(masks[16][masks[4] == 0] == 0)
+    assert (masks[0] == 0).sum() < (masks[4] == 0).sum() < (masks[16] == 0).sum()
+
+
+def test_usable_mask_is_clean_and_follows_the_cells():
+    p = np.zeros((6, 8), np.float32)
+    p[:3, :] = 0.9  # top half sky
+    p[5, 7] = 0.95  # a lone sky cell: speckle, removed
+    p[1, 1] = 0.1  # a lone ground cell inside the sky: a pinhole, filled
+    usable = dense_mask.usable_mask(p, (6 * 16 + 5, 8 * 16 + 3), MaskSettings(), None)
+    assert usable.shape == (101, 131)
+    assert not usable[:40].any()  # sky rows, pinhole filled
+    assert usable[56:].all()  # ground rows, speckle gone, partial last cells repeat the border
+
+
+def test_model_without_mask_forest_says_how_to_get_one(tmp_path, sky_filter, fisheye_frames):
+    m = sky_filter.model
+    path = tmp_path / "keypoints_only.joblib"
+    model.save(path, m.ensemble, m.metadata, m.checks["check_x"], m.checks["check_p"])
+    f = SkyFilter.load(path)
+    assert not f.has_mask and "sky-filter-train mask" in f.mask_problem
+    image, _ = fisheye_frames[0]
+    assert f.process(image).n_kept == sky_filter.process(image).n_kept
+    with pytest.raises(IncompatibleModel, match="sky-filter-train mask"):
+        f.process(image, with_mask=True)
+
+
+def test_mask_forest_is_verified_when_loaded(tmp_path, sky_filter):
+    m = sky_filter.model
+    good = tmp_path / "good.joblib"
+    check = (m.checks["mask.check_x"], m.checks["mask.check_p"])
+    model.with_mask(DEFAULT_MODEL_PATH, good, m.mask, m.mask_metadata, check)
+    again = model.load(good)
+    np.testing.assert_array_equal(again.mask.threshold, m.mask.threshold)
+    # a mask forest whose self-check rows disagree with its trees is refused
+    bad = tmp_path / "bad.joblib"
+    model.with_mask(DEFAULT_MODEL_PATH, bad, m.mask, m.mask_metadata,
+                    (check[0], 1.0 - check[1]))
+    with pytest.raises(ModelError, match="mask forest self-check failed"):
+        model.load(bad)
+    # a mask forest of another cell size cannot be used, and says why
+    other = tmp_path / "other.joblib"
+    model.with_mask(DEFAULT_MODEL_PATH, other, m.mask, {**m.mask_metadata, "cell_px": 8}, check)
+    f = SkyFilter.load(other)
+    assert not f.has_mask and "retrain the mask" in f.mask_problem
+
+
+@pytest.mark.parametrize("encoding", ["mono8", "mono16", "bgr8"])
+def test_masked_image_keeps_usable_pixels_and_smooths_the_rest(sky_filter, fisheye_frames,
+                                                               encoding):
+    image, _ = fisheye_frames[0]
+    usable = sky_filter.process(image, with_mask=True).usable
+    source = {"mono8": cv2.cvtColor(image, cv2.COLOR_BGR2GRAY),
+              "mono16": cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.uint16) * 257,
+              "bgr8": image}[encoding]
+    out = masked_image.apply(source, usable)
+    assert out.dtype == source.dtype and out.shape == source.shape
+    np.testing.assert_array_equal(out[usable == 255], source[usable == 255])
+    deep = cv2.erode((usable == 0).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    assert not np.array_equal(out[deep], source[deep])
+
+
+def _band_keypoints(orb, grey: np.ndarray, edge_band: np.ndarray) -> int:
+    points = mask_scoring.detect_points(orb, grey, None)
+    xs, ys = points[:, 0].astype(int), points[:, 1].astype(int)
+    return int(edge_band[ys, xs].sum())
+
+
+def test_smooth_fill_adds_no_corners_at_the_mask_edge_and_black_fill_does(sky_filter,
+                                                                           fisheye_frames):
+    orb = cv2.ORB_create(5000)
+    totals = {"original": 0, "smooth": 0, "black": 0}
+    sky_left = {"original": 0, "smooth": 0}
+    for image, _ in fisheye_frames:
+        usable = sky_filter.process(image, with_mask=True).usable
+        edge = mask_scoring.boundary_band(usable == 0)
+        deep_sky = cv2.erode((usable == 0).astype(np.uint8), np.ones((11, 11), np.uint8)) > 0
+        inside = dense_mask.fov_mask(sky_filter.field_of_view(image), *image.shape[:2]) > 0
+        edge &= inside
+        for name, frame in (("original", image), ("smooth", masked_image.apply(image, usable)),
+                            ("black", masked_image.black_fill(image, usable))):
+            grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+            totals[name] += _band_keypoints(orb, grey, edge)
+            if name in sky_left:
+                sky_left[name] += _band_keypoints(orb, grey, deep_sky & inside)
+    assert totals["smooth"] <= totals["original"] < totals["black"], totals
+    assert sky_left["smooth"] < 0.1 * max(sky_left["original"], 1), sky_left
