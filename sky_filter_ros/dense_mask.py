@@ -81,8 +81,7 @@ def cell_features(bgr: np.ndarray, points: np.ndarray) -> np.ndarray:
     quarter = _area(_area(bgr, 2), 2)
     rows, cols = grid_shape(*bgr.shape[:2])
     qh, qw = rows * 4, cols * 4
-    quarter = cv2.resize(quarter, (qw, qh), interpolation=cv2.INTER_AREA) \
-        if quarter.shape[:2] != (qh, qw) else quarter
+    quarter = quarter[:qh, :qw]  # whole cells only (a cropped copy costs less than a resize)
     cell = cv2.resize(quarter, (cols, rows), interpolation=cv2.INTER_AREA)
     cell_f = cell.astype(np.float32)
     hsv = cv2.cvtColor(cell, cv2.COLOR_BGR2HSV).astype(np.float32)

@@ -144,7 +144,7 @@ class SkyFilter:
             self._mask_forest = dense_mask.check_mask_model(model_file)
         except IncompatibleModel as exc:  # keypoints still work; a mask request says why not
             self._mask_problem = str(exc)
-        self._fov_masks: dict[tuple[int, int], np.ndarray | None] = {}
+        self._fov_masks: dict[tuple[int, int, str, float, int], np.ndarray | None] = {}
 
     @classmethod
     def load(cls, path: str | Path | None = None, sky_threshold: float | None = None,
@@ -189,9 +189,12 @@ class SkyFilter:
         if self._mask_forest is None:
             raise IncompatibleModel(self._mask_problem)
         height, width = bgr.shape[:2]
-        key = (height, width)
+        # per field of view, not only per size: training and evaluation pass each image's own
+        key = (height, width, fov.describe(), fov.margin, id(fov.mask))
         with self._fov_lock:
             if key not in self._fov_masks:
+                if len(self._fov_masks) >= 8:  # a node has one camera; a folder has many
+                    self._fov_masks.pop(next(iter(self._fov_masks)))
                 self._fov_masks[key] = dense_mask.fov_mask(fov, height, width)
             inside = self._fov_masks[key]
         cell_p = dense_mask.sky_probability(self._mask_forest, bgr, keypoints.points)
