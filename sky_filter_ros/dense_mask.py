@@ -73,12 +73,21 @@ def grid_shape(height: int, width: int) -> tuple[int, int]:
     return max(height // CELL_PX, 1), max(width // CELL_PX, 1)
 
 
-def cell_features(bgr: np.ndarray, points: np.ndarray) -> np.ndarray:
+def quarter_of(bgr: np.ndarray) -> np.ndarray:
+    """The quarter-size copy the features read: the keypoint features' own (two area halvings,
+    :func:`sky_filter_ros.features.feature_matrix`), so a frame makes it once for both."""
+    return _area(_area(bgr, 2), 2)
+
+
+def cell_features(bgr: np.ndarray, points: np.ndarray,
+                  quarter: np.ndarray | None = None) -> np.ndarray:
     """The (rows * cols, len(CELL_FEATURE_NAMES)) float32 features of every cell, row-major.
 
-    ``points``: the frame's ORB keypoints (x, y), which the keypoint path found anyway.
+    ``points``: the frame's ORB keypoints (x, y), which the keypoint path found anyway;
+    ``quarter``: :func:`quarter_of` ``bgr`` when the caller has it already.
     """
-    quarter = _area(_area(bgr, 2), 2)
+    if quarter is None:
+        quarter = quarter_of(bgr)
     rows, cols = grid_shape(*bgr.shape[:2])
     qh, qw = rows * 4, cols * 4
     quarter = quarter[:qh, :qw]  # whole cells only (a cropped copy costs less than a resize)
@@ -86,11 +95,12 @@ def cell_features(bgr: np.ndarray, points: np.ndarray) -> np.ndarray:
     cell_f = cell.astype(np.float32)
     hsv = cv2.cvtColor(cell, cv2.COLOR_BGR2HSV).astype(np.float32)
     grey = cv2.cvtColor(quarter, cv2.COLOR_BGR2GRAY).astype(np.float32)
-    grey_mean = cv2.resize(grey, (cols, rows), interpolation=cv2.INTER_AREA)
-    grey_sq = cv2.resize(grey * grey, (cols, rows), interpolation=cv2.INTER_AREA)
-    grey_std = np.sqrt(np.maximum(grey_sq - grey_mean * grey_mean, 0.0))
     grad_q = np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0)) + np.abs(cv2.Sobel(grey, cv2.CV_32F, 0, 1))
-    grad = cv2.resize(grad_q, (cols, rows), interpolation=cv2.INTER_AREA)
+    # one area resize for the three planes
+    stats = cv2.resize(cv2.merge([grey, grey * grey, grad_q]), (cols, rows),
+                       interpolation=cv2.INTER_AREA)
+    grey_mean, grey_sq, grad = stats[:, :, 0], stats[:, :, 1], stats[:, :, 2]
+    grey_std = np.sqrt(np.maximum(grey_sq - grey_mean * grey_mean, 0.0))
     colour = np.dstack([cell_f, hsv])
     context = cv2.blur(colour, (3, 3), borderType=cv2.BORDER_REFLECT)
     c_mean = cv2.blur(grey_mean, (3, 3), borderType=cv2.BORDER_REFLECT)
@@ -167,10 +177,31 @@ def _clean(sky: np.ndarray) -> np.ndarray:
     return _drop_small(_drop_small(sky, 1), 0)
 
 
-def sky_probability(forest: TreeEnsemble, bgr: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """P(sky) per cell as a (rows, cols) float32 map."""
+def sky_probability(forest: TreeEnsemble, bgr: np.ndarray, points: np.ndarray,
+                    cells_inside: np.ndarray | None = None,
+                    quarter: np.ndarray | None = None) -> np.ndarray:
+    """P(sky) per cell as a (rows, cols) float32 map.
+
+    ``cells_inside``: which cells (row-major) can be usable at all; the others are outside
+    the field of view, get 1 without being classified (a fisheye frame's corners: about a
+    third of its cells), and are masked anyway.
+    """
     rows, cols = grid_shape(*bgr.shape[:2])
-    return forest.predict_proba(cell_features(bgr, points)).reshape(rows, cols)
+    x = cell_features(bgr, points, quarter)
+    if cells_inside is None:
+        return forest.predict_proba(x).reshape(rows, cols)
+    p = np.ones(rows * cols, np.float32)
+    p[cells_inside] = forest.predict_proba(x[cells_inside])
+    return p.reshape(rows, cols)
+
+
+def cells_inside(fov_mask: np.ndarray | None) -> np.ndarray | None:
+    """Row-major flags of the cells that overlap the field of view (None: all of them)."""
+    if fov_mask is None:
+        return None
+    rows, cols = grid_shape(*fov_mask.shape[:2])
+    m = fov_mask[:rows * CELL_PX, :cols * CELL_PX]
+    return cv2.resize(m, (cols, rows), interpolation=cv2.INTER_AREA).ravel() > 0
 
 
 def usable_mask(cell_p: np.ndarray, shape: tuple[int, int], settings: MaskSettings,

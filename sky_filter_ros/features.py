@@ -238,11 +238,13 @@ def _named(prefix: str, block: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
-                   columns: np.ndarray | None = None) -> np.ndarray:
+                   columns: np.ndarray | None = None,
+                   keep: dict[str, np.ndarray] | None = None) -> np.ndarray:
     """The (N, len(columns)) float32 feature matrix of ``keypoints`` in ``bgr``.
 
     ``columns`` are indices into FEATURE_NAMES (all of them when None). Descriptor bits are
-    only unpacked when a requested column needs them.
+    only unpacked when a requested column needs them. ``keep``: receives the ``quarter``-size
+    copy made on the way, so the dense mask of the same frame need not make it again.
     """
     n = len(keypoints)
     wanted = np.arange(len(FEATURE_NAMES)) if columns is None else np.asarray(columns, np.intp)
@@ -260,6 +262,8 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
         centre = np.hstack([centre_bgr[:, 0, :], centre_hsv[:, 0, :]]).astype(np.float32)
         half = _downsample(bgr, 2)
         quarter = _downsample(half, 2)
+        if keep is not None:
+            keep["quarter"] = quarter
         small_mean, small_std = _gathered_stats(half, pts, 2.0, SMALL_PATCH_RADIUS)
         quarter_hsv = cv2.cvtColor(quarter, cv2.COLOR_BGR2HSV)
         large = [_box_stats(im, pts, 4.0, LARGE_PATCH_RADIUS) for im in (quarter, quarter_hsv)]

@@ -144,7 +144,8 @@ class SkyFilter:
             self._mask_forest = dense_mask.check_mask_model(model_file)
         except IncompatibleModel as exc:  # keypoints still work; a mask request says why not
             self._mask_problem = str(exc)
-        self._fov_masks: dict[tuple[int, int, str, float, int], np.ndarray | None] = {}
+        self._fov_masks: dict[tuple[int, int, str, float, int],
+                              tuple[np.ndarray | None, np.ndarray | None]] = {}
 
     @classmethod
     def load(cls, path: str | Path | None = None, sky_threshold: float | None = None,
@@ -184,8 +185,11 @@ class SkyFilter:
     def mask_problem(self) -> str:
         return self._mask_problem
 
-    def usable_mask(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView) -> np.ndarray:
-        """The dense mask of one frame: 255 = usable, 0 = sky or outside the field of view."""
+    def usable_mask(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
+                    quarter: np.ndarray | None = None) -> np.ndarray:
+        """The dense mask of one frame: 255 = usable, 0 = sky or outside the field of view.
+
+        ``quarter``: the frame's quarter-size copy, when the keypoint features made it."""
         if self._mask_forest is None:
             raise IncompatibleModel(self._mask_problem)
         height, width = bgr.shape[:2]
@@ -195,9 +199,11 @@ class SkyFilter:
             if key not in self._fov_masks:
                 if len(self._fov_masks) >= 8:  # a node has one camera; a folder has many
                     self._fov_masks.pop(next(iter(self._fov_masks)))
-                self._fov_masks[key] = dense_mask.fov_mask(fov, height, width)
-            inside = self._fov_masks[key]
-        cell_p = dense_mask.sky_probability(self._mask_forest, bgr, keypoints.points)
+                inside = dense_mask.fov_mask(fov, height, width)
+                self._fov_masks[key] = (inside, dense_mask.cells_inside(inside))
+            inside, cells = self._fov_masks[key]
+        cell_p = dense_mask.sky_probability(self._mask_forest, bgr, keypoints.points, cells,
+                                            quarter)
         return dense_mask.usable_mask(cell_p, (height, width), self.settings.mask, inside)
 
     def field_of_view(self, bgr: np.ndarray) -> FieldOfView:
@@ -211,9 +217,10 @@ class SkyFilter:
         return fov
 
     def classify(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
-                 timings: dict[str, float] | None = None) -> np.ndarray:
+                 timings: dict[str, float] | None = None,
+                 keep: dict[str, np.ndarray] | None = None) -> np.ndarray:
         t0 = time.perf_counter()
-        x = features.feature_matrix(bgr, keypoints, fov, self._columns)
+        x = features.feature_matrix(bgr, keypoints, fov, self._columns, keep)
         t1 = time.perf_counter()
         p = self.model.ensemble.predict_proba(x)
         if timings is not None:
@@ -247,11 +254,12 @@ class SkyFilter:
         t1 = time.perf_counter()
         keypoints = features.detect(self._orb, bgr, fov)
         t2 = time.perf_counter()
-        p = self.classify(bgr, keypoints, fov, timings)
+        kept: dict[str, np.ndarray] = {}
+        p = self.classify(bgr, keypoints, fov, timings, kept)
         usable = None
         if with_mask:
             t3 = time.perf_counter()
-            usable = self.usable_mask(bgr, keypoints, fov)
+            usable = self.usable_mask(bgr, keypoints, fov, kept.get("quarter"))
             timings["mask"] = (time.perf_counter() - t3) * 1e3
         timings["fov"] = (t1 - t0) * 1e3
         timings["orb"] = (t2 - t1) * 1e3

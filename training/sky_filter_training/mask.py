@@ -32,12 +32,12 @@ from sky_filter_ros.features import OrbSettings
 from sky_filter_ros.fov import FieldOfView, detect_fov
 
 from .convert import to_ensemble
-from .fit import cheapest_within
 from .samples import held_out_groups
 
 PURE = 0.95  # a training cell is at least this share one class
 PER_IMAGE = 80  # clean cells per class and image, at most
-MAX_TREES, MAX_DEPTH = 10, 9  # ~4800 cells at 1280x966: keeps the forest near a millisecond
+#: the space: about 4800 cells at 1280x966, so forests of this size keep the mask near 3 ms
+TREES, DEPTHS = (5, 6), (7, 8)
 DILATIONS = (0, 2, 4, 8, 16)
 
 
@@ -84,7 +84,9 @@ def training_rows(frames: list[Frame], per_class: int, seed: int
     rng = np.random.default_rng(seed)
     by_source: dict[str, list[tuple[np.ndarray, int, str]]] = {}
     for f in frames:
-        for label, chosen in ((1, f.sky_fraction >= PURE), (0, f.sky_fraction <= 1 - PURE)):
+        frac = f.sky_fraction
+        for label, chosen in ((1, (frac >= 0.5) & (frac >= PURE)),
+                              (0, (frac < 0.5) & (frac <= 1 - PURE))):
             idx = np.flatnonzero(chosen)
             if len(idx) > PER_IMAGE:
                 idx = rng.choice(idx, PER_IMAGE, replace=False)
@@ -110,15 +112,19 @@ def fit(x: np.ndarray, y: np.ndarray, groups: np.ndarray, n_iter: int, seed: int
     """The searched forest (or one with ``params``, as the folds reuse the shipped ones)."""
     base = RandomForestClassifier(random_state=seed, n_jobs=1)
     if params is None:
-        space = {"n_estimators": randint(4, MAX_TREES + 1), "max_depth": randint(6, MAX_DEPTH + 1),
+        space = {"n_estimators": randint(TREES[0], TREES[1] + 1),
+                 "max_depth": randint(DEPTHS[0], DEPTHS[1] + 1),
                  "min_samples_leaf": randint(1, 40), "max_features": ["sqrt", 0.3, 0.5]}
         cv = GroupKFold(n_splits=min(3, len(np.unique(groups))))
         search = RandomizedSearchCV(base, space, n_iter=n_iter, cv=cv,
                                     scoring="balanced_accuracy", random_state=seed, n_jobs=jobs,
                                     refit=False)
         search.fit(x, y, groups=groups)
+        # the best candidate, not the cheapest near it: the space's cap already keeps the
+        # forest within the frame budget, and cell scores are too coarse to separate them
+        best = int(np.argmin(search.cv_results_["rank_test_score"]))
         params = {k: (v.item() if hasattr(v, "item") else v)
-                  for k, v in cheapest_within(search.cv_results_, "rf").items()}
+                  for k, v in search.cv_results_["params"][best].items()}
     return RandomForestClassifier(**{**base.get_params(), **params}).fit(x, y), params
 
 
@@ -138,7 +144,7 @@ def judge(frames: list[Frame], forest: model.TreeEnsemble, orb_settings: OrbSett
             valid &= ~void
         grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
         baseline = mask_scoring.detect_points(orb, grey, inside)
-        cell_p = dense_mask.sky_probability(forest, bgr, points)
+        cell_p = dense_mask.sky_probability(forest, bgr, points, dense_mask.cells_inside(inside))
         for d in dilations:
             usable = dense_mask.usable_mask(cell_p, (h, w), MaskSettings(dilate_px=d), inside)
             masked = mask_scoring.detect_points(orb, grey, usable)
