@@ -195,6 +195,37 @@ def test_tiny_end_to_end_run(tmp_path):
         SkyFilter(other, f.settings)
 
 
+def test_tiny_mask_run_adds_a_mask_forest_and_keeps_the_keypoint_model(tmp_path):
+    from sky_filter_ros import model
+    from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
+
+    out, report_dir = tmp_path / "with_mask.joblib", tmp_path / "mask_report"
+    run = subprocess.run([console_script("sky-filter-train"), "mask", str(SAMPLES),
+                          "--model-in", str(DEFAULT_MODEL_PATH), "--model-out", str(out),
+                          "--report-dir", str(report_dir), "--n-iter", "2", "--jobs", "1",
+                          "--dilate", "4", "--quiet"], capture_output=True, text=True,
+                         timeout=600)
+    assert run.returncode == 0, run.stderr
+    summary = json.loads((report_dir / "mask_report.json").read_text())
+    assert set(summary["grouped"]) == {"0", "4"} and set(summary["leave_one_source_out"]) == \
+        {"0", "4"}
+    held = summary["leave_one_source_out"]["0"]
+    assert set(held) == {"camvid", "fisheye_gnss_sky", "wsiseg_allsky", "pooled"}
+    assert held["pooled"]["frames"] == 8  # every sample judged once, by a forest without it
+    for row in held.values():
+        assert 0.0 <= row["sky_iou"] <= 1.0 and 0.0 <= row["sky_share_outside_band"] <= 1.0
+    assert "## Each source left out of training" in (report_dir / "mask_report.md").read_text()
+    assert (report_dir / "mask_worst_frames.jpg").exists()
+    written, shipped = model.load(out), model.load(DEFAULT_MODEL_PATH)
+    np.testing.assert_array_equal(written.ensemble.threshold, shipped.ensemble.threshold)
+    assert written.metadata["feature_names"] == shipped.metadata["feature_names"]
+    assert written.mask is not None and written.mask.n_trees <= 6
+    assert summary["model"]["sha256"] == written.sha256
+    f = SkyFilter.load(out)
+    image, _, _ = load_sample(sample_rows()[0])
+    assert f.has_mask and f.process(image, with_mask=True).usable.shape == image.shape[:2]
+
+
 def test_shipped_model_reproduces_its_recorded_validation(shared_data):
     """The headline figure of the shipped model, recomputed through the node's pipeline."""
     f = SkyFilter.load()

@@ -315,10 +315,14 @@ def main(argv: list[str] | None = None) -> int:
 
             from sky_filter_ros import model
 
-            meta = model.load(args.model).metadata
+            loaded = model.load(args.model)
+            meta = loaded.metadata
+            # the file as shipped: a mask forest added after the report changes its content
             summary = {**json.loads(Path(args.report).read_text()),
                        "feature_schema": meta["feature_schema"],
-                       "terms": meta["training_data"].get("terms", "")}
+                       "terms": meta["training_data"].get("terms", ""),
+                       "sha256": loaded.sha256, "model_bytes": Path(args.model).stat().st_size,
+                       "mask": loaded.mask_metadata}
             card = report.model_card(summary)
             Path(args.out).write_text(card)
             print(f"wrote {args.out}")

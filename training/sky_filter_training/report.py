@@ -354,6 +354,14 @@ def model_card(summary: dict) -> str:
         lines.append(f"- **Unseen cameras** (leave-one-source-out: each source scored by a model "
                      f"fitted without it): mean of per-source balanced accuracy "
                      f"**{unseen['loso_mean']:.3f}** (lowest {unseen['loso_min']:.3f}); {held}.")
+    mask = summary.get("mask") or {}
+    if mask:
+        lines.append(f"- **Dense mask forest** (`~/mask`, cells of {mask['cell_px']} px, cell "
+                     f"features `{mask['schema']}`): {mask['n_trees']} trees of depth "
+                     f"{mask['depth']} {mask['hyperparameters']}, trained by "
+                     "`sky-filter-train mask` on the same data and grouped split (validation "
+                     f"groups {', '.join(mask['validation_groups'])}); its accuracy per source, "
+                     "seen and left out: `docs/mask_report/mask_report.md`.")
     lines += [f"- Predict time {summary['predict_ms_per_2000']:.2f} ms per 2000 keypoints "
               "(numpy, one thread). Full report: `docs/model_report/report.md`.",
               "- **Limits**: see the README's Accuracy section (where it still fails)."]
