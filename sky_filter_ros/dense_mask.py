@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from .errors import IncompatibleModel
+from .features import downsample
 from .fov import FieldOfView
 from .model import ModelFile, TreeEnsemble
 from .settings import check_fields, setting
@@ -61,13 +62,6 @@ class MaskSettings:
         check_fields(self)
 
 
-def _area(image: np.ndarray, factor: int) -> np.ndarray:
-    """Area-average by an integer factor over the rows / columns that fill whole blocks."""
-    height, width = image.shape[:2]
-    h, w = max(height // factor, 1), max(width // factor, 1)
-    return cv2.resize(image[:h * factor, :w * factor], (w, h), interpolation=cv2.INTER_AREA)
-
-
 def grid_shape(height: int, width: int) -> tuple[int, int]:
     """Rows and columns of cells for a frame: only whole cells, at least one."""
     return max(height // CELL_PX, 1), max(width // CELL_PX, 1)
@@ -76,7 +70,7 @@ def grid_shape(height: int, width: int) -> tuple[int, int]:
 def quarter_of(bgr: np.ndarray) -> np.ndarray:
     """The quarter-size copy the features read: the keypoint features' own (two area halvings,
     :func:`sky_filter_ros.features.feature_matrix`), so a frame makes it once for both."""
-    return _area(_area(bgr, 2), 2)
+    return downsample(downsample(bgr, 2), 2)
 
 
 def cell_features(bgr: np.ndarray, points: np.ndarray,

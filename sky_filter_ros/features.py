@@ -223,7 +223,7 @@ def _gathered_stats(bgr: np.ndarray, points: np.ndarray, scale: float,
     return np.hstack(means), np.hstack(stds)
 
 
-def _downsample(bgr: np.ndarray, factor: int) -> np.ndarray:
+def downsample(bgr: np.ndarray, factor: int) -> np.ndarray:
     """Area-average by an integer factor; the last rows / columns that do not fill a block are
     dropped, which keeps OpenCV on its fast integer-ratio path (a 966-row frame's quarter would
     otherwise take 10x longer)."""
@@ -260,8 +260,8 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
         centre_bgr = bgr.reshape(-1, 3).take(ys * width + xs, axis=0)[:, None, :]
         centre_hsv = cv2.cvtColor(centre_bgr, cv2.COLOR_BGR2HSV)
         centre = np.hstack([centre_bgr[:, 0, :], centre_hsv[:, 0, :]]).astype(np.float32)
-        half = _downsample(bgr, 2)
-        quarter = _downsample(half, 2)
+        half = downsample(bgr, 2)
+        quarter = downsample(half, 2)
         if keep is not None:
             keep["quarter"] = quarter
         small_mean, small_std = _gathered_stats(half, pts, 2.0, SMALL_PATCH_RADIUS)

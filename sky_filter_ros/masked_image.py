@@ -17,16 +17,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .features import downsample
+
 FEATHER_PX = 3
 _SCALE = 8
 _SIGMA_CELLS = 2.0
-
-
-def _area(image: np.ndarray, factor: int) -> np.ndarray:
-    """Area-average over whole blocks (OpenCV's fast integer-ratio path)."""
-    height, width = image.shape[:2]
-    h, w = max(height // factor, 1), max(width // factor, 1)
-    return cv2.resize(image[:h * factor, :w * factor], (w, h), interpolation=cv2.INTER_AREA)
 
 
 def _smooth_fill(image: np.ndarray, masked: np.ndarray) -> np.ndarray:
@@ -34,9 +29,9 @@ def _smooth_fill(image: np.ndarray, masked: np.ndarray) -> np.ndarray:
     height, width = image.shape[:2]
     masked8 = masked.astype(np.uint8) * np.uint8(255)
     only_masked = cv2.bitwise_and(image, image, mask=masked8)
-    small_w = _area(masked8, _SCALE).astype(np.float32)
-    small_i = _area(only_masked, _SCALE).astype(np.float32)
-    plain = _area(image, _SCALE).astype(np.float32)
+    small_w = downsample(masked8, _SCALE).astype(np.float32)
+    small_i = downsample(only_masked, _SCALE).astype(np.float32)
+    plain = downsample(image, _SCALE).astype(np.float32)
     blur = (0, 0)
     small_w = cv2.GaussianBlur(small_w, blur, _SIGMA_CELLS, borderType=cv2.BORDER_REFLECT)
     small_i = cv2.GaussianBlur(small_i, blur, _SIGMA_CELLS, borderType=cv2.BORDER_REFLECT)

@@ -12,6 +12,7 @@ from ros_helpers import NODE, Collector, FrameSender, image_msg, set_parameters
 from sensor_msgs.msg import Image
 
 from sky_filter_ros import image_conversion, keypoint_cloud
+from sky_filter_ros.dense_mask import MaskSettings
 from sky_filter_ros.fov import detect_fov
 from sky_filter_ros.pipeline import SkyFilter
 
@@ -225,6 +226,16 @@ def test_masks_masked_image_and_camera_info_over_dds(ros, start_node, fisheye_fr
     assert ignore.encoding == "mono8" and ignore.header.frame_id == "fisheye_optical"
     np.testing.assert_array_equal(image_conversion.image_to_array(ignore), 255 - expected)
     assert filled.find(lambda m: True) is None  # publish_image_masked is off by default
+    # mask.* parameters are live: a grown sky from the next frame on, and ranges are enforced
+    assert set_parameters(ros, {"mask.dilate_px": 8})[0].successful
+    assert not set_parameters(ros, {"mask.dilate_px": 65})[0].successful
+    sender.send(image_msg(image, 4005), collectors=(masks,))
+    grown = reference.reconfigure(mask=MaskSettings(dilate_px=8)).process(
+        image, with_mask=True).usable
+    got = image_conversion.image_to_array(masks.find(lambda m: m.header.stamp.sec == 4005))
+    np.testing.assert_array_equal(got, grown)
+    assert (got == 0).sum() > (expected == 0).sum()
+    assert set_parameters(ros, {"mask.dilate_px": 0})[0].successful
     assert set_parameters(ros, {"publish_image_masked": True})[0].successful
     grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     for sec, frame, encoding in ((4001, image, "bgr8"), (4002, grey, "mono8"),
