@@ -2,7 +2,8 @@
 # Checks that the filter gives bit-identical results with the robot's library versions
 # (OpenCV 4.6 as in Ubuntu 24.04's python3-opencv, numpy 1.26, scikit-learn 1.4, and Python 3.12
 # when it is on the machine) as with this project's .venv: builds .venv-robot/, runs the
-# pipeline, model and conversion tests in it, and compares the outputs on the sample frames.
+# pipeline, model, conversion and mask tests in it, and compares the outputs (keypoints, sky
+# probabilities, dense masks, masked images) on the sample frames.
 # Usage: scripts/robot_parity.sh  (PYTHON=python3.12 to choose the interpreter)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -18,14 +19,17 @@ echo "opencv-python-headless==4.6.0.66" >> "$venv/requirements-robot.txt"
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps \
   --no-build-isolation -e . -e training 2>&1 | { grep -v "^WARNING: Location" || true; }
 "$venv/bin/python" -m pytest -q -p no:cacheprovider test/test_pipeline.py test/test_model_file.py \
-  test/test_image_conversion.py
+  test/test_image_conversion.py test/test_masks.py
 code='
-import json, sys, cv2, numpy as np, sklearn
+import hashlib, json, sys, cv2, numpy as np, sklearn
+from sky_filter_ros import masked_image
 from sky_filter_ros.ros.sample_bag import sample_images
 from sky_filter_ros.pipeline import SkyFilter
 f = SkyFilter.load()
-out = {stem: np.concatenate([r.points.ravel(), r.sky_probability]).tolist()
-       for stem, image, _ in sample_images() for r in [f.process(image)]}
+out = {stem: [np.concatenate([r.points.ravel(), r.sky_probability]).tolist(),
+              hashlib.sha256(r.usable.tobytes()).hexdigest(),
+              hashlib.sha256(masked_image.apply(image, r.usable).tobytes()).hexdigest()]
+       for stem, image, _ in sample_images() for r in [f.process(image, with_mask=True)]}
 json.dump({"versions": [sys.version.split()[0], cv2.__version__, np.__version__,
                         sklearn.__version__], "out": out}, sys.stdout)'
 .venv/bin/python -c "$code" > "$venv/out-project.json"
@@ -35,7 +39,8 @@ import json, sys
 a, b = (json.load(open(x)) for x in sys.argv[1:])
 same = a["out"] == b["out"]
 print(f"python/opencv/numpy/sklearn {a['versions']} vs {b['versions']}: "
-      f"{'identical' if same else 'DIFFERENT'} keypoints and sky probabilities on "
+      f"{'identical' if same else 'DIFFERENT'} keypoints, sky probabilities, masks and "
+      f"masked images on "
       f"{len(a['out'])} sample frames")
 sys.exit(0 if same else 1)
 PY
