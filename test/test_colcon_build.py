@@ -69,4 +69,5 @@ def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
     assert demo.returncode == 0, demo.stdout + demo.stderr  # 0: every frame came back
     assert f"from {share / 'samples'} " in demo.stdout, demo.stdout
     assert "frame 0: kept " in demo.stdout, demo.stdout
-    assert list((tmp_path / "demo").glob("overlay_*.png")), demo.stdout
+    for name in ("overlay", "mask", "masked"):
+        assert list((tmp_path / "demo").glob(f"{name}_*.png")), demo.stdout

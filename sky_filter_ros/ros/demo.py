@@ -2,7 +2,8 @@
 
 Three processes on a private DDS domain of this machine: ``sky_filter_node``, ``sky-filter bag
 play`` replaying a sample bag of real fisheye frames, and this one, which prints each frame's
-kept / removed counts and writes the node's debug overlays as PNG files.
+kept / removed counts and writes the node's debug overlays, dense masks and masked images as
+PNG files.
 """
 
 from __future__ import annotations
@@ -65,7 +66,8 @@ def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0,
               "localhost only)")
         node = subprocess.Popen([_script("sky_filter_node"), "--ros-args", "-r",
                                  f"image:={sample_bag.TOPIC}", "-p",
-                                 "publish_sky_keypoints:=true"], env=env,
+                                 "publish_sky_keypoints:=true", "-p",
+                                 "publish_image_masked:=true"], env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         log: list[str] = []
 
@@ -79,6 +81,8 @@ def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0,
         clouds: dict[int, Any] = {}
         sky_clouds: dict[int, Any] = {}
         overlays: dict[int, Any] = {}
+        masks: dict[int, Any] = {}
+        masked: dict[int, Any] = {}
 
         def keep_first(store: dict[int, Any]) -> Any:
             """A callback keeping the first message of each stamp."""
@@ -92,6 +96,8 @@ def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0,
         listener.create_subscription(PointCloud2, "/sky_filter/sky_keypoints",
                                      keep_first(sky_clouds), qos)
         listener.create_subscription(Image, "/sky_filter/debug_image", keep_first(overlays), qos)
+        listener.create_subscription(Image, "/sky_filter/mask", keep_first(masks), qos)
+        listener.create_subscription(Image, "/sky_filter/image_masked", keep_first(masked), qos)
         executor = SingleThreadedExecutor()
         executor.add_node(listener)
         threading.Thread(target=executor.spin, daemon=True).start()
@@ -108,7 +114,8 @@ def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0,
                                     capture_output=True, text=True, timeout=timeout_s)
             print(player.stdout.strip())
             end = time.monotonic() + 10
-            while len(overlays) < frames and time.monotonic() < end:
+            while min(len(overlays), len(masks), len(masked)) < frames \
+                    and time.monotonic() < end:
                 time.sleep(0.1)
             total_kept = total_removed = 0
             for i, stamp in enumerate(sorted(clouds)):
@@ -116,16 +123,19 @@ def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0,
                 sky = sky_clouds.get(stamp)
                 removed = len(keypoint_cloud.decode(sky)) if sky is not None else 0
                 where = ""
-                if stamp in overlays:
-                    path = out_dir / f"overlay_{i:02d}.png"
-                    cv2.imwrite(str(path), image_conversion.image_to_array(overlays[stamp]))
-                    where = f", overlay {path}"
+                for name, store in (("overlay", overlays), ("mask", masks),
+                                    ("masked", masked)):
+                    if stamp in store:
+                        path = out_dir / f"{name}_{i:02d}.png"
+                        cv2.imwrite(str(path), image_conversion.image_to_array(store[stamp]))
+                        where += f", {name} {path}"
                 print(f"frame {i}: kept {kept}, removed {removed} (sky){where}")
                 total_kept += kept
                 total_removed += removed
             print(f"{len(clouds)} of {frames} frames processed by the live node: "
                   f"{total_kept} keypoints kept, {total_removed} removed as sky. Overlays: "
-                  "sky keypoints blue, kept red.")
+                  "sky keypoints blue, kept red; masks: 255 = usable, 0 = sky or outside the "
+                  "lens; masked: sky and outside smoothly filled.")
             return 0 if len(clouds) == frames else 1
         finally:
             executor.shutdown()
