@@ -26,6 +26,8 @@ sky_filter:
     mask:
       threshold: 0.5          # a grid cell with mask P(sky) >= this is sky in ~/mask
       dilate_px: 0            # grow the masked sky by this many pixels (see README: trade-off)
+      keypoint_votes: 4       # a cell with >= 4 keypoints, >= keypoint_share of them sky, is sky
+      keypoint_share: 0.8
     publish_sky_keypoints: false
     publish_image_masked: false   # ~/image_masked, computed only while subscribed
     max_image_pixels: 16000000

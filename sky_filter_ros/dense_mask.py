@@ -57,6 +57,11 @@ class MaskSettings:
     dilate_px: int = setting(0, "grow the sky region of ~/mask by this many pixels (excludes "
                              "keypoints whose patch reaches into sky; costs non-sky keypoints "
                              "along the skyline)", low=0, high=64)
+    keypoint_votes: int = setting(4, "a cell holding at least this many keypoints, of which "
+                                  "mask.keypoint_share or more were classified sky, is sky in "
+                                  "~/mask; 0 = the cell forest alone", low=0, high=100)
+    keypoint_share: float = setting(0.8, "share of a cell's keypoints classified sky that makes "
+                                    "it sky (with mask.keypoint_votes)", low=0.5, high=1.0)
 
     def validate(self) -> None:
         check_fields(self)
@@ -95,7 +100,7 @@ def cell_features(bgr: np.ndarray, points: np.ndarray,
                        interpolation=cv2.INTER_AREA)
     grey_mean, grey_sq, grad = stats[:, :, 0], stats[:, :, 1], stats[:, :, 2]
     grey_std = np.sqrt(np.maximum(grey_sq - grey_mean * grey_mean, 0.0))
-    colour = np.dstack([cell_f, hsv])
+    colour = cv2.merge([cell_f, hsv])
     context = cv2.blur(colour, (3, 3), borderType=cv2.BORDER_REFLECT)
     c_mean = cv2.blur(grey_mean, (3, 3), borderType=cv2.BORDER_REFLECT)
     c_sq = cv2.blur(grey_sq, (3, 3), borderType=cv2.BORDER_REFLECT)
@@ -155,12 +160,12 @@ def _drop_small(binary: np.ndarray, value: int) -> np.ndarray:
     """``binary`` with the regions of ``value`` smaller than MIN_REGION_CELLS cells flipped."""
     n, labels, stats, _ = cv2.connectedComponentsWithStats(
         (binary == value).astype(np.uint8), connectivity=8)
-    small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < MIN_REGION_CELLS)
-    small = small[small > 0]  # label 0 is the other value
-    if len(small) == 0:
+    small = stats[:, cv2.CC_STAT_AREA] < MIN_REGION_CELLS
+    small[0] = False  # label 0 is the other value
+    if not small.any():
         return binary
     out = binary.copy()
-    out[np.isin(labels, small)] = 1 - value
+    out[small[labels]] = 1 - value  # a lookup per cell: cheaper than np.isin's sort
     return out
 
 
@@ -187,6 +192,31 @@ def sky_probability(forest: TreeEnsemble, bgr: np.ndarray, points: np.ndarray,
     p = np.ones(rows * cols, np.float32)
     p[cells_inside] = forest.predict_proba(x[cells_inside])
     return p.reshape(rows, cols)
+
+
+def keypoint_votes(cell_p: np.ndarray, points: np.ndarray, is_sky: np.ndarray,
+                   settings: MaskSettings) -> np.ndarray:
+    """``cell_p`` with the cells the keypoint model has outvoted set to 1 (sky).
+
+    Why: the keypoint model reads each keypoint's own patch and is the better judge where
+    keypoints are (its decisions are made anyway); the cell forest sees 16 px averages and
+    misses, for example, bright haze near a fisheye rim. A cell needs several keypoints, nearly
+    all called sky, so one wrong keypoint decision does not blank a cell.
+    """
+    if settings.keypoint_votes <= 0 or len(points) == 0:
+        return cell_p
+    rows, cols = cell_p.shape
+    xs = np.clip((points[:, 0] / CELL_PX).astype(np.intp), 0, cols - 1)
+    ys = np.clip((points[:, 1] / CELL_PX).astype(np.intp), 0, rows - 1)
+    cell = ys * cols + xs
+    total = np.bincount(cell, minlength=rows * cols)
+    sky = np.bincount(cell, weights=np.asarray(is_sky, np.float64), minlength=rows * cols)
+    outvoted = (total >= settings.keypoint_votes) & (sky >= settings.keypoint_share * total)
+    if not outvoted.any():
+        return cell_p
+    out = cell_p.ravel().copy()
+    out[outvoted] = 1.0
+    return out.reshape(rows, cols)
 
 
 def cells_inside(fov_mask: np.ndarray | None) -> np.ndarray | None:

@@ -186,10 +186,11 @@ class SkyFilter:
         return self._mask_problem
 
     def usable_mask(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
-                    quarter: np.ndarray | None = None) -> np.ndarray:
+                    is_sky: np.ndarray, quarter: np.ndarray | None = None) -> np.ndarray:
         """The dense mask of one frame: 255 = usable, 0 = sky or outside the field of view.
 
-        ``quarter``: the frame's quarter-size copy, when the keypoint features made it."""
+        ``is_sky``: the keypoint decisions (they vote on their cells); ``quarter``: the
+        frame's quarter-size copy, when the keypoint features made it."""
         if self._mask_forest is None:
             raise IncompatibleModel(self._mask_problem)
         height, width = bgr.shape[:2]
@@ -204,6 +205,7 @@ class SkyFilter:
             inside, cells = self._fov_masks[key]
         cell_p = dense_mask.sky_probability(self._mask_forest, bgr, keypoints.points, cells,
                                             quarter)
+        cell_p = dense_mask.keypoint_votes(cell_p, keypoints.points, is_sky, self.settings.mask)
         return dense_mask.usable_mask(cell_p, (height, width), self.settings.mask, inside)
 
     def field_of_view(self, bgr: np.ndarray) -> FieldOfView:
@@ -256,12 +258,13 @@ class SkyFilter:
         t2 = time.perf_counter()
         kept: dict[str, np.ndarray] = {}
         p = self.classify(bgr, keypoints, fov, timings, kept)
+        is_sky = p >= self.settings.sky_threshold
         usable = None
         if with_mask:
             t3 = time.perf_counter()
-            usable = self.usable_mask(bgr, keypoints, fov, kept.get("quarter"))
+            usable = self.usable_mask(bgr, keypoints, fov, is_sky, kept.get("quarter"))
             timings["mask"] = (time.perf_counter() - t3) * 1e3
         timings["fov"] = (t1 - t0) * 1e3
         timings["orb"] = (t2 - t1) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return FilterResult(keypoints, p, p >= self.settings.sky_threshold, fov, timings, usable)
+        return FilterResult(keypoints, p, is_sky, fov, timings, usable)

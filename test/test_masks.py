@@ -133,3 +133,34 @@ def test_smooth_fill_adds_no_corners_at_the_mask_edge_and_black_fill_does(sky_fi
                 sky_left[name] += _band_keypoints(orb, grey, deep_sky & inside)
     assert totals["smooth"] <= totals["original"] < totals["black"], totals
     assert sky_left["smooth"] < 0.1 * max(sky_left["original"], 1), sky_left
+
+
+def test_keypoint_votes_mark_cells_the_keypoints_call_sky():
+    p = np.zeros((3, 3), np.float32)
+    c = dense_mask.CELL_PX
+    points, sky = [], []
+    for _ in range(4):  # cell (0, 0): four keypoints, all sky -> sky
+        points.append((2, 3))
+        sky.append(True)
+    for k in range(4):  # cell (1, 1): three of four sky, below the 0.8 share -> unchanged
+        points.append((c + 5, c + 5))
+        sky.append(k < 3)
+    for _ in range(3):  # cell (2, 2): three keypoints, all sky, fewer than four votes
+        points.append((2 * c + 1, 2 * c + 1))
+        sky.append(True)
+    pts, is_sky = np.array(points, np.float32), np.array(sky)
+    voted = dense_mask.keypoint_votes(p, pts, is_sky, MaskSettings())
+    expected = np.zeros((3, 3), np.float32)
+    expected[0, 0] = 1.0
+    np.testing.assert_array_equal(voted, expected)
+    assert dense_mask.keypoint_votes(p, pts, is_sky, MaskSettings(keypoint_votes=0)) is p
+    three = dense_mask.keypoint_votes(p, pts, is_sky, MaskSettings(keypoint_votes=3))
+    assert three[2, 2] == 1.0 and three[1, 1] == 0.0
+
+
+def test_keypoint_votes_only_add_sky(sky_filter, fisheye_frames):
+    alone = sky_filter.reconfigure(mask=MaskSettings(keypoint_votes=0))
+    for image, _ in fisheye_frames:
+        voted = sky_filter.process(image, with_mask=True).usable
+        plain = alone.process(image, with_mask=True).usable
+        assert np.all(voted[plain == 0] == 0)

@@ -16,6 +16,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # HistGradientBoosting stalls wit
 
 import numpy as np  # noqa: E402
 
+from sky_filter_ros.dense_mask import MaskSettings
 from sky_filter_ros.errors import SkyFilterError
 from sky_filter_ros.evaluation import datasets
 from sky_filter_ros.evaluation import scoring as metrics
@@ -216,7 +217,10 @@ def cmd_mask(args) -> int:
     summary = mask.run(items, Path(args.model_in), Path(args.model_out or args.model_in),
                        Path(args.report_dir), _orb_from_args(args), n_iter=args.n_iter,
                        per_class=args.per_class, seed=args.seed, jobs=args.jobs,
-                       loso=not args.no_loso, dilations=dilations, progress=not args.quiet)
+                       loso=not args.no_loso, dilations=dilations, progress=not args.quiet,
+                       settings=MaskSettings(keypoint_votes=args.keypoint_votes,
+                                             keypoint_share=args.keypoint_share),
+                       keypoint_store=Path(args.keypoint_store) if args.keypoint_store else None)
     print((Path(args.report_dir) / "mask_report.md").read_text())
     print(f"wrote {summary['model']['path']} ({summary['seconds']} s)")
     return 0
@@ -295,6 +299,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-loso", action="store_true", help="skip the sources-left-out figures")
     p.add_argument("--dilate", type=int, action="append",
                    help="mask.dilate_px values to judge (default 0 2 4 8 16)")
+    p.add_argument("--keypoint-store", help="the keypoint sample store of `run` (its --out): "
+                   "keypoint models refitted without each source judge the votes left out")
+    p.add_argument("--keypoint-votes", type=int, default=MaskSettings().keypoint_votes,
+                   help="mask.keypoint_votes to judge with (0: the cell forest alone)")
+    p.add_argument("--keypoint-share", type=float, default=MaskSettings().keypoint_share)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--n-features", type=int, default=OrbSettings().n_features)

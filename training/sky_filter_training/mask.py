@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ from sky_filter_ros.evaluation import datasets, mask_scoring
 from sky_filter_ros.features import OrbSettings
 from sky_filter_ros.fov import FieldOfView, detect_fov
 
+from . import samples
 from .convert import to_ensemble
 from .samples import held_out_groups
 
@@ -55,9 +56,40 @@ class Frame:
         return f"{self.item.source}/{self.item.group}"
 
 
-def _fov_and_points(bgr: np.ndarray, orb) -> tuple[FieldOfView, np.ndarray]:
+def _fov_and_keypoints(bgr: np.ndarray, orb) -> tuple[FieldOfView, features.Keypoints]:
     fov = detect_fov(bgr)
-    return fov, features.detect(orb, bgr, fov).points
+    return fov, features.detect(orb, bgr, fov)
+
+
+@dataclass(frozen=True)
+class KeypointJudge:
+    """A keypoint model whose decisions vote on the mask's cells, on frames it has not seen."""
+
+    ensemble: model.TreeEnsemble
+    columns: np.ndarray
+    threshold: float
+
+    def is_sky(self, bgr: np.ndarray, keypoints: features.Keypoints,
+               fov: FieldOfView) -> np.ndarray:
+        x = features.feature_matrix(bgr, keypoints, fov, self.columns)
+        return self.ensemble.predict_proba(x) >= self.threshold
+
+
+def fold_keypoint_judges(store_dir: Path, m: model.ModelFile, seed: int, jobs: int,
+                         per_class: int = 10000) -> dict[str, KeypointJudge]:
+    """Per source, the keypoint model refitted without it (the shipped hyperparameters, on the
+    keypoint sample store of ``sky-filter-train run``), so its votes on that source are honest."""
+    store = samples.load_store(store_dir)
+    columns = features.column_indices(m.feature_names)
+    judges = {}
+    for source in sorted(set(store.sources)):
+        rows = samples.balance(store, np.flatnonzero(store.source != source), per_class,
+                               per_source=True, seed=seed)
+        forest = RandomForestClassifier(**m.metadata["hyperparameters"], random_state=seed,
+                                        n_jobs=jobs)
+        forest.fit(store.x[rows][:, columns], store.label[rows])
+        judges[source] = KeypointJudge(to_ensemble(forest), columns, m.operating_threshold)
+    return judges
 
 
 def extract(items: list[datasets.LabelledImage], orb_settings: OrbSettings,
@@ -66,8 +98,8 @@ def extract(items: list[datasets.LabelledImage], orb_settings: OrbSettings,
     frames = []
     for n, item in enumerate(items):
         bgr, sky, void = item.load()
-        fov, points = _fov_and_points(bgr, orb)
-        x = dense_mask.cell_features(bgr, points)
+        fov, keypoints = _fov_and_keypoints(bgr, orb)
+        x = dense_mask.cell_features(bgr, keypoints.points)
         h, w = bgr.shape[:2]
         inside = fov.inside(dense_mask.cell_centres(h, w))
         void_frac = dense_mask.cell_fraction(void) if void is not None else 0.0
@@ -129,15 +161,18 @@ def fit(x: np.ndarray, y: np.ndarray, groups: np.ndarray, n_iter: int, seed: int
 
 
 def judge(frames: list[Frame], forest: model.TreeEnsemble, orb_settings: OrbSettings,
-          dilations: tuple[int, ...], gallery: list | None = None
+          dilations: tuple[int, ...], settings: MaskSettings,
+          keypoint_judge: KeypointJudge | None, gallery: list | None = None
           ) -> dict[int, list[tuple[str, dict[str, float]]]]:
-    """Per dilation, the mask_scoring counts of every frame (the forest has not seen them)."""
+    """Per dilation, the mask_scoring counts of every frame (neither the forest nor the
+    keypoint judge has seen them; without a judge, the cell forest alone)."""
     orb = orb_settings.create()
     out: dict[int, list[tuple[str, dict[str, float]]]] = {d: [] for d in dilations}
     for f in frames:
         bgr, sky, void = f.item.load()
         h, w = bgr.shape[:2]
-        fov, points = _fov_and_points(bgr, orb)
+        fov, keypoints = _fov_and_keypoints(bgr, orb)
+        points = keypoints.points
         inside = dense_mask.fov_mask(fov, h, w)
         valid = np.ones((h, w), bool) if inside is None else inside > 0
         if void is not None:
@@ -145,8 +180,12 @@ def judge(frames: list[Frame], forest: model.TreeEnsemble, orb_settings: OrbSett
         grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
         baseline = mask_scoring.detect_points(orb, grey, inside)
         cell_p = dense_mask.sky_probability(forest, bgr, points, dense_mask.cells_inside(inside))
+        if keypoint_judge is not None:
+            cell_p = dense_mask.keypoint_votes(cell_p, points, keypoint_judge.is_sky(
+                bgr, keypoints, fov), settings)
         for d in dilations:
-            usable = dense_mask.usable_mask(cell_p, (h, w), MaskSettings(dilate_px=d), inside)
+            usable = dense_mask.usable_mask(cell_p, (h, w), replace(settings, dilate_px=d),
+                                            inside)
             masked = mask_scoring.detect_points(orb, grey, usable)
             counts = mask_scoring.frame_counts(sky, valid, usable, baseline, masked)
             out[d].append((f.item.source, counts))
@@ -182,11 +221,31 @@ def _worst_frames_figure(path: Path, gallery: list, per_source: int = 2) -> None
 def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, report_dir: Path,
         orb_settings: OrbSettings, n_iter: int = 8, per_class: int = 6000, seed: int = 0,
         jobs: int = 1, loso: bool = True, dilations: tuple[int, ...] = DILATIONS,
-        progress: bool = True) -> dict[str, Any]:
+        progress: bool = True, settings: MaskSettings | None = None,
+        keypoint_store: Path | None = None) -> dict[str, Any]:
+    """Train, judge and write the mask forest.
+
+    The keypoint votes (``settings.keypoint_votes``) are judged grouped with ``model_in``'s own
+    keypoint model when it was validated on the same groups, and left out with per-source
+    refits from ``keypoint_store``; where no honest keypoint model exists, that table is for
+    the cell forest alone, and the report says so.
+    """
     t0 = time.perf_counter()
+    settings = settings or MaskSettings()
+    keypoint_model = model.load(model_in)
     frames = extract(items, orb_settings, progress)
     validation = held_out_groups([f.item.source for f in frames], [f.group for f in frames],
                                  seed=seed)
+    grouped_judge = None
+    if settings.keypoint_votes > 0 and sorted(
+            keypoint_model.metadata.get("validation", {}).get("groups", [])) == \
+            sorted(validation):
+        grouped_judge = KeypointJudge(
+            keypoint_model.ensemble, features.column_indices(keypoint_model.feature_names),
+            keypoint_model.operating_threshold)
+    fold_judges: dict[str, KeypointJudge] = {}
+    if loso and settings.keypoint_votes > 0 and keypoint_store is not None:
+        fold_judges = fold_keypoint_judges(keypoint_store, keypoint_model, seed, jobs)
     train = [f for f in frames if f.group not in validation]
     val = [f for f in frames if f.group in validation]
     x, y, g = training_rows(train, per_class, seed)
@@ -201,8 +260,12 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
         "validation_groups": sorted(validation), "band_px": mask_scoring.BAND_PX,
         "targets": {"sky_share_outside_band_max": mask_scoring.SKY_SHARE_TARGET,
                     "non_sky_found_outside_band_min": mask_scoring.NON_SKY_FOUND_TARGET},
+        "keypoint_votes": {"votes": settings.keypoint_votes, "share": settings.keypoint_share,
+                           "grouped": grouped_judge is not None,
+                           "leave_one_source_out": bool(fold_judges)},
         "grouped": {str(d): mask_scoring.summarise(c)
-                    for d, c in judge(val, forest, orb_settings, dilations).items()},
+                    for d, c in judge(val, forest, orb_settings, dilations, settings,
+                                      grouped_judge).items()},
     }
     if loso:
         held: dict[int, list] = {d: [] for d in dilations}
@@ -211,7 +274,7 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
             xs, ys, gs = training_rows(others, per_class, seed)
             fold, _ = fit(xs, ys, gs, n_iter, seed, jobs, params)
             counts = judge([f for f in frames if f.item.source == source], to_ensemble(fold),
-                           orb_settings, dilations, gallery)
+                           orb_settings, dilations, settings, fold_judges.get(source), gallery)
             for d in dilations:
                 held[d].extend(counts[d])
             if progress:
@@ -238,6 +301,18 @@ def _pct(v: float) -> str:
     return f"{100 * v:.1f}%"
 
 
+def _votes_line(summary: dict[str, Any]) -> str:
+    v = summary.get("keypoint_votes", {})
+    if not v.get("votes"):
+        return "Keypoint votes off (`mask.keypoint_votes` 0): the cell forest alone."
+    where = {True: "with", False: "without"}
+    return (f"Keypoint votes (`mask.keypoint_votes` {v['votes']}, `mask.keypoint_share` "
+            f"{v['share']}): grouped {where[v['grouped']]} them (the keypoint model validated "
+            f"on the same groups), left out {where[v['leave_one_source_out']]} them (keypoint "
+            "models refitted without each source, from the keypoint sample store); a table "
+            "without them is the cell forest alone.")
+
+
 def markdown(summary: dict[str, Any]) -> str:
     """The report: per source, grouped and left out, at dilate_px 0, then the dilation table."""
     band = summary["band_px"]
@@ -248,7 +323,8 @@ def markdown(summary: dict[str, Any]) -> str:
              f"true sky; *non-sky found*: non-sky keypoints of the unmasked run still found. "
              f"*outside* / *band*: more / less than {band} px from the true sky boundary. "
              f"Targets outside the band: sky share <= {_pct(mask_scoring.SKY_SHARE_TARGET)}, "
-             f"non-sky found >= {_pct(mask_scoring.NON_SKY_FOUND_TARGET)}.", ""]
+             f"non-sky found >= {_pct(mask_scoring.NON_SKY_FOUND_TARGET)}.", "",
+             _votes_line(summary), ""]
     header = ("| source | frames | sky IoU | sky share outside | non-sky found outside | "
               "sky share band | non-sky found band | sky share all | non-sky found all | "
               "targets |")
