@@ -65,6 +65,9 @@ def test_a_known_rotation_is_recovered_on_a_real_frame(sky_filter):
     best = by_method["ground_truth_mask"]
     assert best.solved and best.rotation_error_deg < 0.3, best
     assert by_method["no_filter"].solved
+    # ORB detected anew with the dense mask: fewer keypoints than all of them, none in the sky
+    # the mask removes (the keypoint counts are of on-plane keypoints of the first frame)
+    assert 0 < by_method["dense_mask"].keypoints < by_method["no_filter"].keypoints
 
 
 def test_cli_on_a_folder_of_static_all_sky_frames(tmp_path):
@@ -82,5 +85,5 @@ def test_cli_on_a_folder_of_static_all_sky_frames(tmp_path):
     assert "| no_filter | 1 | " in run.stdout and "camera equidistant" in run.stdout
     assert "ground_truth_mask" not in run.stdout  # no masks in a plain folder
     rows = (out / "pairs.csv").read_text().splitlines()
-    assert rows[0].startswith("first,second,method") and len(rows) == 4  # 3 methods, 1 pair
+    assert rows[0].startswith("first,second,method") and len(rows) == 5  # 4 methods, 1 pair
     assert (out / "summary.md").exists() and (out / "rotation_error_cdf.png").exists()

@@ -2,8 +2,9 @@
 
 For frame pairs (k, k+n) of one camera: ORB as the node detects it, descriptor matching with a
 ratio test, then the relative pose by RANSAC on the essential matrix of undistorted bearings,
-once per keypoint set: no filter, the model's non-sky keypoints, the static-mask baseline, and,
-where sky masks exist, the ground-truth mask (the best case). Errors are against ground-truth
+once per keypoint set: no filter, the model's non-sky keypoints, ORB detecting anew with the
+node's dense mask (what a SLAM given ``~/mask`` sees), the static-mask baseline, and, where sky
+masks exist, the ground-truth mask (the best case). Errors are against ground-truth
 poses (TUM format) or, for a camera known to stand still, against no motion at all.
 
 ROS-free: a bag's frames reach :func:`evaluate_pairs` already decoded (``cli.py`` reads bags).
@@ -27,7 +28,7 @@ from ..pipeline import SkyFilter
 from .evaluate import static_region
 from .labels import label_keypoints
 
-METHODS = ("no_filter", "model", "static_mask", "ground_truth_mask")
+METHODS = ("no_filter", "model", "dense_mask", "static_mask", "ground_truth_mask")
 RATIO_TEST = 0.8
 MIN_MATCHES = 8
 #: bearings further than this from the optical axis are left out: the essential-matrix solver
@@ -156,17 +157,25 @@ class _Detected:
     descriptors: np.ndarray
     bearings: np.ndarray
     keep: dict[str, np.ndarray] = field(default_factory=dict)  # method -> keypoint subset
+    #: methods with a detection of their own (ORB run again with the dense mask)
+    own: dict[str, _Detected] = field(default_factory=dict)
 
 
 def _angle_deg(r: np.ndarray) -> float:
     return math.degrees(math.acos(float(np.clip((np.trace(r) - 1) / 2, -1.0, 1.0))))
 
 
+def _on_plane(bearings: np.ndarray) -> np.ndarray:
+    return bearings[:, 2] > math.cos(math.radians(MAX_OFF_AXIS_DEG))
+
+
 def _detect(sky_filter: SkyFilter, frame: Frame, camera: Camera,
-            static_fraction: float) -> _Detected:
-    result = sky_filter.process(frame.image)
+            static_fraction: float, orb: cv2.ORB | None) -> _Detected:
+    """The keypoints of one frame and each method's subset; ``orb``: the node's detector, to
+    run again with the dense mask (None when the model file has no mask forest)."""
+    result = sky_filter.process(frame.image, with_mask=orb is not None)
     bearings = camera.bearings(result.points)
-    on_plane = bearings[:, 2] > math.cos(math.radians(MAX_OFF_AXIS_DEG))
+    on_plane = _on_plane(bearings)
     static_sky = static_region(result.fov.radius_norm(result.points),
                                result.points[:, 1] / frame.image.shape[0],
                                result.fov.is_circle, static_fraction)
@@ -175,7 +184,17 @@ def _detect(sky_filter: SkyFilter, frame: Frame, camera: Camera,
     if frame.sky is not None:
         labels = label_keypoints(result.points, frame.sky, frame.void)
         keep["ground_truth_mask"] = on_plane & ~labels.is_sky
-    return _Detected(result.points, result.descriptors, bearings, keep)
+    own = {}
+    if orb is not None and result.usable is not None:
+        grey = cv2.cvtColor(to_bgr(frame.image), cv2.COLOR_BGR2GRAY)
+        kps, desc = orb.detectAndCompute(grey, result.usable)
+        points = (cv2.KeyPoint_convert(kps).astype(np.float32) if kps
+                  else np.zeros((0, 2), np.float32))
+        desc = desc if desc is not None else np.zeros((0, 32), np.uint8)
+        masked_bearings = camera.bearings(points)
+        own["dense_mask"] = _Detected(points, desc, masked_bearings,
+                                      {"dense_mask": _on_plane(masked_bearings)})
+    return _Detected(result.points, result.descriptors, bearings, keep, own)
 
 
 def _relative_pose(a: _Detected, b: _Detected, ia: np.ndarray, ib: np.ndarray,
@@ -218,7 +237,8 @@ def evaluate_pairs(sky_filter: SkyFilter, frames: Sequence[Frame], camera: Camer
     camera = camera or Camera.from_fov(sky_filter.field_of_view(to_bgr(frames[0].image)))
     threshold = RANSAC_PX / camera.fx
     stamps = np.array(sorted(poses)) if poses else np.zeros(0)
-    detected = [_detect(sky_filter, f, camera, static_fraction) for f in frames]
+    orb = sky_filter.settings.orb.create() if sky_filter.has_mask else None
+    detected = [_detect(sky_filter, f, camera, static_fraction, orb) for f in frames]
 
     def truth(k: int) -> tuple[np.ndarray, np.ndarray] | None:
         if static_camera:
@@ -235,10 +255,11 @@ def evaluate_pairs(sky_filter: SkyFilter, frames: Sequence[Frame], camera: Camer
         ta, tb = truth(k), truth(k + step)
         rel = relative_motion(ta, tb) if ta is not None and tb is not None else None
         for method in METHODS:
-            if method not in a.keep or method not in b.keep:
+            da, db = a.own.get(method, a), b.own.get(method, b)
+            if method not in da.keep or method not in db.keep:
                 continue
-            ia, ib = np.flatnonzero(a.keep[method]), np.flatnonzero(b.keep[method])
-            matches, inliers, r, t = _relative_pose(a, b, ia, ib, threshold)
+            ia, ib = np.flatnonzero(da.keep[method]), np.flatnonzero(db.keep[method])
+            matches, inliers, r, t = _relative_pose(da, db, ia, ib, threshold)
             rot = trans = float("nan")
             if r is not None and t is not None and rel is not None:
                 rot = _angle_deg(r @ rel[0].T)
