@@ -244,6 +244,7 @@ def usable_mask(cell_p: np.ndarray, shape: tuple[int, int], settings: MaskSettin
     # 8-bit probabilities: OpenCV's uint8 resize and threshold are several times faster
     p8 = np.clip(np.rint(p * 254.0), 0, 254).astype(np.uint8)
     up = cv2.resize(p8, (cols * CELL_PX, rows * CELL_PX), interpolation=cv2.INTER_LINEAR)
+    up = up[:height, :width]  # a frame smaller than one cell
     if up.shape != (height, width):  # the last partial cell repeats the border
         up = cv2.copyMakeBorder(up, 0, height - up.shape[0], 0, width - up.shape[1],
                                 cv2.BORDER_REPLICATE)

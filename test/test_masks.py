@@ -164,3 +164,15 @@ def test_keypoint_votes_only_add_sky(sky_filter, fisheye_frames):
         voted = sky_filter.process(image, with_mask=True).usable
         plain = alone.process(image, with_mask=True).usable
         assert np.all(voted[plain == 0] == 0)
+
+
+@pytest.mark.parametrize("shape", [(2, 2, 3), (5, 7, 3), (15, 15), (16, 16, 3), (17, 33, 3),
+                                   (40, 1000, 3), (1000, 20, 3)])
+def test_mask_of_any_frame_size(sky_filter, shape):
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, shape, dtype=np.uint8)
+    result = sky_filter.reconfigure().process(image, with_mask=True)
+    assert result.usable.shape == shape[:2] and result.usable.dtype == np.uint8
+    assert set(np.unique(result.usable)) <= {0, 255}
+    filled = masked_image.apply(image, result.usable)
+    assert filled.shape == image.shape
