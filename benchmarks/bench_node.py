@@ -1,11 +1,14 @@
 """Images/s through the live node over DDS, its start-up time and its memory.
 
     .venv/bin/python benchmarks/bench_node.py [--seconds 20] [--rate 30] [--size 1280x966]
+        [--with-mask]
 
 Starts ``sky_filter_node`` as its own process on a private domain with the Fast DDS profile of
 config/, publishes real fisheye frames (the committed samples, resized) from this process at
 ``--rate`` Hz with the sensor-data QoS, and counts the keypoint clouds that come back. Prints the
 node's ready time (from its log), output rate, the drops it counted, and its resident memory.
+``--with-mask`` also subscribes to ``~/mask`` (so the node computes and publishes it) and counts
+the masks that come back.
 """
 
 from __future__ import annotations
@@ -48,6 +51,8 @@ def main() -> int:
     parser.add_argument("--size", default="1280x966")
     parser.add_argument("--no-profile", action="store_true",
                         help="run without the Fast DDS profile, to compare")
+    parser.add_argument("--with-mask", action="store_true",
+                        help="also subscribe to ~/mask, as a SLAM taking the mask does")
     args = parser.parse_args()
     width, height = map(int, args.size.split("x"))
     env = local_dds.environment(DOMAIN)
@@ -75,6 +80,10 @@ def main() -> int:
     received: list[float] = []
     node.create_subscription(PointCloud2, "/sky_filter/keypoints",
                              lambda m: received.append(time.monotonic()), QoSProfile(depth=50))
+    masks: list[float] = []
+    if args.with_mask:
+        node.create_subscription(Image, "/sky_filter/mask",
+                                 lambda m: masks.append(time.monotonic()), QoSProfile(depth=50))
     diag: list[DiagnosticArray] = []
     node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
     executor = SingleThreadedExecutor()
@@ -101,6 +110,9 @@ def main() -> int:
     print(f"published {sent} frames of {width}x{height} at {sent / elapsed:.1f} Hz for "
           f"{elapsed:.0f} s; received {len(in_window)} keypoint clouds: "
           f"{len(in_window) / elapsed:.1f} images/s through the node")
+    if args.with_mask:
+        got = [t for t in masks if t0 <= t <= t0 + elapsed + 0.5]
+        print(f"received {len(got)} masks: {len(got) / elapsed:.1f} masks/s")
     print(f"node counted: received {values.get('received', '?')}, processed "
           f"{values.get('processed', '?')}, dropped_backlog {values.get('dropped_backlog', 0)}; "
           f"processing median {values.get('processing_ms_median', '?')} ms, p95 "
