@@ -1,4 +1,5 @@
-"""ros2 launch sky_filter_ros sky_filter.launch.py image:=/camera/image_raw [params_file:=...]"""
+"""ros2 launch sky_filter_ros sky_filter.launch.py image:=/camera/image_raw
+[camera_info:=/camera/camera_info] [params_file:=...]"""
 
 import os
 
@@ -15,6 +16,9 @@ def generate_launch_description() -> LaunchDescription:
     return LaunchDescription([
         DeclareLaunchArgument("image", default_value="image",
                               description="input sensor_msgs/Image topic"),
+        DeclareLaunchArgument("camera_info", default_value="camera_info",
+                              description="input sensor_msgs/CameraInfo topic, relayed to "
+                              "~/camera_info"),
         DeclareLaunchArgument("params_file",
                               default_value=os.path.join(share, "config", "sky_filter.yaml"),
                               description="parameter YAML"),
@@ -25,6 +29,7 @@ def generate_launch_description() -> LaunchDescription:
             output="screen",
             parameters=[LaunchConfiguration("params_file")],
             remappings=[("image", LaunchConfiguration("image")),
-                        ("image/compressed", [LaunchConfiguration("image"), "/compressed"])],
+                        ("image/compressed", [LaunchConfiguration("image"), "/compressed"]),
+                        ("camera_info", LaunchConfiguration("camera_info"))],
         ),
     ])
