@@ -123,8 +123,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"evaluating on the model's validation groups {sorted(groups)} ({len(items)} "
               f"images); static mask fitted on the other {len(fit_items)} images")
     summary = evaluate.evaluate(sky_filter, items, Path(args.out) if args.out else None,
-                                fit_items, args.label_convention)
-    print(f"label convention: {args.label_convention}")
+                                fit_items, args.label_convention, args.mono)
+    print(f"label convention: {args.label_convention}; input: {summary['input']}")
     print(evaluate.table(summary))
     print(f"static mask region per source: {json.dumps(summary['static_mask_fractions'])} "
           f"(chosen on {summary['static_mask_fit_on']}); ms per frame: "
@@ -274,6 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--label-convention", choices=["as-labelled", "tree"], default="as-labelled",
                    help="tree: score against masks relabelled as CamVid and ADE20K label trees "
                    "(sky seen through a crown or between branches counts as tree)")
+    p.add_argument("--mono", action="store_true",
+                   help="feed every frame as a greyscale camera gives it (mono8): what a "
+                   "monochrome camera gets from the colour-trained model")
     _add_filter_options(p)
     p.set_defaults(func=cmd_evaluate)
 

@@ -149,6 +149,13 @@ def to_bgr(image: np.ndarray) -> np.ndarray:
     raise InputError("bad_image", f"image must be HxW or HxWx3, got shape {image.shape}")
 
 
+def as_mono(image: np.ndarray) -> np.ndarray:
+    """A colour frame as a greyscale camera gives it, in the 3-channel layout the features read
+    (B = G = R): what a model for mono cameras is trained on and fed."""
+    bgr = to_bgr(image)
+    return cv2.cvtColor(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
+
+
 def detect(orb: cv2.ORB, bgr: np.ndarray, fov: FieldOfView) -> Keypoints:
     """ORB keypoints and descriptors, with those outside the field of view dropped."""
     grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)

@@ -185,6 +185,11 @@ class ModelFile:
         return float(self.metadata.get("operating_threshold", 0.5))
 
     @property
+    def input_kind(self) -> str:
+        """``colour``, or ``mono`` for a model trained on greyscale frames."""
+        return str(self.metadata.get("training_data", {}).get("input", "colour"))
+
+    @property
     def model_id(self) -> str:
         return f"{self.metadata.get('name', 'model')}@{self.sha256[:12]}"
 
@@ -254,6 +259,10 @@ def save(path: str | os.PathLike[str], ensemble: TreeEnsemble, metadata: dict[st
     os.close(fd)
     try:
         joblib.dump(payload, tmp, protocol=4)
+        # mkstemp makes the file 0600; a model is read by whoever runs the node
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -24,6 +24,8 @@ from .fov import FieldOfView, FovSettings, fov_from_settings
 from .settings import check_fields, setting
 
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "models" / "sky_filter_default.joblib"
+#: the shipped model for greyscale cameras (trained on the same images, greyed)
+MONO_MODEL_PATH = DEFAULT_MODEL_PATH.parent / "sky_filter_mono.joblib"
 DEFAULT_MAX_IMAGE_PIXELS = 16_000_000
 
 
@@ -252,6 +254,8 @@ class SkyFilter:
                 f"{self.settings.max_image_pixels}")
         if bgr.shape[0] < 2 or bgr.shape[1] < 2:
             raise InputError("too_small", f"image of {bgr.shape[1]}x{bgr.shape[0]} is too small")
+        if self.model.input_kind == "mono" and image.ndim == 3:
+            bgr = features.as_mono(bgr)  # what a model of mono cameras was trained on
         fov = fov or self.field_of_view(bgr)
         t1 = time.perf_counter()
         keypoints = features.detect(self._orb, bgr, fov)

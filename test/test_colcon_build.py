@@ -38,8 +38,8 @@ def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
             "sky_filter_ros").is_file()
     node = install / "lib" / "sky_filter_ros" / "sky_filter_node"
     assert node.is_file()
-    models = list(install.glob("lib/python3*/site-packages/sky_filter_ros/models/*.joblib"))
-    assert len(models) == 1
+    models = sorted(install.glob("lib/python3*/site-packages/sky_filter_ros/models/*.joblib"))
+    assert [m.name for m in models] == ["sky_filter_default.joblib", "sky_filter_mono.joblib"]
     site = models[0].parents[2]
     run_env = local_dds.environment(DOMAIN_ID, {**env, "PYTHONPATH": str(site)})
     proc = subprocess.Popen([str(node), "--ros-args", "-r", "__ns:=/colcon", "--params-file",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import pickle
 
 import joblib
@@ -165,3 +166,12 @@ def test_pipeline_refuses_a_model_of_another_feature_set(tmp_path, saved):
                                        "feature_names": [f"bit_{i:03d}" for i in range(8)]})
     with pytest.raises(model.ModelError, match="feature schema"):
         SkyFilter.load(path)
+
+
+def test_a_written_model_file_is_readable_by_others(tmp_path, sky_filter):
+    m = sky_filter.model
+    path = tmp_path / "m.joblib"
+    model.save(path, m.ensemble, m.metadata, m.checks["check_x"], m.checks["check_p"])
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask

@@ -281,3 +281,17 @@ def test_mask_asked_of_a_model_without_mask_forest_is_counted(ros, start_node, f
         values = {kv.key: kv.value for s in msg.status for kv in s.values}
         return int(values.get("masks_unavailable", 0)) >= 1
     assert diagnostics.wait(counted, timeout=5.0) is not None, node.output()
+
+
+def test_greyscale_frames_with_a_colour_model_are_warned_about_once(ros, start_node,
+                                                                     fisheye_frames, reference):
+    node = start_node()
+    sender = FrameSender(ros)
+    assert sender.wait_connected(), node.output()
+    grey = cv2.cvtColor(fisheye_frames[0][0], cv2.COLOR_BGR2GRAY)
+    for sec in (6000, 6001):
+        cloud = sender.send(image_msg(grey, sec, "mono8"))
+        assert len(keypoint_cloud.decode(cloud)) == reference.process(grey).n_kept
+    assert node.wait_for_line("greyscale frames, and model")
+    assert "sky_filter_mono.joblib" in node.output()
+    assert sum("greyscale frames, and model" in line for line in node.lines) == 1

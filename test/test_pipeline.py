@@ -252,3 +252,19 @@ def test_every_feature_column_is_written(sky_filter, fisheye_frames):
     assert x.shape == (len(keypoints), len(features.FEATURE_NAMES))
     constant = [n for i, n in enumerate(features.FEATURE_NAMES) if np.all(x[:, i] == 0)]
     assert constant == []
+
+
+def test_the_mono_model_sees_colour_frames_as_a_greyscale_camera_would(fisheye_frames):
+    import cv2
+
+    from sky_filter_ros.pipeline import MONO_MODEL_PATH
+
+    f = SkyFilter.load(MONO_MODEL_PATH)
+    assert f.model.input_kind == "mono" and f.has_mask
+    assert SkyFilter.load().model.input_kind == "colour"
+    image = fisheye_frames[0][0]
+    colour = f.process(image, with_mask=True)
+    grey = f.reconfigure().process(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), with_mask=True)
+    np.testing.assert_array_equal(colour.sky_probability, grey.sky_probability)
+    np.testing.assert_array_equal(colour.usable, grey.usable)
+    assert 0 < colour.n_sky < len(colour.is_sky)

@@ -58,6 +58,23 @@ def test_extraction_drops_void_and_uses_the_node_features(tmp_path):
         extract.extract_one(item, OrbSettings(), tmp_path, convention="tree")
 
 
+def test_mono_extraction_reads_the_frame_as_a_greyscale_camera_gives_it(tmp_path):
+    from sky_filter_ros.features import FEATURE_INDEX, as_mono
+    from sky_filter_ros.features import extract as node_extract
+
+    item = next(i for i in datasets.manifest(SAMPLES / "manifest.tsv").items
+                if i.source == "fisheye_gnss_sky")  # no void: every keypoint is stored
+    extract.extract_one(item, OrbSettings(), tmp_path, mono=True)
+    image, _, _ = item.load()
+    _, x, _ = node_extract(as_mono(image), OrbSettings())
+    with np.load(extract.sample_path(tmp_path, item)) as d:
+        assert str(d["input"]) == "mono"
+        np.testing.assert_array_equal(d["x"], x)
+        assert not d["x"][:, FEATURE_INDEX["centre_s"]].any()  # no colour left
+    with pytest.raises(DatasetError, match="extracted from mono images, not colour"):
+        extract.extract_one(item, OrbSettings(), tmp_path)
+
+
 def test_extraction_in_the_tree_convention(tmp_path):
     """An upward fisheye frame whose mask calls the sky between leaves sky: relabelled, those
     keypoints become non-sky, exactly as tree_convention says, and no keypoint becomes sky."""

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from .. import overlay
+from ..features import as_mono
 from ..fov import FieldOfView
 from ..pipeline import SkyFilter
 from . import scoring, sky_detector
@@ -42,10 +43,13 @@ class ImageScore:
     shen_wang_ms: float
 
 
-def score_image(sky_filter: SkyFilter, item: LabelledImage,
-                convention: str = "as-labelled") -> tuple[ImageScore, np.ndarray, FieldOfView]:
-    """One image's keypoints scored against its mask, as labelled or in the tree convention."""
+def score_image(sky_filter: SkyFilter, item: LabelledImage, convention: str = "as-labelled",
+                mono: bool = False) -> tuple[ImageScore, np.ndarray, FieldOfView]:
+    """One image's keypoints scored against its mask, as labelled or in the tree convention;
+    ``mono``: as a greyscale camera would give the frame (mono8), colour discarded."""
     image, sky, void = item.load()
+    if mono:
+        image = as_mono(image)
     if convention == "tree":
         sky = tree_convention(sky)
     t0 = time.perf_counter()
@@ -126,11 +130,11 @@ def summarise(scores: list[ImageScore], fractions: dict[str, float]) -> dict:
 
 def evaluate(sky_filter: SkyFilter, items: list[LabelledImage], out_dir: Path | None,
              fit_items: list[LabelledImage] | None = None,
-             convention: str = "as-labelled") -> dict:
+             convention: str = "as-labelled", mono: bool = False) -> dict:
     """Score every item; write summary.json and overlays (beside the masks' names) to out_dir."""
     scores = []
     for item in items:
-        score, image, fov = score_image(sky_filter, item, convention)
+        score, image, fov = score_image(sky_filter, item, convention, mono)
         scores.append(score)
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
@@ -139,14 +143,15 @@ def evaluate(sky_filter: SkyFilter, items: list[LabelledImage], out_dir: Path | 
                                  f"{item.image_id}: removed {int(is_sky.sum())} of "
                                  f"{len(is_sky)}")
             cv2.imwrite(str(out_dir / (item.image_id.replace("/", "__") + "_overlay.png")), drawn)
-    fit_scores = scores if fit_items is None else [score_image(sky_filter, i, convention)[0]
-                                                    for i in fit_items]
+    fit_scores = scores if fit_items is None else [
+        score_image(sky_filter, i, convention, mono)[0] for i in fit_items]
     fractions = fit_static_fractions(fit_scores)
     summary = summarise(scores, fractions)
     summary["model_id"] = sky_filter.model.model_id
     summary["sky_threshold"] = sky_filter.settings.sky_threshold
     summary["images"] = len(items)
     summary["label_convention"] = convention
+    summary["input"] = "mono (greyscale)" if mono else "colour"
     summary["static_mask_fit_on"] = "the evaluated images (optimistic for the static mask)" \
         if fit_items is None else f"{len(fit_items)} separate images"
     if out_dir is not None:

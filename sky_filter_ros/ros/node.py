@@ -32,7 +32,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, Poi
 
 from .. import frame_outputs, image_conversion, parameters
 from ..errors import InputError, ModelError, SettingsError
-from ..pipeline import SkyFilter
+from ..pipeline import MONO_MODEL_PATH, SkyFilter
 from ..settings import Spec
 from .node_stats import NodeStats
 
@@ -106,6 +106,7 @@ class SkyFilterNode(Node):
 
         self.stats = NodeStats()
         self._last_warning: dict[str, float] = {}
+        self._warned_input = False
         self._pending: tuple[Any, bool] | None = None
         self._cv = threading.Condition()
         self._running = True
@@ -200,6 +201,7 @@ class SkyFilterNode(Node):
                 pixels, encoding = image_conversion.native_pixels(msg,
                                                                   f.settings.max_image_pixels)
                 image = image_conversion.to_pipeline_array(pixels, encoding)
+            self._check_input(image, f)
             result = f.process(image, with_mask=with_mask)
         except InputError as exc:
             self._reject(exc.kind, str(exc))
@@ -230,6 +232,17 @@ class SkyFilterNode(Node):
             self.stats.add("debug_images")
         self.stats.frame_done(ms, result.n_kept, result.n_sky, result.fov.describe())
         self._maybe_log()
+
+    def _check_input(self, image: Any, f: SkyFilter) -> None:
+        """Say once when greyscale frames meet a model trained on colour: it removes many more
+        non-sky keypoints on them (README, "Mono cameras")."""
+        if self._warned_input or image.ndim != 2 or f.model.input_kind != "colour":
+            return
+        self._warned_input = True
+        self.get_logger().warning(
+            f"greyscale frames, and model {f.model.model_id} was trained on colour images: it "
+            f"removes many more non-sky keypoints on them; for a mono camera set model_path to "
+            f"{MONO_MODEL_PATH}")
 
     def _mask_possible(self, f: SkyFilter) -> bool:
         """Whether this model can make masks; if not, count it and warn now and then (the

@@ -46,10 +46,19 @@ def cmd_extract(args) -> dict:
                  for i in [j for j in items if j.source == s][:args.limit_per_source]]
     summary = extract.run(items, _orb_from_args(args), Path(args.out), jobs=args.jobs,
                           progress=not args.quiet,
-                          convention=args.label_convention)
+                          convention=args.label_convention, mono=args.mono)
     summary["skipped_at_read"] = col.skipped
     summary["image_ids"] = [i.image_id for i in items]
     return summary
+
+
+def _store_input(out: Path) -> str:
+    """What the store's images were: ``colour``, or ``mono`` (extracted with --mono)."""
+    first = next(iter(sorted((out / "samples").glob("*.npz"))), None)
+    if first is None:
+        return "colour"
+    with np.load(first) as d:
+        return str(d["input"]) if "input" in d else "colour"
 
 
 def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
@@ -102,7 +111,7 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         "keypoints": int(len(store)), "sources": sorted(set(store.sources)),
         "per_source_keypoints": {s: int((store.source == s).sum()) for s in set(store.sources)},
         "balanced_training_rows": int(len(train_bal)), "split": args.split, "seed": args.seed,
-        "terms": args.terms,
+        "terms": args.terms, "input": _store_input(out),
     }
     val_meta = {"mean_per_source_balanced_accuracy": headline.mean_per_source_balanced_accuracy,
                 "per_source_balanced_accuracy": {
@@ -247,6 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--label-convention", choices=["as-labelled", "tree"],
                        default="as-labelled", help="tree: relabel the masks as CamVid and "
                        "ADE20K label trees first (sky between branches counts as tree)")
+        p.add_argument("--mono", action="store_true",
+                       help="train on the images as a greyscale camera gives them: a model "
+                       "for mono cameras (the node then greys colour input for it)")
 
     def common(p):
         p.add_argument("--out", required=True, help="work folder: samples/ and report/")
@@ -288,6 +300,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="sky_filter_ros/models/sky_filter_default.joblib",
                    help="the model file the report describes")
     p.add_argument("--out", default="sky_filter_ros/models/MODEL_CARD.md")
+    p.add_argument("--mask-report", default="docs/mask_report/mask_report.md",
+                   help="the mask forest's report (sky-filter-train mask --report-dir)")
     p = sub.add_parser("mask", help="train the dense-mask forest and add it to a model file")
     data_args(p)
     p.add_argument("--model-in", default="sky_filter_ros/models/sky_filter_default.joblib",
@@ -331,7 +345,8 @@ def main(argv: list[str] | None = None) -> int:
                        "feature_schema": meta["feature_schema"],
                        "terms": meta["training_data"].get("terms", ""),
                        "sha256": loaded.sha256, "model_bytes": Path(args.model).stat().st_size,
-                       "mask": loaded.mask_metadata}
+                       "mask": loaded.mask_metadata, "report_path": args.report,
+                       "mask_report_path": args.mask_report, "input": loaded.input_kind}
             card = report.model_card(summary)
             Path(args.out).write_text(card)
             print(f"wrote {args.out}")

@@ -33,12 +33,14 @@ def sample_path(out_dir: Path, item: LabelledImage) -> Path:
 
 
 def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path,
-                convention: str = "as-labelled") -> dict:
+                convention: str = "as-labelled", mono: bool = False) -> dict:
     """Extract one image into its sample file; returns counts or the reason it was skipped.
 
     ``convention``: ``tree`` relabels the mask first as CamVid and ADE20K label trees (the sky
     between branches becomes tree, :func:`~sky_filter_ros.evaluation.labels.tree_convention`).
+    ``mono``: the image as a greyscale camera gives it (for a model of mono cameras).
     """
+    kind = "mono" if mono else "colour"
     target = sample_path(out_dir, item)
     if target.exists():
         with np.load(target) as done:
@@ -47,6 +49,10 @@ def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path,
             if made_with != convention:
                 raise DatasetError(f"{target} was labelled {made_with!r}, not {convention!r}: "
                                    "extract into another --out")
+            made_from = str(done["input"]) if "input" in done else "colour"
+            if made_from != kind:
+                raise DatasetError(f"{target} was extracted from {made_from} images, not "
+                                   f"{kind}: extract into another --out")
             return {"image_id": item.image_id, "keypoints": int(len(done["label"])),
                     "resumed": True}
     try:
@@ -55,6 +61,8 @@ def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path,
         return {"image_id": item.image_id, "skipped": str(exc)}
     if convention == "tree":
         sky = tree_convention(sky)
+    if mono:
+        image = features.as_mono(image)
     keypoints, x, fov = features.extract(image, orb)
     labels = label_keypoints(keypoints.points, sky, void)
     k = labels.keep
@@ -66,20 +74,21 @@ def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path,
         boundary_distance=labels.boundary_distance[k], points=keypoints.points[k],
         descriptors=keypoints.descriptors[k], image_id=item.image_id, source=item.source,
         group=item.group, image_path=str(item.image_path), label_convention=convention,
+        input=kind,
         fov=np.array([fov.center_x, fov.center_y, fov.radius, float(fov.is_circle)]))
     os.replace(tmp, target)
     return {"image_id": item.image_id, "keypoints": int(k.sum()), "void_dropped": int((~k).sum())}
 
 
 def run(items: list[LabelledImage], orb: OrbSettings, out_dir: Path, jobs: int = 1,
-        progress: bool = True, convention: str = "as-labelled") -> dict:
+        progress: bool = True, convention: str = "as-labelled", mono: bool = False) -> dict:
     """Extract every item (in parallel over images); print keypoints/s and peak memory."""
     from tqdm import tqdm
 
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     results = []
-    tasks = (delayed(extract_one)(item, orb, out_dir, convention) for item in items)
+    tasks = (delayed(extract_one)(item, orb, out_dir, convention, mono) for item in items)
     runner = Parallel(n_jobs=jobs, return_as="generator", batch_size=1)
     for r in tqdm(runner(tasks), total=len(items), desc="extract", unit="img",
                   disable=not progress, file=sys.stderr):

@@ -92,12 +92,18 @@ def fold_keypoint_judges(store_dir: Path, m: model.ModelFile, seed: int, jobs: i
     return judges
 
 
+def _load(item: datasets.LabelledImage, mono: bool):
+    """Image, sky, void; the image as a greyscale camera gives it for a model of mono cameras."""
+    bgr, sky, void = item.load()
+    return (features.as_mono(bgr) if mono else bgr), sky, void
+
+
 def extract(items: list[datasets.LabelledImage], orb_settings: OrbSettings,
-            progress: bool = True) -> list[Frame]:
+            progress: bool = True, mono: bool = False) -> list[Frame]:
     orb = orb_settings.create()
     frames = []
     for n, item in enumerate(items):
-        bgr, sky, void = item.load()
+        bgr, sky, void = _load(item, mono)
         fov, keypoints = _fov_and_keypoints(bgr, orb)
         x = dense_mask.cell_features(bgr, keypoints.points)
         h, w = bgr.shape[:2]
@@ -162,14 +168,14 @@ def fit(x: np.ndarray, y: np.ndarray, groups: np.ndarray, n_iter: int, seed: int
 
 def judge(frames: list[Frame], forest: model.TreeEnsemble, orb_settings: OrbSettings,
           dilations: tuple[int, ...], settings: MaskSettings,
-          keypoint_judge: KeypointJudge | None, gallery: list | None = None
-          ) -> dict[int, list[tuple[str, dict[str, float]]]]:
+          keypoint_judge: KeypointJudge | None, gallery: list | None = None,
+          mono: bool = False) -> dict[int, list[tuple[str, dict[str, float]]]]:
     """Per dilation, the mask_scoring counts of every frame (neither the forest nor the
     keypoint judge has seen them; without a judge, the cell forest alone)."""
     orb = orb_settings.create()
     out: dict[int, list[tuple[str, dict[str, float]]]] = {d: [] for d in dilations}
     for f in frames:
-        bgr, sky, void = f.item.load()
+        bgr, sky, void = _load(f.item, mono)
         h, w = bgr.shape[:2]
         fov, keypoints = _fov_and_keypoints(bgr, orb)
         points = keypoints.points
@@ -233,7 +239,8 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
     t0 = time.perf_counter()
     settings = settings or MaskSettings()
     keypoint_model = model.load(model_in)
-    frames = extract(items, orb_settings, progress)
+    mono = keypoint_model.input_kind == "mono"  # the mask is trained for the model's input
+    frames = extract(items, orb_settings, progress, mono)
     validation = held_out_groups([f.item.source for f in frames], [f.group for f in frames],
                                  seed=seed)
     grouped_judge = None
@@ -257,6 +264,7 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
     gallery: list = []
     summary: dict[str, Any] = {
         "cell_px": dense_mask.CELL_PX, "params": params, "training_cells": int(len(y)),
+        "input": keypoint_model.input_kind,
         "validation_groups": sorted(validation), "band_px": mask_scoring.BAND_PX,
         "targets": {"sky_share_outside_band_max": mask_scoring.SKY_SHARE_TARGET,
                     "non_sky_found_outside_band_min": mask_scoring.NON_SKY_FOUND_TARGET},
@@ -265,7 +273,7 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
                            "leave_one_source_out": bool(fold_judges)},
         "grouped": {str(d): mask_scoring.summarise(c)
                     for d, c in judge(val, forest, orb_settings, dilations, settings,
-                                      grouped_judge).items()},
+                                      grouped_judge, mono=mono).items()},
     }
     if loso:
         held: dict[int, list] = {d: [] for d in dilations}
@@ -274,7 +282,8 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
             xs, ys, gs = training_rows(others, per_class, seed)
             fold, _ = fit(xs, ys, gs, n_iter, seed, jobs, params)
             counts = judge([f for f in frames if f.item.source == source], to_ensemble(fold),
-                           orb_settings, dilations, settings, fold_judges.get(source), gallery)
+                           orb_settings, dilations, settings, fold_judges.get(source), gallery,
+                           mono)
             for d in dilations:
                 held[d].extend(counts[d])
             if progress:
@@ -316,7 +325,8 @@ def _votes_line(summary: dict[str, Any]) -> str:
 def markdown(summary: dict[str, Any]) -> str:
     """The report: per source, grouped and left out, at dilate_px 0, then the dilation table."""
     band = summary["band_px"]
-    lines = ["# Dense sky mask: accuracy as a SLAM front end uses it", "",
+    lines = [f"# Dense sky mask ({summary.get('input', 'colour')} input): accuracy as a SLAM "
+             "front end uses it", "",
              f"Cells of {summary['cell_px']} px, forest {summary['params']}, "
              f"{summary['training_cells']} training cells. ORB (the node's settings) detects with "
              f"the mask (`detectAndCompute(image, mask)`); *sky share*: detected keypoints in "

@@ -334,8 +334,12 @@ def model_card(summary: dict) -> str:
         f"SHA-256 `{summary['sha256']}`. Operating threshold (the node's default "
         f"`sky_threshold`): {summary['operating_threshold']:.2f}.",
         f"- **ORB settings of training**: {summary['orb']}.",
-        "- **Made by**: the command in the README's \"Training a model\" section; this card by "
-        "`sky-filter-train card docs/model_report/report.json` from the report and the file.",
+        "- **Made by**: the commands in the README (\"Training a model\"; \"Greyscale (mono) "
+        "cameras\" for the mono model); this card by `sky-filter-train card "
+        f"{summary.get('report_path', 'docs/model_report/report.json')}` from the report and "
+        "the file.",
+        f"- **Input**: {summary.get('input', 'colour')} frames"
+        + (" (colour input is greyed first)" if summary.get("input") == "mono" else "") + ".",
         f"- **Training data**: `{summary['data']}`, {summary['images']} real photos, "
         f"{summary['keypoints']} labelled keypoints (void dropped), sources "
         f"{', '.join(summary['sources'])}; balanced per source by undersampling.",
@@ -361,8 +365,11 @@ def model_card(summary: dict) -> str:
                      f"{mask['depth']} {mask['hyperparameters']}, trained by "
                      "`sky-filter-train mask` on the same data and grouped split (validation "
                      f"groups {', '.join(mask['validation_groups'])}); its accuracy per source, "
-                     "seen and left out: `docs/mask_report/mask_report.md`.")
+                     "seen and left out: "
+                     f"`{summary.get('mask_report_path', 'docs/mask_report/mask_report.md')}`.")
     lines += [f"- Predict time {summary['predict_ms_per_2000']:.2f} ms per 2000 keypoints "
-              "(numpy, one thread). Full report: `docs/model_report/report.md`.",
+              "(numpy, one thread). Full report: "
+              f"`{Path(summary.get('report_path', 'docs/model_report/report.json')).parent}"
+              "/report.md`.",
               "- **Limits**: see the README's Accuracy section (where it still fails)."]
     return "\n".join(lines) + "\n"
