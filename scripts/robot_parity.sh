@@ -24,12 +24,15 @@ code='
 import hashlib, json, sys, cv2, numpy as np, sklearn
 from sky_filter_ros import masked_image
 from sky_filter_ros.ros.sample_bag import sample_images
-from sky_filter_ros.pipeline import SkyFilter
-f = SkyFilter.load()
-out = {stem: [np.concatenate([r.points.ravel(), r.sky_probability]).tolist(),
-              hashlib.sha256(r.usable.tobytes()).hexdigest(),
-              hashlib.sha256(masked_image.apply(image, r.usable).tobytes()).hexdigest()]
-       for stem, image, _ in sample_images() for r in [f.process(image, with_mask=True)]}
+from sky_filter_ros.pipeline import MONO_MODEL_PATH, SkyFilter
+out = {}
+for name, f in (("colour", SkyFilter.load()), ("mono", SkyFilter.load(MONO_MODEL_PATH))):
+    for stem, image, _ in sample_images():
+        r = f.process(image, with_mask=True)
+        out[f"{name}/{stem}"] = [np.concatenate([r.points.ravel(), r.sky_probability]).tolist(),
+                                 hashlib.sha256(r.usable.tobytes()).hexdigest(),
+                                 hashlib.sha256(masked_image.apply(image, r.usable).tobytes())
+                                 .hexdigest()]
 json.dump({"versions": [sys.version.split()[0], cv2.__version__, np.__version__,
                         sklearn.__version__], "out": out}, sys.stdout)'
 .venv/bin/python -c "$code" > "$venv/out-project.json"
@@ -40,7 +43,7 @@ a, b = (json.load(open(x)) for x in sys.argv[1:])
 same = a["out"] == b["out"]
 print(f"python/opencv/numpy/sklearn {a['versions']} vs {b['versions']}: "
       f"{'identical' if same else 'DIFFERENT'} keypoints, sky probabilities, masks and "
-      f"masked images on "
-      f"{len(a['out'])} sample frames")
+      f"masked images (colour and mono models) on "
+      f"{len(a['out']) // 2} sample frames")
 sys.exit(0 if same else 1)
 PY
