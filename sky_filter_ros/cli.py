@@ -129,6 +129,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     print(f"static mask region per source: {json.dumps(summary['static_mask_fractions'])} "
           f"(chosen on {summary['static_mask_fit_on']}); ms per frame: "
           f"{json.dumps({k: round(v, 1) for k, v in summary['ms_per_frame'].items()})}")
+    if args.dense_mask:
+        masks = evaluate.evaluate_masks(sky_filter, items, args.mono)
+        print("dense mask: ORB detecting with ~/mask; sky share / non-sky found outside and "
+              f"inside the {evaluate.mask_scoring.BAND_PX} px band around the true sky boundary")
+        print(evaluate.mask_table(masks))
+        if args.out:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            (Path(args.out) / "dense_mask.json").write_text(json.dumps(masks, indent=2))
     if args.out:
         print(f"summary and overlays in {args.out}")
     return 0
@@ -277,6 +285,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mono", action="store_true",
                    help="feed every frame as a greyscale camera gives it (mono8): what a "
                    "monochrome camera gets from the colour-trained model")
+    p.add_argument("--dense-mask", action="store_true",
+                   help="also judge the dense mask (~/mask) as a SLAM front end uses it")
     _add_filter_options(p)
     p.set_defaults(func=cmd_evaluate)
 

@@ -277,3 +277,22 @@ def test_target_threshold_meets_both_targets_on_the_worst_source():
     assert t == 0.6
     sc = scoring.scores(label[:15], a, t)
     assert sc.non_sky_kept == pytest.approx(0.9) and sc.sky_recall == pytest.approx(0.8)
+
+
+def test_the_mask_judged_in_training_is_the_mask_the_node_makes():
+    """sky-filter evaluate --dense-mask (the pipeline, as the node runs it) and the training
+    judge (dense_mask's functions, as training calls them) give the same counts on every
+    sample: one definition of the mask."""
+    from sky_filter_ros import features, model
+    from sky_filter_ros.dense_mask import MaskSettings
+    from sky_filter_ros.evaluation import evaluate, mask_scoring
+    from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
+    from sky_filter_training import mask
+
+    items = datasets.manifest(SAMPLES / "manifest.tsv").items
+    shipped = model.load(DEFAULT_MODEL_PATH)
+    judge = mask.KeypointJudge(shipped.ensemble, features.column_indices(shipped.feature_names),
+                               shipped.operating_threshold)
+    frames = [mask.Frame(i, None, None, None) for i in items]
+    counts = mask.judge(frames, shipped.mask, OrbSettings(), (0,), MaskSettings(), judge)[0]
+    assert evaluate.evaluate_masks(SkyFilter.load(), items) == mask_scoring.summarise(counts)

@@ -16,11 +16,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .. import overlay
-from ..features import as_mono
-from ..fov import FieldOfView
+from .. import dense_mask, overlay
+from ..features import as_mono, to_bgr
+from ..fov import FieldOfView, detect_fov
 from ..pipeline import SkyFilter
-from . import scoring, sky_detector
+from . import mask_scoring, scoring, sky_detector
 from .datasets import LabelledImage
 from .labels import label_keypoints, tree_convention
 
@@ -170,4 +170,35 @@ def table(summary: dict) -> str:
             lines.append(f"{name + ' / ' + method:28s} {a['balanced_accuracy']:8.3f} "
                          f"{a['sky_precision']:8.3f} {a['sky_removed_share']:11.3f} "
                          f"{a['non_sky_kept_share']:12.3f}")
+    return "\n".join(lines)
+
+
+def evaluate_masks(sky_filter: SkyFilter, items: list[LabelledImage],
+                   mono: bool = False) -> dict[str, dict[str, float]]:
+    """The filter's dense mask on every item, judged as a SLAM front end uses it
+    (:mod:`~sky_filter_ros.evaluation.mask_scoring`), per source and pooled. Each image is its
+    own camera here: its field of view is detected on it."""
+    orb = sky_filter.settings.orb.create()
+    counts = []
+    for item in items:
+        image, sky, void = item.load()
+        if mono:
+            image = as_mono(image)
+        fov = detect_fov(image, sky_filter.settings.fov.margin) \
+            if sky_filter.settings.fov.mode == "auto" else None
+        result = sky_filter.process(image, fov=fov, with_mask=True)
+        assert result.usable is not None  # with_mask: a mask or IncompatibleModel
+        inside = dense_mask.fov_mask(result.fov, *image.shape[:2])
+        counts.append((item.source, mask_scoring.score_masks(orb, to_bgr(image), sky, void,
+                                                             inside, [result.usable])[0]))
+    return mask_scoring.summarise(counts)
+
+
+def mask_table(summary: dict[str, dict[str, float]]) -> str:
+    lines = [f"{'dense mask':18s} {'sky IoU':>8s} {'sky share out':>13s} "
+             f"{'non-sky found out':>17s} {'sky share band':>14s} {'non-sky found band':>18s}"]
+    for source, r in summary.items():
+        lines.append(f"{source:18s} {r['sky_iou']:8.3f} {r['sky_share_outside_band']:13.3f} "
+                     f"{r['non_sky_found_outside_band']:17.3f} {r['sky_share_in_band']:14.3f} "
+                     f"{r['non_sky_found_in_band']:18.3f}")
     return "\n".join(lines)

@@ -94,6 +94,19 @@ def frame_counts(sky: np.ndarray, valid: np.ndarray, usable: np.ndarray,
     return out
 
 
+def score_masks(orb: cv2.ORB, bgr: np.ndarray, sky: np.ndarray, void: np.ndarray | None,
+                fov_mask: np.ndarray | None, masks: Iterable[np.ndarray]) -> list[dict[str, float]]:
+    """:func:`frame_counts` of each mask of one frame: ORB detects once without a mask (inside
+    the field of view) and once with each mask; labelled pixels inside the field of view count."""
+    h, w = bgr.shape[:2]
+    valid = np.ones((h, w), bool) if fov_mask is None else fov_mask > 0
+    if void is not None:
+        valid &= ~void
+    grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+    baseline = detect_points(orb, grey, fov_mask)
+    return [frame_counts(sky, valid, m, baseline, detect_points(orb, grey, m)) for m in masks]
+
+
 def summarise(counts: Iterable[tuple[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
     """Per source (and ``pooled``): sky IoU, sky share and non-sky found, per region."""
     totals: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))

@@ -180,20 +180,14 @@ def judge(frames: list[Frame], forest: model.TreeEnsemble, orb_settings: OrbSett
         fov, keypoints = _fov_and_keypoints(bgr, orb)
         points = keypoints.points
         inside = dense_mask.fov_mask(fov, h, w)
-        valid = np.ones((h, w), bool) if inside is None else inside > 0
-        if void is not None:
-            valid &= ~void
-        grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-        baseline = mask_scoring.detect_points(orb, grey, inside)
         cell_p = dense_mask.sky_probability(forest, bgr, points, dense_mask.cells_inside(inside))
         if keypoint_judge is not None:
             cell_p = dense_mask.keypoint_votes(cell_p, points, keypoint_judge.is_sky(
                 bgr, keypoints, fov), settings)
-        for d in dilations:
-            usable = dense_mask.usable_mask(cell_p, (h, w), replace(settings, dilate_px=d),
-                                            inside)
-            masked = mask_scoring.detect_points(orb, grey, usable)
-            counts = mask_scoring.frame_counts(sky, valid, usable, baseline, masked)
+        masks = [dense_mask.usable_mask(cell_p, (h, w), replace(settings, dilate_px=d), inside)
+                 for d in dilations]
+        scored = mask_scoring.score_masks(orb, bgr, sky, void, inside, masks)
+        for d, usable, counts in zip(dilations, masks, scored, strict=True):
             out[d].append((f.item.source, counts))
             if gallery is not None and d == 0:
                 union = counts["iou_union"]
