@@ -22,30 +22,22 @@ import cv2
 import numpy as np
 
 from .errors import IncompatibleModel
-from .features import downsample
+from .features import CHANNELS, downsample
 from .fov import FieldOfView
 from .model import ModelFile, TreeEnsemble
 from .settings import check_fields, setting
 
 CELL_PX = 16
 CELL_SCHEMA = "sky-cells-1"
-_CHANNELS = ("b", "g", "r", "h", "s", "v")
 
-#: The columns of a cell, in order (the mask forest records the names it was trained on).
-CELL_FEATURE_NAMES: tuple[str, ...] = (
-    *(f"cell_{c}" for c in _CHANNELS),
-    "cell_grey_std",
-    "cell_grad",
-    *(f"context_{c}" for c in _CHANNELS),
-    "context_grey_std",
-    "context_grad",
-    "wide_grad",
-    "cell_blue_minus_red",
-    "context_blue_minus_red",
-    "context_v_over_image_v",
-    "kp_density_near",
-    "kp_density_wide",
-)
+#: The columns of a cell, in order (the mask forest records the names it was trained on):
+#: its own B, G, R, H, S, V, grey spread and gradient, the same over the 3x3 cells around it,
+#: then the wide gradient, colour contrasts and the keypoint density.
+CELL_FEATURE_NAMES: tuple[str, ...] = tuple(
+    [f"{where}_{c}" for where in ("cell", "context")
+     for c in (*CHANNELS, "grey_std", "grad")]
+    + ["wide_grad", "cell_blue_minus_red", "context_blue_minus_red", "context_v_over_image_v",
+       "kp_density_near", "kp_density_wide"])
 
 
 @dataclass(frozen=True)

@@ -29,13 +29,14 @@ FEATURE_SCHEMA = "sky-features-2"
 #: every column of a schema-1 model is still computed exactly as it was.
 READABLE_SCHEMAS = ("sky-features-1", FEATURE_SCHEMA)
 
-_CHANNELS = ("b", "g", "r", "h", "s", "v")
+#: the colour channels every colour statistic has, in order
+CHANNELS = ("b", "g", "r", "h", "s", "v")
 
 #: Every column the schema defines, in order. A model uses a subset, named in its file.
 FEATURE_NAMES: tuple[str, ...] = (
-    *(f"centre_{c}" for c in _CHANNELS),
-    *(f"small_{stat}_{c}" for stat in ("mean", "std") for c in _CHANNELS),
-    *(f"large_{stat}_{c}" for stat in ("mean", "std") for c in _CHANNELS),
+    *(f"centre_{c}" for c in CHANNELS),
+    *(f"small_{stat}_{c}" for stat in ("mean", "std") for c in CHANNELS),
+    *(f"large_{stat}_{c}" for stat in ("mean", "std") for c in CHANNELS),
     "centre_blue_minus_red",
     "large_blue_minus_red",
     "large_v_over_image_v",
@@ -241,7 +242,7 @@ def downsample(bgr: np.ndarray, factor: int) -> np.ndarray:
 
 def _named(prefix: str, block: np.ndarray) -> dict[str, np.ndarray]:
     """The six B, G, R, H, S, V columns of ``block`` under their schema names."""
-    return {f"{prefix}_{c}": block[:, i] for i, c in enumerate(_CHANNELS)}
+    return {f"{prefix}_{c}": block[:, i] for i, c in enumerate(CHANNELS)}
 
 
 def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
