@@ -159,13 +159,17 @@ class SkyFilterNode(Node):
     def _on_compressed(self, msg: CompressedImage) -> None:
         self._offer(msg, True)
 
-    def _reject(self, kind: str, message: str) -> None:
-        """Count a dropped frame and warn about its kind at most once per WARN_EVERY_S."""
-        so_far = self.stats.dropped(kind)
+    def _warn_now_and_then(self, key: str, message: str) -> None:
+        """Warn about ``key`` at most once per WARN_EVERY_S (a bad stream repeats every frame)."""
         now = time.monotonic()
-        if now - self._last_warning.get(kind, -1e9) >= WARN_EVERY_S:
-            self._last_warning[kind] = now
-            self.get_logger().warning(f"frame dropped ({kind}): {message} [{so_far} so far]")
+        if now - self._last_warning.get(key, -1e9) >= WARN_EVERY_S:
+            self._last_warning[key] = now
+            self.get_logger().warning(message)
+
+    def _reject(self, kind: str, message: str) -> None:
+        """Count a dropped frame and warn about its kind now and then."""
+        so_far = self.stats.dropped(kind)
+        self._warn_now_and_then(kind, f"frame dropped ({kind}): {message} [{so_far} so far]")
 
     # ---- processing ---------------------------------------------------------------------
     def _work(self) -> None:
@@ -250,11 +254,8 @@ class SkyFilterNode(Node):
         if f.has_mask:
             return True
         so_far = self.stats.add("masks_unavailable")
-        now = time.monotonic()
-        if now - self._last_warning.get("masks_unavailable", -1e9) >= WARN_EVERY_S:
-            self._last_warning["masks_unavailable"] = now
-            self.get_logger().warning(f"no mask published: {f.mask_problem} "
-                                      f"[{so_far} frames so far]")
+        self._warn_now_and_then("masks_unavailable", f"no mask published: {f.mask_problem} "
+                                f"[{so_far} frames so far]")
         return False
 
     # ---- reporting ----------------------------------------------------------------------
