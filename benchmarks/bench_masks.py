@@ -50,7 +50,7 @@ def cost(frames: list[np.ndarray], repeats: int) -> dict[str, float]:
         f.process(image, with_mask=True)  # FoV and its mask are made once per frame size
         for _ in range(repeats):
             t0 = time.perf_counter()
-            orb_only = f.process(image)
+            f.process(image)
             times["keypoint_path"].append((time.perf_counter() - t0) * 1e3)
             result = f.process(image, with_mask=True)
             times["mask"].append(result.timings_ms["mask"])
@@ -60,7 +60,6 @@ def cost(frames: list[np.ndarray], repeats: int) -> dict[str, float]:
             t2 = time.perf_counter()
             masked_image.apply(image, result.usable)
             times["masked_image"].append((time.perf_counter() - t2) * 1e3)
-            del orb_only
     return {k: float(np.median(v)) for k, v in times.items()}
 
 

@@ -39,7 +39,12 @@ def debug_image(types: MessageTypes, header: Any, image: Any, result: FilterResu
     """The bgr8 overlay: sky blue, kept red, FoV circle, one-line legend."""
     drawn = overlay.draw(image, result.points, result.is_sky, result.fov,
                          overlay.legend_text(result.n_kept, result.n_sky, ms))
-    msg = image_conversion.fill_image(types.image(), drawn, "bgr8")
+    return _image(types, header, drawn, "bgr8")
+
+
+def _image(types: MessageTypes, header: Any, array: Any, encoding: str) -> Any:
+    """An Image message of ``array`` with the input's header."""
+    msg = image_conversion.fill_image(types.image(), array, encoding)
     msg.header = header
     return msg
 
@@ -47,17 +52,9 @@ def debug_image(types: MessageTypes, header: Any, image: Any, result: FilterResu
 def mask_images(types: MessageTypes, header: Any, usable: Any, want_usable: bool,
                 want_ignore: bool) -> tuple[Any | None, Any | None]:
     """(``~/mask``: 255 = usable, ``~/ignore_mask``: 255 = ignore), mono8, the input header."""
-    out: list[Any | None] = []
-    for wanted, values in ((want_usable, usable), (want_ignore, None)):
-        if not wanted:
-            out.append(None)
-            continue
-        if values is None:
-            values = 255 - usable
-        msg = image_conversion.fill_image(types.image(), values, "mono8")
-        msg.header = header
-        out.append(msg)
-    return out[0], out[1]
+    mask = _image(types, header, usable, "mono8") if want_usable else None
+    ignore = _image(types, header, 255 - usable, "mono8") if want_ignore else None
+    return mask, ignore
 
 
 def image_masked(types: MessageTypes, header: Any, pixels: Any, encoding: str,
@@ -70,7 +67,4 @@ def image_masked(types: MessageTypes, header: Any, pixels: Any, encoding: str,
     else:
         source = pipeline_image
         out_encoding = "mono8" if pipeline_image.ndim == 2 else "bgr8"
-    msg = image_conversion.fill_image(types.image(), masked_image.apply(source, usable),
-                                      out_encoding)
-    msg.header = header
-    return msg
+    return _image(types, header, masked_image.apply(source, usable), out_encoding)

@@ -119,10 +119,21 @@ def compressed_to_array(msg: Any, max_pixels: int = 16_000_000) -> np.ndarray:
     return image
 
 
+def decode_message(msg: Any, compressed: bool,
+                   max_pixels: int) -> tuple[np.ndarray, np.ndarray, str]:
+    """(uint8 mono or BGR array for the pipeline, the pixels in the message's own encoding,
+    that encoding) of an Image or CompressedImage; a compressed image's own pixels are the
+    decoded array, its encoding ``compressed``."""
+    if compressed:
+        image = compressed_to_array(msg, max_pixels)
+        return image, image, "compressed"
+    pixels, encoding = native_pixels(msg, max_pixels)
+    return to_pipeline_array(pixels, encoding), pixels, encoding
+
+
 def message_to_array(msg: Any, compressed: bool, max_pixels: int) -> np.ndarray:
     """An Image or CompressedImage message as a uint8 array (mono or BGR)."""
-    return (compressed_to_array(msg, max_pixels) if compressed
-            else image_to_array(msg, max_pixels))
+    return decode_message(msg, compressed, max_pixels)[0]
 
 
 def array_to_image_fields(image: np.ndarray, encoding: str | None = None) -> dict[str, Any]:

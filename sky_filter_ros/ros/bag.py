@@ -127,13 +127,8 @@ class _FrameProcessor:
         if not hasattr(self._local, "filter"):
             self._local.filter = self._filter.reconfigure()
         t0 = time.perf_counter()
-        limit = self._filter.settings.max_image_pixels
-        if self._compressed:
-            image = image_conversion.compressed_to_array(msg, limit)
-            pixels, encoding = image, "compressed"
-        else:
-            pixels, encoding = image_conversion.native_pixels(msg, limit)
-            image = image_conversion.to_pipeline_array(pixels, encoding)
+        image, pixels, encoding = image_conversion.decode_message(
+            msg, self._compressed, self._filter.settings.max_image_pixels)
         opts = self._options
         result = self._local.filter.process(image, with_mask=opts.masks or opts.image_masked)
         cloud, sky = frame_outputs.keypoint_clouds(self._types, msg.header, result,

@@ -198,13 +198,8 @@ class SkyFilterNode(Node):
                        and self.pub_masked.get_subscription_count() > 0)
         with_mask = (want_mask or want_ignore or want_masked) and self._mask_possible(f)
         try:
-            if compressed:
-                image = image_conversion.compressed_to_array(msg, f.settings.max_image_pixels)
-                pixels, encoding = image, "compressed"
-            else:
-                pixels, encoding = image_conversion.native_pixels(msg,
-                                                                  f.settings.max_image_pixels)
-                image = image_conversion.to_pipeline_array(pixels, encoding)
+            image, pixels, encoding = image_conversion.decode_message(
+                msg, compressed, f.settings.max_image_pixels)
             self._check_input(image, f)
             result = f.process(image, with_mask=with_mask)
         except InputError as exc:
@@ -239,7 +234,7 @@ class SkyFilterNode(Node):
 
     def _check_input(self, image: Any, f: SkyFilter) -> None:
         """Say once when greyscale frames meet a model trained on colour: it removes many more
-        non-sky keypoints on them (README, "Mono cameras")."""
+        non-sky keypoints on them (README, "Greyscale (mono) cameras")."""
         if self._warned_input or image.ndim != 2 or f.model.input_kind != "colour":
             return
         self._warned_input = True
