@@ -200,9 +200,10 @@ DUAL_RADIUS_RATIO = 0.9  # the two lenses are the same optics: radii within 10%
 DUAL_MIN_RADIUS = 0.35  # of the frame height: smaller "circles" are content, not a lens
 RIM_RAYS = 360
 #: grey levels above the border's own that count as lens content, tried in turn: a dim lens
-#: periphery (Theta S) needs a low one, glare on the lens barrel or flare a high one; the level
-#: whose rim the most rays agree on wins
-RIM_LEVELS = (6, 10, 15, 20, 30)
+#: periphery (the Theta S live stream fades to 3-6 grey levels above its black border) needs a
+#: low one, glare on the lens barrel or flare a high one; the level whose rim the most rays
+#: agree on wins. Below 3 the border's own compression noise starts to count as content.
+RIM_LEVELS = (3, 4, 6, 10, 15, 20, 30)
 RIM_MIN_SUPPORT = 0.2  # share of the rays that must agree with the fitted rim
 RIM_TOLERANCE = 3.0  # pixels: a ray agrees with a circle when its rim point is this close
 RIM_DRAWS = 300  # random three-point circles tried

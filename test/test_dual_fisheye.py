@@ -28,10 +28,14 @@ HAND_MEASURED = {
                                              6.0),
     "dualfisheye_forest_cynricfu_maxresdefault.jpg": (((479.8, 478.8, 478.1),
                                                        (1446.3, 478.2, 461.5)), 6.0),
-    # a dim live-stream frame whose lens periphery is barely above the black border: the
-    # detected circles sit up to 15 px inside the hand-read rim (a known miss, README)
-    "thetaS_indoor_robinlab_img_capture_example.png": (((340.5, 311.0, 327.1),
-                                                        (1018.0, 319.8, 329.2)), 16.0),
+    # a dim live-stream frame whose lens periphery fades to a few grey levels above the border,
+    # with dark objects at the rim and flare outside it on one side of each lens: read on
+    # 13 / 16 rays every 15 degrees from a rough centre (2 px steps), leaving out the rays cut
+    # by the frame's top, lost in dark content (lower left) or running into flare (residuals
+    # within 3.4 / 6.0 px); checked against the first and last lit row and column of the frame
+    # (both lenses touch the frame's top edge: the top rim is within 4 px of y = 0)
+    "thetaS_indoor_robinlab_img_capture_example.png": (((342.0, 334.2, 330.6),
+                                                        (1018.3, 332.8, 331.9)), 6.0),
 }
 
 
