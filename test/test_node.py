@@ -133,6 +133,56 @@ def test_malformed_frames_are_counted_and_survived(ros, start_node, fisheye_fram
     assert sum("frame dropped (unknown_encoding)" in line for line in node.lines) == 1
 
 
+def test_dual_fisheye_frames_over_dds(ros, start_node, reference):
+    """The Ricoh Theta S live-stream frame (both lenses side by side, 1360x680, from
+    ../shared/data_unlabelled): the node finds both circles and says so in /diagnostics, keeps
+    no keypoint outside them, and takes two circles set by hand at run time."""
+    from helpers import ROOT
+
+    from sky_filter_ros.fov import FovSettings
+
+    path = (ROOT.parent / "shared" / "data_unlabelled" / "dual_fisheye"
+            / "thetaS_indoor_robinlab_img_capture_example.png")
+    if not path.exists():
+        pytest.skip(f"{path} is not here (CI has ../shared; see its README)")
+    frame = cv2.imread(str(path))
+    node = start_node()
+    sender = FrameSender(ros)
+    diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
+    assert sender.wait_connected(), node.output()
+    found = detect_fov(frame)
+    assert found.kind == "dual"
+
+    def reported(fov_text: str):
+        def check(msg) -> bool:
+            values = {kv.key: kv.value for s in msg.status for kv in s.values}
+            return values.get("field_of_view") == fov_text
+        return diagnostics.wait(check, timeout=5.0)
+
+    points = keypoint_cloud.decode(sender.send(image_msg(frame, 4000)))
+    expected = reference.process(frame, found)
+    np.testing.assert_array_equal(points["x"], expected.points[~expected.is_sky, 0])
+    assert found.inside(np.column_stack([points["x"], points["y"]])).all()
+    assert (points["x"] < 680).sum() > 100 and (points["x"] >= 680).sum() > 100
+    assert reported(found.describe()) is not None, node.output()
+
+    # the circles first (taken while auto ignores them), then the mode that uses them: one by
+    # one, as `ros2 param set` does (SetParameters applies several one after another)
+    by_hand = {"fov.center_x": 342.0, "fov.center_y": 334.0, "fov.radius": 250.0,
+               "fov.center2_x": 1018.0, "fov.center2_y": 333.0, "fov.radius2": 200.0}
+    assert all(r.successful for r in set_parameters(ros, by_hand))
+    assert set_parameters(ros, {"fov.mode": "dual"})[0].successful
+    points = keypoint_cloud.decode(sender.send(image_msg(frame, 4001)))
+    settings = FovSettings(mode="dual", center_x=342, center_y=334, radius=250, center2_x=1018,
+                           center2_y=333, radius2=200)
+    expected = reference.reconfigure(fov=settings).process(frame)
+    np.testing.assert_array_equal(points["x"], expected.points[~expected.is_sky, 0])
+    assert reported(expected.fov.describe()) is not None, node.output()
+    assert expected.fov.describe() == "dual: (342.0, 334.0) r 250.0; (1018.0, 333.0) r 200.0"
+    bad = set_parameters(ros, {"fov.radius2": -1.0})[0]
+    assert not bad.successful and "radius2" in bad.reason, bad.reason
+
+
 def test_sigterm_shuts_down_cleanly(start_node):
     node = start_node()
     assert node.stop(signal.SIGTERM) == 0, node.output()
