@@ -64,9 +64,22 @@ def _boxes(x: np.ndarray, y: np.ndarray, radius: int, width: int, height: int) -
 
 
 def _gradient(grey: np.ndarray) -> np.ndarray:
+    """|Sobel x| + |Sobel y| as float32 (exact integers: at most 2040 on 8-bit grey)."""
     gx = cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3)
     gy = cv2.Sobel(grey, cv2.CV_16S, 0, 1, ksize=3)
-    return (np.abs(gx.astype(np.float32)) + np.abs(gy.astype(np.float32)))
+    return cv2.add(cv2.absdiff(gx, 0), cv2.absdiff(gy, 0), dtype=cv2.CV_32F)
+
+
+def _at_least_percentile(values: np.ndarray, percent: float) -> np.ndarray:
+    """``values >= np.percentile(values, percent)`` for uint8 values, from a histogram: the
+    same pixels (the percentile lies between two neighbouring order statistics, and no value
+    lies strictly between those), without sorting the frame."""
+    counts = np.cumsum(np.bincount(values.ravel(), minlength=256))
+    rank = percent / 100.0 * (values.size - 1)
+    low = int(np.searchsorted(counts, int(np.floor(rank)), side="right"))
+    high = int(np.searchsorted(counts, int(np.ceil(rank)), side="right"))
+    at = low if low == high or rank == np.floor(rank) else high
+    return values >= at
 
 
 def _regions(eighth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -77,9 +90,9 @@ def _regions(eighth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     gradient is high, reads the region beside it.
     """
     grey = cv2.cvtColor(eighth, cv2.COLOR_BGR2GRAY)
-    value = eighth.max(axis=2)
+    value = cv2.max(cv2.max(eighth[:, :, 0], eighth[:, :, 1]), eighth[:, :, 2])
     smooth = _gradient(grey) < EIGHTH_SMOOTH_GRADIENT
-    bright = value >= np.percentile(value, BRIGHT_PERCENTILE)
+    bright = _at_least_percentile(value, BRIGHT_PERCENTILE)
     n, labels, stats, _ = cv2.connectedComponentsWithStats((smooth & bright).astype(np.uint8),
                                                            connectivity=8)
     area = stats[:, cv2.CC_STAT_AREA].astype(np.float32) / float(labels.size)
@@ -97,6 +110,10 @@ def _regions(eighth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 TEXTURE: tuple[str, ...] = tuple(n for n in NAMES if n.startswith(("grad_", "smooth_", "edge_")))
 DENSITY: tuple[str, ...] = tuple(n for n in NAMES if n.startswith("kp_density_"))
+#: the texture columns of the two smallest boxes (8 and 24 px): the wider ones took a textured
+#: cloud cover for structure on a camera left out of training (the training report's table)
+TEXTURE_NEAR: tuple[str, ...] = tuple(n for n in TEXTURE
+                                      if int(n.rsplit("_", 1)[1]) <= 4 * TEXTURE_RADII[1])
 REGIONS: tuple[str, ...] = tuple(n for n in NAMES if n not in TEXTURE and n not in DENSITY)
 
 
@@ -113,7 +130,7 @@ def columns(quarter: np.ndarray, points: np.ndarray, large_mean: np.ndarray,
     y = np.clip((points[:, 1] / 4.0).astype(np.intp), 0, height - 1)
     out: dict[str, np.ndarray] = {}
     if wanted & set(TEXTURE):
-        out.update(_texture(quarter, x, y))
+        out.update(_texture(quarter, x, y, wanted))
     if wanted & set(DENSITY):
         out.update(_density(x, y, width, height))
     if wanted & set(REGIONS):
@@ -121,23 +138,33 @@ def columns(quarter: np.ndarray, points: np.ndarray, large_mean: np.ndarray,
     return out
 
 
-def _texture(quarter: np.ndarray, x: np.ndarray, y: np.ndarray) -> dict[str, np.ndarray]:
-    """Gradient energy, share of smooth pixels and edge density in boxes of 8 to 96 px."""
+def _texture(quarter: np.ndarray, x: np.ndarray, y: np.ndarray,
+             wanted: set[str] | frozenset[str]) -> dict[str, np.ndarray]:
+    """Gradient energy, share of smooth pixels and edge density in boxes of 8 to 96 px: the
+    maps and box sums of the ``wanted`` columns only (a model reads a few of the twelve)."""
     height, width = quarter.shape[:2]
+    asked = {(m, r) for m in ("grad_mean", "smooth_share", "edge_density")
+             for r in TEXTURE_RADII if f"{m}_{4 * r}" in wanted}
+    maps = {m for m, _ in asked}
     grey = cv2.cvtColor(quarter, cv2.COLOR_BGR2GRAY)
-    gradient = _gradient(grey)
-    integrals = {
-        "grad_mean": cv2.integral(gradient, sdepth=cv2.CV_64F),
-        "smooth_share": cv2.integral((gradient < SMOOTH_GRADIENT).astype(np.uint8),
-                                     sdepth=cv2.CV_32S),
-        "edge_density": cv2.integral(cv2.Canny(grey, CANNY_LOW, CANNY_HIGH) // 255,
-                                     sdepth=cv2.CV_32S),
-    }
+    integrals = {}
+    if maps & {"grad_mean", "smooth_share"}:
+        gradient = _gradient(grey)
+        if "grad_mean" in maps:
+            integrals["grad_mean"] = cv2.integral(gradient, sdepth=cv2.CV_64F)
+        if "smooth_share" in maps:
+            integrals["smooth_share"] = cv2.integral(
+                (gradient < SMOOTH_GRADIENT).astype(np.uint8), sdepth=cv2.CV_32S)
+    if "edge_density" in maps:
+        edges = cv2.bitwise_and(cv2.Canny(grey, CANNY_LOW, CANNY_HIGH), 1)  # 255 -> 1
+        integrals["edge_density"] = cv2.integral(edges, sdepth=cv2.CV_32S)
     out = {}
     for radius in TEXTURE_RADII:
-        boxes = _boxes(x, y, radius, width, height)
-        for name, integral in integrals.items():
-            out[f"{name}_{4 * radius}"] = boxes.sums(integral) / boxes.area
+        names = [m for m in integrals if (m, radius) in asked]
+        if names:
+            boxes = _boxes(x, y, radius, width, height)
+            for name in names:
+                out[f"{name}_{4 * radius}"] = boxes.sums(integrals[name]) / boxes.area
     return out
 
 

@@ -42,6 +42,14 @@ def load_sample(row: dict[str, str]) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return image, sky, void
 
 
+def as_learnt(sky: np.ndarray, model_file) -> np.ndarray:
+    """A sky mask in the label convention the model was trained in (recorded in its file)."""
+    from sky_filter_ros.evaluation.labels import tree_convention
+
+    convention = model_file.metadata["training_data"].get("label_convention", "as-labelled")
+    return tree_convention(sky) if convention == "tree" else sky
+
+
 def console_script(name: str) -> str:
     """A console script of this environment (the venv's bin/ beside sys.executable)."""
     candidate = Path(sys.executable).parent / name

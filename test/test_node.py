@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from helpers import as_learnt
 from ros_helpers import NODE, Collector, FrameSender, image_msg, set_parameters
 from sensor_msgs.msg import Image
 
@@ -50,8 +51,9 @@ def test_node_outputs_match_pipeline(ros, start_node, fisheye_frames, reference)
         np.testing.assert_array_equal(points["octave"], expected.octave[kept])
         np.testing.assert_allclose(points["sky_probability"], expected.sky_probability[kept])
         assert np.all(points["sky_probability"] < reference.settings.sky_threshold)
-        shares_all.append(_sky_share(expected.points, sky))
-        shares_kept.append(_sky_share(expected.points[kept], sky))
+        learnt = as_learnt(sky, reference.model)  # the labels in the model's own convention
+        shares_all.append(_sky_share(expected.points, learnt))
+        shares_kept.append(_sky_share(expected.points[kept], learnt))
         overlay = debug.find(lambda m, s=1000 + i: m.header.stamp.sec == s)
         assert overlay.encoding == "bgr8" and (overlay.height, overlay.width) == image.shape[:2]
         drawn = image_conversion.image_to_array(overlay)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from helpers import as_learnt
 
 import sky_filter_ros.features as features
 from sky_filter_ros.errors import IncompatibleModel, InputError, SettingsError
@@ -82,6 +83,7 @@ def test_threshold_is_monotonic(sky_filter, fisheye_frames):
 def test_sky_keypoints_are_found_on_labelled_frames(sky_filter, fisheye_frames):
     for image, sky in fisheye_frames:
         r = sky_filter.process(image)
+        sky = as_learnt(sky, sky_filter.model)  # the shipped model follows the tree convention
         labels = sky[r.points[:, 1].astype(int), r.points[:, 0].astype(int)]
         # at least 80% of the classified keypoints agree with the mask on these frames
         assert np.mean(labels == r.is_sky) > 0.8
@@ -179,6 +181,35 @@ def test_feature_matrix_columns_follow_the_schema(fisheye_frames):
     np.testing.assert_array_equal(x_all[:, cols], image[ys, xs].astype(np.float32))
     _, x_some, _ = features.extract(image, OrbSettings(n_features=300), fov, cols)
     np.testing.assert_array_equal(x_some, x_all[:, cols])
+
+
+def test_structure_columns_alone_equal_their_columns_of_the_whole_matrix(fisheye_frames):
+    """The texture maps and box sums are made only for the columns a model reads: each asked
+    for alone, or a family at a time, gives exactly its columns of the whole matrix."""
+    from sky_filter_ros import structure
+
+    image = fisheye_frames[1][0]
+    keypoints, x_all, fov = features.extract(image, OrbSettings(n_features=600))
+    subsets = [[n] for n in structure.TEXTURE] + [list(structure.TEXTURE_NEAR),
+                                                  list(structure.REGIONS),
+                                                  list(structure.DENSITY)]
+    for names in subsets:
+        cols = features.column_indices(names)
+        x = features.feature_matrix(image, keypoints, fov, cols)
+        np.testing.assert_array_equal(x, x_all[:, cols], err_msg=str(names))
+
+
+def test_bright_share_from_the_histogram_is_numpys_percentile():
+    from sky_filter_ros.structure import _at_least_percentile
+
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        values = rng.integers(0, rng.integers(1, 257), rng.integers(1, 400)).astype(np.uint8)
+        if rng.random() < 0.2:
+            values[:] = values[0]  # a flat frame
+        for percent in (0.0, 40.0, 100.0, float(rng.uniform(0, 100))):
+            np.testing.assert_array_equal(_at_least_percentile(values, percent),
+                                          values >= np.percentile(values, percent))
 
 
 def _reference_stats(pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -16,7 +16,7 @@ from sky_filter_ros.evaluation.labels import label_keypoints, tree_convention
 from sky_filter_ros.features import OrbSettings
 from sky_filter_ros.fov import detect_fov
 from sky_filter_ros.pipeline import SkyFilter
-from sky_filter_training import extract, samples
+from sky_filter_training import extract, fit, samples
 
 
 def test_labels_on_a_hand_made_mask():
@@ -170,7 +170,7 @@ def test_tiny_end_to_end_run(tmp_path):
     run = subprocess.run([console_script("sky-filter-train"), "run", str(SAMPLES), "--out",
                           str(out), "--model-out", str(model_path), "--n-iter", "2", "--jobs",
                           "1", "--n-features", "800", "--quiet", "--name", "tiny", "--loso",
-                          "--compare-features", "colour"],
+                          "--compare-features", "colour", "--label-convention", "tree"],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     assert "grouped validation: mean per-source balanced accuracy" in run.stdout
@@ -197,6 +197,8 @@ def test_tiny_end_to_end_run(tmp_path):
         np.testing.assert_array_equal(f.process(image).sky_probability, trained)
     meta = f.model.metadata
     assert meta["training_data"]["images"] == 8 and meta["feature_schema"]
+    assert meta["training_data"]["label_convention"] == "tree"  # the store's, recorded
+    assert meta["feature_names"] == list(fit.DEFAULT_FEATURES)
     card = subprocess.run([console_script("sky-filter-train"), "card", str(out / "report" /
                                                                           "report.json"),
                            "--model", str(model_path), "--out", str(tmp_path / "card.md")],
@@ -204,6 +206,8 @@ def test_tiny_end_to_end_run(tmp_path):
     assert card.returncode == 0, card.stderr
     text = (tmp_path / "card.md").read_text()
     assert f"SHA-256 `{f.model.sha256}`" in text and "**Unseen cameras**" in text
+    assert "Label convention: **tree**" in text
+    assert "smooth bright regions" in text and "(8 px, 24 px boxes)" in text
     held = meta["validation"]["leave_one_source_out"]["per_source"]
     assert held["camvid"]["balanced_accuracy"] == pytest.approx(
         summary["unseen_camera"]["loso"]["camvid"]["all"]["balanced_accuracy"])
@@ -251,8 +255,11 @@ def test_shipped_model_reproduces_its_recorded_validation(shared_data):
     items = [i for i in datasets.open_any(shared_data).items
              if f"{i.source}/{i.group}" in groups]
     label, prob, source = [], [], []
+    convention = meta["training_data"]["label_convention"]  # the masks as the model learnt them
     for item in items:
         image, sky, void = item.load()
+        if convention == "tree":
+            sky = tree_convention(sky)
         r = f.process(image, detect_fov(image))  # per image, as training detects it
         lab = label_keypoints(r.points, sky, void)
         label.append(lab.is_sky[lab.keep])
@@ -296,3 +303,11 @@ def test_the_mask_judged_in_training_is_the_mask_the_node_makes():
     frames = [mask.Frame(i, None, None, None) for i in items]
     counts = mask.judge(frames, shipped.mask, OrbSettings(), (0,), MaskSettings(), judge)[0]
     assert evaluate.evaluate_masks(SkyFilter.load(), items) == mask_scoring.summarise(counts)
+
+
+def test_features_option_takes_a_named_set_or_names():
+    assert fit.feature_names("") == list(fit.DEFAULT_FEATURES)
+    assert fit.feature_names("colour+density") == list(fit.COLOUR_FEATURES) + [
+        "kp_density_24", "kp_density_96"]
+    assert fit.feature_names("centre_b, kp_size") == ["centre_b", "kp_size"]
+    assert len(fit.DEFAULT_FEATURES) == 51 and "radius_norm" not in fit.DEFAULT_FEATURES

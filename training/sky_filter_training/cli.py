@@ -52,19 +52,20 @@ def cmd_extract(args) -> dict:
     return summary
 
 
-def _store_input(out: Path) -> str:
-    """What the store's images were: ``colour``, or ``mono`` (extracted with --mono)."""
+def _store_field(out: Path, key: str, default: str) -> str:
+    """What the store's images were (``input``: ``colour``, or ``mono`` when extracted with
+    --mono) or how they were labelled (``label_convention``), from its first sample file."""
     first = next(iter(sorted((out / "samples").glob("*.npz"))), None)
     if first is None:
-        return "colour"
+        return default
     with np.load(first) as d:
-        return str(d["input"]) if "input" in d else "colour"
+        return str(d[key]) if key in d else default
 
 
 def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     out = Path(args.out)
     store = samples.load_store(out, image_ids)
-    names = list(args.features.split(",")) if args.features else list(fit.DEFAULT_FEATURES)
+    names = fit.feature_names(args.features)
     columns = column_indices(names)
     train, val = (samples.group_split(store, seed=args.seed) if args.split == "group"
                   else samples.random_split(store, seed=args.seed))
@@ -111,7 +112,8 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         "keypoints": int(len(store)), "sources": sorted(set(store.sources)),
         "per_source_keypoints": {s: int((store.source == s).sum()) for s in set(store.sources)},
         "balanced_training_rows": int(len(train_bal)), "split": args.split, "seed": args.seed,
-        "terms": args.terms, "input": _store_input(out),
+        "terms": args.terms, "input": _store_field(out, "input", "colour"),
+        "label_convention": _store_field(out, "label_convention", "as-labelled"),
     }
     val_meta = {"mean_per_source_balanced_accuracy": headline.mean_per_source_balanced_accuracy,
                 "per_source_balanced_accuracy": {
@@ -279,7 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="rows per class per source (default: as many as the smaller allows)")
         p.add_argument("--global-balance", action="store_true",
                        help="balance the pooled set instead of each source")
-        p.add_argument("--features", help="comma-separated feature names (default: context)")
+        p.add_argument("--features", help="comma-separated feature names, or a named set ("
+                       + ", ".join(sorted(fit.FEATURE_SETS)) + "); default: the shipped set")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--name", default="sky_filter")
         p.add_argument("--terms", default="", help="licence / terms of the training data")
@@ -346,7 +349,9 @@ def main(argv: list[str] | None = None) -> int:
                        "terms": meta["training_data"].get("terms", ""),
                        "sha256": loaded.sha256, "model_bytes": Path(args.model).stat().st_size,
                        "mask": loaded.mask_metadata, "report_path": args.report,
-                       "mask_report_path": args.mask_report, "input": loaded.input_kind}
+                       "mask_report_path": args.mask_report, "input": loaded.input_kind,
+                       "label_convention": meta["training_data"].get("label_convention",
+                                                                     "as-labelled")}
             card = report.model_card(summary)
             Path(args.out).write_text(card)
             print(f"wrote {args.out}")

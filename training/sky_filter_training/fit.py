@@ -41,16 +41,29 @@ PREDICT_BUDGET_MS = 10.0  # per 2000 keypoints, one core
 #: else on every camera), no descriptor bits (alone they score about 0.6).
 COLOUR_FEATURES: tuple[str, ...] = tuple(n for n in features.CONTEXT_FEATURES
                                          if n != "radius_norm" and n not in structure.NAMES)
-#: What the shipped model reads: those, and the density of the frame's keypoints around each
-#: one, the structure family that helped most on sources left out of training (the training
-#: report's feature-set table).
-DEFAULT_FEATURES: tuple[str, ...] = COLOUR_FEATURES + structure.DENSITY
+#: What the shipped model reads: those, the density of the frame's keypoints around each one,
+#: where it sits among the frame's smooth bright regions and its colour relative to the largest
+#: one (the frame's own sky), and the texture of the two smallest boxes: the set that did best
+#: on sources left out of training (the training report's feature-set table).
+DEFAULT_FEATURES: tuple[str, ...] = (COLOUR_FEATURES + structure.DENSITY + structure.REGIONS
+                                     + structure.TEXTURE_NEAR)
 #: Feature sets the training report compares on seen (grouped) and unseen (LOSO) cameras.
 FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "colour": COLOUR_FEATURES,
+    "colour+density": COLOUR_FEATURES + structure.DENSITY,
     "colour+texture": COLOUR_FEATURES + structure.TEXTURE,
     "colour+structure": COLOUR_FEATURES + structure.NAMES,
 }
+
+
+def feature_names(spec: str | None) -> list[str]:
+    """The features of ``--features``: a named set of FEATURE_SETS, comma-separated names, or
+    the shipped set when empty."""
+    if not spec:
+        return list(DEFAULT_FEATURES)
+    if spec in FEATURE_SETS:
+        return list(FEATURE_SETS[spec])
+    return [n.strip() for n in spec.split(",") if n.strip()]
 
 
 def estimator_and_space(kind: str, seed: int):

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sky_filter_ros import overlay
+from sky_filter_ros import overlay, structure
 from sky_filter_ros.evaluation import scoring as metrics
 
 
@@ -313,6 +313,21 @@ def tradeoff_figure(path: Path, label: np.ndarray, probability: np.ndarray,
     plt.close(fig)
 
 
+def _feature_families(names: list[str]) -> str:
+    """The feature families a model reads, in words, for its card."""
+    families = [("colour and keypoint statistics", True),
+                ("the density of the frame's keypoints around each keypoint",
+                 any(n in structure.DENSITY for n in names)),
+                ("its place among the frame's smooth bright regions and its colour relative to "
+                 "the largest (the frame's own sky)", any(n in structure.REGIONS for n in names)),
+                ("the texture around it (" + ", ".join(sorted(
+                    {n.rsplit("_", 1)[1] + " px" for n in names if n in structure.TEXTURE},
+                    key=lambda r: int(r.split()[0]))) + " boxes)",
+                 any(n in structure.TEXTURE for n in names))]
+    chosen = [text for text, used in families if used]
+    return ", ".join(chosen[:-1]) + (" and " if len(chosen) > 1 else "") + chosen[-1]
+
+
 def model_card(summary: dict) -> str:
     """The model card shipped beside a model file, from its training report's summary."""
     v = summary["validation"]["group"]
@@ -326,8 +341,8 @@ def model_card(summary: dict) -> str:
         "",
         f"- **What**: classifies an ORB keypoint as sky (p >= `sky_threshold`) from "
         f"{len(summary['feature_names'])} features of feature schema "
-        f"`{summary.get('feature_schema', '')}`: colour and keypoint statistics, and the density "
-        "of the frame's keypoints around each one (no pixel position, no descriptor bits).",
+        f"`{summary.get('feature_schema', '')}`: {_feature_families(summary['feature_names'])} "
+        "(no pixel position, no descriptor bits).",
         f"- **Model**: {summary['estimator']} {summary['best_params']}; {summary['n_trees']} "
         f"trees, depth {summary['depth']}, {summary['n_nodes']} nodes, "
         f"{summary['model_bytes']} bytes, stored as node arrays (no pickled estimator). Content "
@@ -342,7 +357,11 @@ def model_card(summary: dict) -> str:
         + (" (colour input is greyed first)" if summary.get("input") == "mono" else "") + ".",
         f"- **Training data**: `{summary['data']}`, {summary['images']} real photos, "
         f"{summary['keypoints']} labelled keypoints (void dropped), sources "
-        f"{', '.join(summary['sources'])}; balanced per source by undersampling.",
+        f"{', '.join(summary['sources'])}; balanced per source by undersampling. Label "
+        f"convention: **{summary.get('label_convention', 'as-labelled')}**"
+        + (" (every mask relabelled as CamVid and ADE20K label trees: the sky seen between "
+           "branches counts as tree; README, Accuracy)"
+           if summary.get("label_convention") == "tree" else " (the masks as they are)") + ".",
         f"- **Terms of the data**: {summary.get('terms') or 'see the README'}. This model file "
         "is made from them and is for research use.",
         f"- **Seen cameras** (grouped split, held-out groups "
