@@ -167,6 +167,9 @@ def test_readers_name_what_they_skip(tmp_path):
 
 def test_tiny_end_to_end_run(tmp_path):
     out, model_path = tmp_path / "run", tmp_path / "tiny.joblib"
+    (out / "report").mkdir(parents=True)
+    stale = out / "report" / "failure_camvid_9999.jpg"  # an earlier run's gallery
+    stale.write_bytes(b"old")
     run = subprocess.run([console_script("sky-filter-train"), "run", str(SAMPLES), "--out",
                           str(out), "--model-out", str(model_path), "--n-iter", "2", "--jobs",
                           "1", "--n-features", "800", "--quiet", "--name", "tiny", "--loso",
@@ -179,7 +182,7 @@ def test_tiny_end_to_end_run(tmp_path):
     # leave-one-source-out: every source scored by a model fitted without it
     assert "## A camera it has never seen: leave-one-source-out" in report
     assert "| colour | 36 | rf |" in report and (out / "report" / "tradeoff_loso.png").exists()
-    assert list((out / "report").glob("failure_*.jpg"))
+    assert list((out / "report").glob("failure_*.jpg")) and not stale.exists()
     summary = json.loads((out / "report" / "report.json").read_text())
     assert set(summary["unseen_camera"]["loso"]) == {"camvid", "fisheye_gnss_sky",
                                                      "wsiseg_allsky"}

@@ -247,7 +247,10 @@ GALLERY_COLOURS = {"wrongly removed (non-sky called sky)": (255, 0, 255),
 def failure_gallery(out_dir: Path, store_dir: Path, samples, held_out,
                     per_source: int = 2) -> dict[str, str]:
     """Per held-out source, the frames with the most wrongly removed non-sky keypoints:
-    magenta wrongly removed, cyan wrongly kept, green right, beside the sky mask."""
+    magenta wrongly removed, cyan wrongly kept, green right, beside the sky mask. The gallery
+    of an earlier run in the same folder goes first: its frames are not this model's worst."""
+    for old in Path(out_dir).glob("failure_*.jpg"):
+        old.unlink()
     figures = {}
     for h in held_out:
         images = samples.image[h.rows]
