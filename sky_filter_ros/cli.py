@@ -122,9 +122,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         items = [i for i in items if f"{i.source}/{i.group}" in groups]
         print(f"evaluating on the model's validation groups {sorted(groups)} ({len(items)} "
               f"images); static mask fitted on the other {len(fit_items)} images")
+    # by default the masks are read the way the model learnt them (recorded in its file)
+    convention = args.label_convention or sky_filter.model.metadata.get(
+        "training_data", {}).get("label_convention", "as-labelled")
     summary = evaluate.evaluate(sky_filter, items, Path(args.out) if args.out else None,
-                                fit_items, args.label_convention, args.mono)
-    print(f"label convention: {args.label_convention}; input: {summary['input']}")
+                                fit_items, convention, args.mono)
+    print(f"label convention: {convention}; input: {summary['input']}")
     print(evaluate.table(summary))
     print(f"static mask region per source: {json.dumps(summary['static_mask_fractions'])} "
           f"(chosen on {summary['static_mask_fit_on']}); ms per frame: "
@@ -279,9 +282,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluate on the validation groups the model file records, and fit the "
                    "static mask on the other images of DATA")
     p.add_argument("--limit-per-source", type=int, default=0)
-    p.add_argument("--label-convention", choices=["as-labelled", "tree"], default="as-labelled",
+    p.add_argument("--label-convention", choices=["as-labelled", "tree"], default=None,
                    help="tree: score against masks relabelled as CamVid and ADE20K label trees "
-                   "(sky seen through a crown or between branches counts as tree)")
+                   "(sky seen through a crown or between branches counts as tree); default: "
+                   "the convention the model was trained in (recorded in its file)")
     p.add_argument("--mono", action="store_true",
                    help="feed every frame as a greyscale camera gives it (mono8): what a "
                    "monochrome camera gets from the colour-trained model")

@@ -96,6 +96,10 @@ def test_evaluate_cli_on_the_samples(tmp_path):
     assert model_score > summary["per_source"]["fisheye_gnss_sky"]["static_mask"]["all"][
         "balanced_accuracy"]
     assert "total / model" in run.stdout
+    # scored the way the shipped model learnt its labels, unless told otherwise
+    assert summary["label_convention"] == SkyFilter.load().model.metadata["training_data"][
+        "label_convention"] == "tree"
+    assert "label convention: tree;" in run.stdout
 
 
 def test_evaluate_a_bag_with_masks(tmp_path):
