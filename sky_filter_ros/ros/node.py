@@ -26,6 +26,7 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
@@ -307,6 +308,11 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:
+        # SIGINT / SIGTERM shut the context down while spin was making its next wait set
+        # (rclpy's signal handler runs apart from the executor): a clean stop, not a crash
+        if rclpy.ok():
+            raise
     except (ModelError, SettingsError) as exc:
         rclpy.logging.get_logger(parameters.NODE_NAME).fatal(f"cannot start: {exc}")
         code = 1
