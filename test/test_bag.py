@@ -156,6 +156,11 @@ def test_play_into_the_live_node(tmp_path, ros, start_node):
     bag_in = sample_bag.write(tmp_path / "in", rate_hz=2.0)
     node = start_node()
     clouds = Collector(ros, PointCloud2, "/test/sky_filter/keypoints")
+    # the first cloud is published as soon as the first frame arrives: the node's publisher
+    # must have discovered this subscription by then (a fixed 1 s once was not enough)
+    end = time.monotonic() + 15
+    while ros.count_publishers("/test/sky_filter/keypoints") == 0 and time.monotonic() < end:
+        time.sleep(0.05)
     time.sleep(1.0)
     play = subprocess.run([console_script("sky-filter"), "bag", "play", str(bag_in), "--remap",
                            "/test/image"], capture_output=True, text=True, timeout=60,
