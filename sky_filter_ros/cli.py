@@ -123,8 +123,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"evaluating on the model's validation groups {sorted(groups)} ({len(items)} "
               f"images); static mask fitted on the other {len(fit_items)} images")
     # by default the masks are read the way the model learnt them (recorded in its file)
-    convention = args.label_convention or sky_filter.model.metadata.get(
-        "training_data", {}).get("label_convention", "as-labelled")
+    convention = args.label_convention or sky_filter.model.label_convention
     summary = evaluate.evaluate(sky_filter, items, Path(args.out) if args.out else None,
                                 fit_items, convention, args.mono)
     print(f"label convention: {convention}; input: {summary['input']}")

@@ -190,6 +190,12 @@ class ModelFile:
         return str(self.metadata.get("training_data", {}).get("input", "colour"))
 
     @property
+    def label_convention(self) -> str:
+        """How its training masks were read: ``as-labelled``, or ``tree`` (the sky between
+        branches counted as tree; :func:`sky_filter_ros.evaluation.labels.tree_convention`)."""
+        return str(self.metadata.get("training_data", {}).get("label_convention", "as-labelled"))
+
+    @property
     def model_id(self) -> str:
         return f"{self.metadata.get('name', 'model')}@{self.sha256[:12]}"
 

@@ -46,8 +46,7 @@ def as_learnt(sky: np.ndarray, model_file) -> np.ndarray:
     """A sky mask in the label convention the model was trained in (recorded in its file)."""
     from sky_filter_ros.evaluation.labels import tree_convention
 
-    convention = model_file.metadata["training_data"].get("label_convention", "as-labelled")
-    return tree_convention(sky) if convention == "tree" else sky
+    return tree_convention(sky) if model_file.label_convention == "tree" else sky
 
 
 def console_script(name: str) -> str:

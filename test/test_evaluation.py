@@ -97,8 +97,7 @@ def test_evaluate_cli_on_the_samples(tmp_path):
         "balanced_accuracy"]
     assert "total / model" in run.stdout
     # scored the way the shipped model learnt its labels, unless told otherwise
-    assert summary["label_convention"] == SkyFilter.load().model.metadata["training_data"][
-        "label_convention"] == "tree"
+    assert summary["label_convention"] == SkyFilter.load().model.label_convention == "tree"
     assert "label convention: tree;" in run.stdout
 
 

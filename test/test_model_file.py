@@ -77,6 +77,8 @@ def test_save_load_round_trip(saved):
     m = model.load(path)
     np.testing.assert_allclose(m.ensemble.predict_proba(x), est.predict_proba(x)[:, 1], atol=1e-6)
     assert m.metadata["name"] == "t" and len(m.sha256) == 64
+    # a file that records no label convention was trained on the masks as they are
+    assert m.label_convention == "as-labelled" and m.input_kind == "colour"
 
 
 def test_missing_file(tmp_path):

@@ -8,7 +8,7 @@ import subprocess
 import cv2
 import numpy as np
 import pytest
-from helpers import SAMPLES, console_script, load_sample, sample_rows
+from helpers import SAMPLES, as_learnt, console_script, load_sample, sample_rows
 
 from sky_filter_ros.errors import DatasetError, IncompatibleModel
 from sky_filter_ros.evaluation import datasets, scoring
@@ -258,11 +258,10 @@ def test_shipped_model_reproduces_its_recorded_validation(shared_data):
     items = [i for i in datasets.open_any(shared_data).items
              if f"{i.source}/{i.group}" in groups]
     label, prob, source = [], [], []
-    convention = meta["training_data"]["label_convention"]  # the masks as the model learnt them
+    assert "label_convention" in meta["training_data"]  # recorded, not the default
     for item in items:
         image, sky, void = item.load()
-        if convention == "tree":
-            sky = tree_convention(sky)
+        sky = as_learnt(sky, f.model)  # the masks as the model learnt them
         r = f.process(image, detect_fov(image))  # per image, as training detects it
         lab = label_keypoints(r.points, sky, void)
         label.append(lab.is_sky[lab.keep])

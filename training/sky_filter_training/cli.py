@@ -350,8 +350,7 @@ def main(argv: list[str] | None = None) -> int:
                        "sha256": loaded.sha256, "model_bytes": Path(args.model).stat().st_size,
                        "mask": loaded.mask_metadata, "report_path": args.report,
                        "mask_report_path": args.mask_report, "input": loaded.input_kind,
-                       "label_convention": meta["training_data"].get("label_convention",
-                                                                     "as-labelled")}
+                       "label_convention": loaded.label_convention}
             card = report.model_card(summary)
             Path(args.out).write_text(card)
             print(f"wrote {args.out}")
