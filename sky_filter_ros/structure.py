@@ -98,7 +98,7 @@ def _regions(eighth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     area = stats[:, cv2.CC_STAT_AREA].astype(np.float32) / float(labels.size)
     area[0] = 0.0  # background
     kernel = np.ones((5, 5), np.uint8)
-    area_map = cv2.dilate(area[labels], kernel)
+    area_map = cv2.dilate(area.take(labels), kernel)
     if n <= 1:
         return area_map, np.zeros_like(area_map), np.full(4, np.nan, np.float32)
     largest = 1 + int(np.argmax(area[1:]))
@@ -171,8 +171,8 @@ def _texture(quarter: np.ndarray, x: np.ndarray, y: np.ndarray,
 def _density(x: np.ndarray, y: np.ndarray, width: int, height: int) -> dict[str, np.ndarray]:
     """How many of the frame's keypoints lie near each one, relative to the frame's mean
     density: sky has almost none except along its edge, a facade has many."""
-    counts = np.bincount(y * width + x, minlength=width * height).reshape(height, width)
-    integral = cv2.integral(counts.astype(np.float64), sdepth=cv2.CV_64F)
+    counts = np.bincount(y * width + x, minlength=width * height).astype(np.float32)
+    integral = cv2.integral(counts.reshape(height, width), sdepth=cv2.CV_64F)  # exact
     mean_density = max(len(x), 1) / float(width * height)
     out = {}
     for radius in DENSITY_RADII:
