@@ -173,7 +173,8 @@ def test_tiny_end_to_end_run(tmp_path):
     run = subprocess.run([console_script("sky-filter-train"), "run", str(SAMPLES), "--out",
                           str(out), "--model-out", str(model_path), "--n-iter", "2", "--jobs",
                           "1", "--n-features", "800", "--quiet", "--name", "tiny", "--loso",
-                          "--compare-features", "colour", "--label-convention", "tree"],
+                          "--compare-features", "colour", "--label-convention", "tree",
+                          "--loso-seeds", "2"],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     assert "grouped validation: mean per-source balanced accuracy" in run.stdout
@@ -186,6 +187,16 @@ def test_tiny_end_to_end_run(tmp_path):
     summary = json.loads((out / "report" / "report.json").read_text())
     assert set(summary["unseen_camera"]["loso"]) == {"camvid", "fisheye_gnss_sky",
                                                      "wsiseg_allsky"}
+    # the seed spread reuses the first run and adds one with seed 1
+    spread = summary["unseen_camera"]["seed_spread"]
+    assert spread["seeds"] == [0, 1] and len(spread["loso_mean"]) == 2
+    assert spread["loso_mean"][0] == pytest.approx(summary["unseen_camera"]["loso_mean"])
+    assert spread["per_source"]["camvid"]["balanced_accuracy"][0] == pytest.approx(
+        summary["unseen_camera"]["loso"]["camvid"]["all"]["balanced_accuracy"])
+    assert "### How far these figures move with the random seed (2 seeds: 0, 1)" in report
+    assert "### How few frames decide a source's figure" in report
+    assert set(summary["unseen_camera"]["worst_frames_share"]) == set(
+        summary["unseen_camera"]["loso"])
     f = SkyFilter.load(model_path)
     assert f.settings.orb.n_features == 2000  # the node's own default unless told otherwise
     f = f.reconfigure(orb=OrbSettings(n_features=800))
@@ -273,6 +284,25 @@ def test_shipped_model_reproduces_its_recorded_validation(shared_data):
         meta["validation"]["mean_per_source_balanced_accuracy"], abs=1e-9)
     assert b.mean_per_source_balanced_accuracy >= 0.88
     assert b.min_per_source_balanced_accuracy >= 0.75
+
+
+def test_worst_frames_share_counts_each_kind_of_error_per_frame():
+    from sky_filter_training.loso import HeldOut, worst_frames_share
+
+    # frame 0: 3 sky kept; frame 1: 1 non-sky removed, 1 sky kept; frame 2: 2 non-sky removed;
+    # frame 3: right everywhere
+    label = np.array([1, 1, 1, 0, 1, 0, 0, 0, 1], bool)
+    image = np.array([0, 0, 0, 1, 1, 2, 2, 3, 3], np.int32)
+    p = np.array([0.1, 0.2, 0.3, 0.9, 0.4, 0.8, 0.7, 0.1, 0.9], np.float32)
+    n = len(label)
+    store = samples.Samples(np.zeros((n, 1), np.float32), label, np.zeros(n, np.float32),
+                            np.full(n, 9.0, np.float32), image, ["a", "b", "c", "d"],
+                            ["s"] * 4, ["s/g"] * 4, [""] * 4)
+    held = HeldOut("s", 0.5, np.arange(n), p, {})
+    share = worst_frames_share(store, [held], frames=1)["s"]
+    assert share == {"frames": 4.0, "non_sky_removed": 2 / 3, "sky_kept": 3 / 4}
+    everything = worst_frames_share(store, [held], frames=2)["s"]
+    assert everything["non_sky_removed"] == 1.0 and everything["sky_kept"] == 1.0
 
 
 def test_target_threshold_meets_both_targets_on_the_worst_source():

@@ -189,6 +189,9 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
     figures["tradeoff_loso.png"] = ("leave-one-source-out: non-sky kept against sky removed per "
                                     "source as the threshold moves; dashed: the targets")
     figures.update(report.failure_gallery(report_dir, out, store, held))
+    spread = (loso.seed_spread(store, columns, held, args.loso_seeds, args.model,
+                               n_iter=args.n_iter, per_class=args.per_class, seed=args.seed,
+                               jobs=args.jobs) if args.loso_seeds > 1 else None)
     comparison = [{"features": "shipped", "n_features": len(names), "model": args.model,
                    "grouped_mean": grouped.mean_per_source_balanced_accuracy,
                    "grouped_min": grouped.min_per_source_balanced_accuracy,
@@ -212,7 +215,8 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
     print(f"leave-one-source-out: mean per-source balanced accuracy {mean:.3f} (lowest {low:.3f})",
           file=sys.stderr)
     return {"loso": {h.source: h.as_dict() for h in held}, "loso_mean": mean, "loso_min": low,
-            "comparison": comparison}
+            "comparison": comparison, "seed_spread": spread,
+            "worst_frames_share": loso.worst_frames_share(store, held)}
 
 
 def cmd_mask(args) -> int:
@@ -290,6 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="also leave each source out in turn: the unseen-camera figure")
         p.add_argument("--compare-features", action="append", choices=sorted(fit.FEATURE_SETS),
                        help="with --loso: also fit this feature set, grouped and LOSO")
+        p.add_argument("--loso-seeds", type=int, default=1,
+                       help="with --loso: repeat it with this many random seeds (balancing, "
+                       "search, forest) and report how far the figures move")
 
     p = sub.add_parser("extract", help="step 1: keypoints, features, labels per image")
     data_args(p)

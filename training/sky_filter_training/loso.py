@@ -67,3 +67,46 @@ def mean_and_min(held_out: list[HeldOut], subset: str = "all") -> tuple[float, f
     """Mean and lowest per-source balanced accuracy over the held-out sources."""
     values = [h.scores[subset].balanced_accuracy for h in held_out]
     return float(np.nanmean(values)), float(np.nanmin(values))
+
+
+def seed_spread(store: Samples, columns: np.ndarray, first: list[HeldOut], seeds: int,
+                kind: str = "rf", n_iter: int = 8, per_class: int | None = None,
+                seed: int = 0, jobs: int = 1) -> dict[str, Any]:
+    """The left-out figures again with other random seeds (undersampling, search, forest):
+    how far a single run's figure is from the next, so a change smaller than that is not read
+    as progress. ``first`` is the run with ``seed`` itself, reused."""
+    runs = [first] + [run(store, columns, kind, n_iter=n_iter, per_class=per_class,
+                          seed=seed + k, jobs=jobs) for k in range(1, seeds)]
+    per_source: dict[str, dict[str, list[float]]] = {}
+    for held in runs:
+        for h in held:
+            s = h.scores["all"]
+            row = per_source.setdefault(h.source, {m: [] for m in (
+                "balanced_accuracy", "roc_auc", "sky_removed", "non_sky_kept", "threshold")})
+            for name, value in (("balanced_accuracy", s.balanced_accuracy),
+                                ("roc_auc", s.roc_auc), ("sky_removed", s.sky_recall),
+                                ("non_sky_kept", s.non_sky_kept), ("threshold", h.threshold)):
+                row[name].append(float(value))
+    return {"seeds": list(range(seed, seed + seeds)),
+            "loso_mean": [mean_and_min(h)[0] for h in runs],
+            "loso_min": [mean_and_min(h)[1] for h in runs], "per_source": per_source}
+
+
+def worst_frames_share(store: Samples, held_out: list[HeldOut], frames: int = 2
+                       ) -> dict[str, dict[str, float]]:
+    """Per left-out source, the share of its wrongly removed non-sky keypoints and of its
+    wrongly kept sky keypoints that its ``frames`` worst frames hold: a source's pooled figure
+    that a couple of frames decide says more about those frames than about the camera."""
+    out = {}
+    for h in held_out:
+        image = store.image[h.rows]
+        called = h.probability >= h.threshold
+        label = store.label[h.rows]
+        row: dict[str, float] = {"frames": float(len(np.unique(image)))}
+        for name, wrong in (("non_sky_removed", ~label & called), ("sky_kept", label & ~called)):
+            counts = np.bincount(image[wrong], minlength=int(image.max(initial=0)) + 1)
+            total = int(counts.sum())
+            row[name] = float(np.sort(counts)[::-1][:frames].sum() / total) if total \
+                else float("nan")
+        out[h.source] = row
+    return out

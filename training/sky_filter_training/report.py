@@ -144,6 +144,7 @@ def _unseen_camera_lines(summary: dict) -> list[str]:
              "non-sky kept | outside 5 px band: balanced accuracy | ROC AUC | sky removed | "
              "non-sky kept |", "|---|---|---|---|---|---|---|---|---|---|"]
     lines += [_targets_row(k, v) for k, v in sorted(unseen["loso"].items())]
+    lines += _spread_lines(unseen)
     lines += ["", "### Feature sets: seen cameras (grouped) and unseen ones (LOSO)",
               "Mean (lowest) per-source balanced accuracy; grouped at threshold 0.5, LOSO at each "
               "fold's operating threshold.", "",
@@ -153,6 +154,42 @@ def _unseen_camera_lines(summary: dict) -> list[str]:
                      f"{r['grouped_mean']:.3f} ({r['grouped_min']:.3f}) | "
                      f"{r['loso_mean']:.3f} ({r['loso_min']:.3f}) |")
     return [*lines, ""]
+
+
+def _range(values: list[float]) -> str:
+    return f"{_fmt(min(values))}-{_fmt(max(values))}"
+
+
+def _spread_lines(unseen: dict) -> list[str]:
+    """How far the left-out figures move with the seed, and how few frames decide them."""
+    lines: list[str] = []
+    spread = unseen.get("seed_spread")
+    if spread:
+        seeds = spread["seeds"]
+        lines += ["", f"### How far these figures move with the random seed ({len(seeds)} seeds: "
+                  f"{', '.join(map(str, seeds))})",
+                  "The same left-out fits with other seeds for the undersampling, the search "
+                  "and the forest; lowest-highest over the seeds. A difference between two "
+                  "models smaller than this range is not progress.", "",
+                  f"Mean of per-source balanced accuracy: {_range(spread['loso_mean'])} "
+                  f"(lowest source {_range(spread['loso_min'])}).", "",
+                  "| left-out source | threshold | balanced accuracy | ROC AUC | sky removed | "
+                  "non-sky kept |", "|---|---|---|---|---|---|"]
+        for source, r in sorted(spread["per_source"].items()):
+            lines.append(f"| {source} | {_range(r['threshold'])} | "
+                         f"{_range(r['balanced_accuracy'])} | {_range(r['roc_auc'])} | "
+                         f"{_range(r['sky_removed'])} | {_range(r['non_sky_kept'])} |")
+    worst = unseen.get("worst_frames_share")
+    if worst:
+        lines += ["", "### How few frames decide a source's figure",
+                  "The share of a left-out source's errors that its two worst frames hold "
+                  "(first run): where it is large, the pooled figure is about those frames.",
+                  "", "| left-out source | frames | wrongly removed non-sky in its 2 worst "
+                  "frames | wrongly kept sky in its 2 worst frames |", "|---|---|---|---|"]
+        for source, r in sorted(worst.items()):
+            lines.append(f"| {source} | {int(r['frames'])} | {_fmt(r['non_sky_removed'])} | "
+                         f"{_fmt(r['sky_kept'])} |")
+    return lines
 
 
 def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
@@ -245,43 +282,54 @@ GALLERY_COLOURS = {"wrongly removed (non-sky called sky)": (255, 0, 255),
 
 
 def failure_gallery(out_dir: Path, store_dir: Path, samples, held_out,
-                    per_source: int = 2) -> dict[str, str]:
-    """Per held-out source, the frames with the most wrongly removed non-sky keypoints:
-    magenta wrongly removed, cyan wrongly kept, green right, beside the sky mask. The gallery
-    of an earlier run in the same folder goes first: its frames are not this model's worst."""
-    for old in Path(out_dir).glob("failure_*.jpg"):
-        old.unlink()
+                    per_source: int = 2, missed_per_source: int = 1) -> dict[str, str]:
+    """Per held-out source, the frames with the most wrongly removed non-sky keypoints
+    (``failure_*``) and with the most wrongly kept sky keypoints (``missed_*``): magenta
+    wrongly removed, cyan wrongly kept, green right, beside the sky mask. The gallery of an
+    earlier run in the same folder goes first: its frames are not this model's worst."""
+    for pattern in ("failure_*.jpg", "missed_*.jpg"):
+        for old in Path(out_dir).glob(pattern):
+            old.unlink()
     figures = {}
     for h in held_out:
         images = samples.image[h.rows]
-        wrong = (~samples.label[h.rows]) & (h.probability >= h.threshold)
-        counts = np.bincount(images, weights=wrong, minlength=len(samples.image_ids))
-        for i in np.argsort(-counts)[:per_source]:
-            if counts[i] == 0:
-                break
-            image = cv2.imread(samples.image_paths[i])
-            with np.load(Path(store_dir) / "samples" /
-                         (samples.image_ids[i].replace("/", "__") + ".npz")) as d:
-                points = d["points"]
-            mine = images == i
-            label, called_sky = samples.label[h.rows][mine], (h.probability >= h.threshold)[mine]
-            canvas = image.copy()
-            radius = max(2, int(round(3 * max(image.shape[:2]) / 1000)))
-            for (_, colour), keep in zip(GALLERY_COLOURS.items(),
-                                         (~label & called_sky, label & ~called_sky,
-                                          label == called_sky), strict=True):
-                for x, y in points[keep]:
-                    cv2.circle(canvas, (int(round(x)), int(round(y))), radius, colour, -1)
-            pair = np.hstack([canvas, _mask_panel(image, samples.image_paths[i])])
-            scale = min(1.0, 960 / pair.shape[1])
-            pair = cv2.resize(pair, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-            name = f"failure_{h.source}_{i:04d}.jpg"
-            cv2.imwrite(str(out_dir / name), pair, [cv2.IMWRITE_JPEG_QUALITY, 88])  # photos: JPEG
-            figures[name] = (f"{h.source} left out of training, {samples.image_ids[i]}: "
-                             f"{int(counts[i])} of {int((~label).sum())} non-sky keypoints wrongly "
-                             f"removed at threshold {h.threshold:.2f} (magenta), sky wrongly kept "
-                             "(cyan), right (green); the sky mask beside it (orange = sky)")
+        label, called = samples.label[h.rows], h.probability >= h.threshold
+        for prefix, wrong, count in (("failure", ~label & called, per_source),
+                                     ("missed", label & ~called, missed_per_source)):
+            counts = np.bincount(images, weights=wrong, minlength=len(samples.image_ids))
+            for i in np.argsort(-counts, kind="stable")[:count]:
+                if counts[i] == 0:
+                    break
+                mine = images == i
+                name = f"{prefix}_{h.source}_{i:04d}.jpg"
+                _gallery_frame(out_dir / name, store_dir, samples, i, label[mine], called[mine])
+                what = ("non-sky keypoints wrongly removed" if prefix == "failure"
+                        else "sky keypoints wrongly kept")
+                of = int((~label[mine]).sum() if prefix == "failure" else label[mine].sum())
+                figures[name] = (f"{h.source} left out of training, {samples.image_ids[i]}: "
+                                 f"{int(counts[i])} of {of} {what} at threshold "
+                                 f"{h.threshold:.2f}; wrongly removed magenta, wrongly kept "
+                                 "cyan, right green; the sky mask beside it (orange = sky)")
     return figures
+
+
+def _gallery_frame(path: Path, store_dir: Path, samples, i: int, label: np.ndarray,
+                   called_sky: np.ndarray) -> None:
+    image = cv2.imread(samples.image_paths[i])
+    with np.load(Path(store_dir) / "samples" /
+                 (samples.image_ids[i].replace("/", "__") + ".npz")) as d:
+        points = d["points"]
+    canvas = image.copy()
+    radius = max(2, int(round(3 * max(image.shape[:2]) / 1000)))
+    for (_, colour), keep in zip(GALLERY_COLOURS.items(),
+                                 (~label & called_sky, label & ~called_sky, label == called_sky),
+                                 strict=True):
+        for x, y in points[keep]:
+            cv2.circle(canvas, (int(round(x)), int(round(y))), radius, colour, -1)
+    pair = np.hstack([canvas, _mask_panel(image, samples.image_paths[i])])
+    scale = min(1.0, 960 / pair.shape[1])
+    pair = cv2.resize(pair, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(path), pair, [cv2.IMWRITE_JPEG_QUALITY, 88])  # photos: JPEG
 
 
 def tradeoff_figure(path: Path, label: np.ndarray, probability: np.ndarray,
