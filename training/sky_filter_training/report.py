@@ -156,8 +156,9 @@ def _unseen_camera_lines(summary: dict) -> list[str]:
     return [*lines, ""]
 
 
-def _range(values: list[float]) -> str:
-    return f"{_fmt(min(values))}-{_fmt(max(values))}"
+def _range(values: list[float], digits: int = 3) -> str:
+    low, high = f"{min(values):.{digits}f}", f"{max(values):.{digits}f}"
+    return low if low == high else f"{low}-{high}"
 
 
 def _spread_lines(unseen: dict) -> list[str]:
@@ -176,7 +177,7 @@ def _spread_lines(unseen: dict) -> list[str]:
                   "| left-out source | threshold | balanced accuracy | ROC AUC | sky removed | "
                   "non-sky kept |", "|---|---|---|---|---|---|"]
         for source, r in sorted(spread["per_source"].items()):
-            lines.append(f"| {source} | {_range(r['threshold'])} | "
+            lines.append(f"| {source} | {_range(r['threshold'], 2)} | "
                          f"{_range(r['balanced_accuracy'])} | {_range(r['roc_auc'])} | "
                          f"{_range(r['sky_removed'])} | {_range(r['non_sky_kept'])} |")
     worst = unseen.get("worst_frames_share")
@@ -425,9 +426,13 @@ def model_card(summary: dict) -> str:
                          f"{h['all']['roc_auc']:.3f}, non-sky kept {h['all']['non_sky_kept']:.2f},"
                          f" sky removed {h['all']['sky_removed']:.2f})"
                          for k, h in sorted(unseen["loso"].items()))
+        seeds = unseen.get("seed_spread")
+        spread = (f"; over {len(seeds['seeds'])} random seeds {_range(seeds['loso_mean'])} "
+                  f"(lowest {_range(seeds['loso_min'])})" if seeds else "")
         lines.append(f"- **Unseen cameras** (leave-one-source-out: each source scored by a model "
                      f"fitted without it): mean of per-source balanced accuracy "
-                     f"**{unseen['loso_mean']:.3f}** (lowest {unseen['loso_min']:.3f}); {held}.")
+                     f"**{unseen['loso_mean']:.3f}** (lowest {unseen['loso_min']:.3f}){spread}; "
+                     f"{held}.")
     mask = summary.get("mask") or {}
     if mask:
         lines.append(f"- **Dense mask forest** (`~/mask`, cells of {mask['cell_px']} px, cell "
