@@ -170,6 +170,8 @@ def test_tiny_end_to_end_run(tmp_path):
     (out / "report").mkdir(parents=True)
     stale = out / "report" / "failure_camvid_9999.jpg"  # an earlier run's gallery
     stale.write_bytes(b"old")
+    stale_missed = out / "report" / "missed_camvid_9999.jpg"
+    stale_missed.write_bytes(b"old")
     run = subprocess.run([console_script("sky-filter-train"), "run", str(SAMPLES), "--out",
                           str(out), "--model-out", str(model_path), "--n-iter", "2", "--jobs",
                           "1", "--n-features", "800", "--quiet", "--name", "tiny", "--loso",
@@ -184,6 +186,7 @@ def test_tiny_end_to_end_run(tmp_path):
     assert "## A camera it has never seen: leave-one-source-out" in report
     assert "| colour | 36 | rf |" in report and (out / "report" / "tradeoff_loso.png").exists()
     assert list((out / "report").glob("failure_*.jpg")) and not stale.exists()
+    assert list((out / "report").glob("missed_*.jpg")) and not stale_missed.exists()
     summary = json.loads((out / "report" / "report.json").read_text())
     assert set(summary["unseen_camera"]["loso"]) == {"camvid", "fisheye_gnss_sky",
                                                      "wsiseg_allsky"}
