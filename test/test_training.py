@@ -198,6 +198,10 @@ def test_tiny_end_to_end_run(tmp_path):
         summary["unseen_camera"]["loso"]["camvid"]["all"]["balanced_accuracy"])
     assert "### How far these figures move with the random seed (2 seeds: 0, 1)" in report
     assert "### How few frames decide a source's figure" in report
+    for row in summary["unseen_camera"]["comparison"]:  # every compared set over both seeds
+        assert len(row["loso_mean_over_seeds"]) == 2
+        assert row["loso_mean_over_seeds"][0] == pytest.approx(row["loso_mean"])
+    assert "over the seeds: mean of the means | range | lowest source |" in report
     assert set(summary["unseen_camera"]["worst_frames_share"]) == set(
         summary["unseen_camera"]["loso"])
     f = SkyFilter.load(model_path)

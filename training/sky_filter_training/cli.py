@@ -172,6 +172,13 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     return 0
 
 
+def _over_seeds(spread: dict | None) -> dict:
+    """A feature set's left-out means over the seeds, for the comparison table."""
+    if not spread:
+        return {}
+    return {"loso_mean_over_seeds": spread["loso_mean"], "loso_min_over_seeds": spread["loso_min"]}
+
+
 def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figures) -> dict:
     """LOSO of the shipped feature set (with its failure gallery), and grouped + LOSO of the
     feature sets of --compare-features, for the report's comparison table."""
@@ -195,7 +202,7 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
     comparison = [{"features": "shipped", "n_features": len(names), "model": args.model,
                    "grouped_mean": grouped.mean_per_source_balanced_accuracy,
                    "grouped_min": grouped.min_per_source_balanced_accuracy,
-                   "loso_mean": mean, "loso_min": low}]
+                   "loso_mean": mean, "loso_min": low, **_over_seeds(spread)}]
     for set_name in args.compare_features or []:
         set_names = list(fit.FEATURE_SETS[set_name])
         cols = column_indices(set_names)
@@ -208,10 +215,14 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
         h = loso.run(store, cols, args.model, n_iter=args.n_iter, per_class=args.per_class,
                      seed=args.seed, jobs=args.jobs)
         m, lo = loso.mean_and_min(h)
+        set_spread = (loso.seed_spread(store, cols, h, args.loso_seeds, args.model,
+                                       n_iter=args.n_iter, per_class=args.per_class,
+                                       seed=args.seed, jobs=args.jobs)
+                      if args.loso_seeds > 1 else None)
         comparison.append({"features": set_name, "n_features": len(set_names),
                            "model": args.model, "grouped_mean": g.mean_per_source_balanced_accuracy,
                            "grouped_min": g.min_per_source_balanced_accuracy, "loso_mean": m,
-                           "loso_min": lo})
+                           "loso_min": lo, **_over_seeds(set_spread)})
     print(f"leave-one-source-out: mean per-source balanced accuracy {mean:.3f} (lowest {low:.3f})",
           file=sys.stderr)
     return {"loso": {h.source: h.as_dict() for h in held}, "loso_mean": mean, "loso_min": low,

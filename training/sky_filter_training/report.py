@@ -145,14 +145,26 @@ def _unseen_camera_lines(summary: dict) -> list[str]:
              "non-sky kept |", "|---|---|---|---|---|---|---|---|---|---|"]
     lines += [_targets_row(k, v) for k, v in sorted(unseen["loso"].items())]
     lines += _spread_lines(unseen)
+    seeded = any("loso_mean_over_seeds" in r for r in unseen["comparison"])
     lines += ["", "### Feature sets: seen cameras (grouped) and unseen ones (LOSO)",
               "Mean (lowest) per-source balanced accuracy; grouped at threshold 0.5, LOSO at each "
-              "fold's operating threshold.", "",
-              "| features | n | model | grouped | leave-one-source-out |", "|---|---|---|---|---|"]
+              "fold's operating threshold"
+              + (", first with the first seed, then over every seed of the spread above." if seeded
+                 else "."), "",
+              "| features | n | model | grouped | leave-one-source-out |"
+              + (" over the seeds: mean of the means | range | lowest source |"
+                 if seeded else ""),
+              "|---|---|---|---|---|" + ("---|---|---|" if seeded else "")]
     for r in unseen["comparison"]:
-        lines.append(f"| {r['features']} | {r['n_features']} | {r['model']} | "
-                     f"{r['grouped_mean']:.3f} ({r['grouped_min']:.3f}) | "
-                     f"{r['loso_mean']:.3f} ({r['loso_min']:.3f}) |")
+        row = (f"| {r['features']} | {r['n_features']} | {r['model']} | "
+               f"{r['grouped_mean']:.3f} ({r['grouped_min']:.3f}) | "
+               f"{r['loso_mean']:.3f} ({r['loso_min']:.3f}) |")
+        if seeded and "loso_mean_over_seeds" in r:
+            row += (f" {np.mean(r['loso_mean_over_seeds']):.3f} | "
+                    f"{_range(r['loso_mean_over_seeds'])} | {_range(r['loso_min_over_seeds'])} |")
+        elif seeded:
+            row += " | | |"
+        lines.append(row)
     return [*lines, ""]
 
 
