@@ -48,14 +48,14 @@ def main() -> int:
     cv2.setNumThreads(1)
     f = SkyFilter.load()
     forest = f.model.ensemble
+    columns = features.column_indices(f.model.feature_names)
     rows = []
     for source in SOURCES:
         frames, _ = load_frames(source, args.frames)
         for image in frames:
             image = cv2.resize(image, (1280, 966))
-            fov = f.field_of_view(image)
-            keypoints = features.detect(f._orb, image, fov)
-            rows.append(features.feature_matrix(image, keypoints, fov, f._columns))
+            result = f.process(image)
+            rows.append(features.feature_matrix(image, result.keypoints, result.fov, columns))
     x = np.ascontiguousarray(np.concatenate(rows), dtype=np.float32)
     target = forest.predict_proba(x).astype(np.float32)
     rtrees = cv2.ml.RTrees_create()

@@ -196,9 +196,13 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
     figures["tradeoff_loso.png"] = ("leave-one-source-out: non-sky kept against sky removed per "
                                     "source as the threshold moves; dashed: the targets")
     figures.update(report.failure_gallery(report_dir, out, store, held))
-    spread = (loso.seed_spread(store, columns, held, args.loso_seeds, args.model,
-                               n_iter=args.n_iter, per_class=args.per_class, seed=args.seed,
-                               jobs=args.jobs) if args.loso_seeds > 1 else None)
+
+    def spread_over_seeds(cols: np.ndarray, first: list[loso.HeldOut]) -> dict | None:
+        return (loso.seed_spread(store, cols, first, args.loso_seeds, args.model,
+                                 n_iter=args.n_iter, per_class=args.per_class, seed=args.seed,
+                                 jobs=args.jobs) if args.loso_seeds > 1 else None)
+
+    spread = spread_over_seeds(columns, held)
     comparison = [{"features": "shipped", "n_features": len(names), "model": args.model,
                    "grouped_mean": grouped.mean_per_source_balanced_accuracy,
                    "grouped_min": grouped.min_per_source_balanced_accuracy,
@@ -215,10 +219,7 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
         h = loso.run(store, cols, args.model, n_iter=args.n_iter, per_class=args.per_class,
                      seed=args.seed, jobs=args.jobs)
         m, lo = loso.mean_and_min(h)
-        set_spread = (loso.seed_spread(store, cols, h, args.loso_seeds, args.model,
-                                       n_iter=args.n_iter, per_class=args.per_class,
-                                       seed=args.seed, jobs=args.jobs)
-                      if args.loso_seeds > 1 else None)
+        set_spread = spread_over_seeds(cols, h)
         comparison.append({"features": set_name, "n_features": len(set_names),
                            "model": args.model, "grouped_mean": g.mean_per_source_balanced_accuracy,
                            "grouped_min": g.min_per_source_balanced_accuracy, "loso_mean": m,

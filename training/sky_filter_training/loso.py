@@ -69,6 +69,10 @@ def mean_and_min(held_out: list[HeldOut], subset: str = "all") -> tuple[float, f
     return float(np.nanmean(values)), float(np.nanmin(values))
 
 
+#: the left-out figures whose range over the seeds the report gives (names of HeldOut.as_dict)
+SPREAD_METRICS = ("balanced_accuracy", "roc_auc", "sky_removed", "non_sky_kept", "threshold")
+
+
 def seed_spread(store: Samples, columns: np.ndarray, first: list[HeldOut], seeds: int,
                 kind: str = "rf", n_iter: int = 8, per_class: int | None = None,
                 seed: int = 0, jobs: int = 1) -> dict[str, Any]:
@@ -80,16 +84,24 @@ def seed_spread(store: Samples, columns: np.ndarray, first: list[HeldOut], seeds
     per_source: dict[str, dict[str, list[float]]] = {}
     for held in runs:
         for h in held:
-            s = h.scores["all"]
-            row = per_source.setdefault(h.source, {m: [] for m in (
-                "balanced_accuracy", "roc_auc", "sky_removed", "non_sky_kept", "threshold")})
-            for name, value in (("balanced_accuracy", s.balanced_accuracy),
-                                ("roc_auc", s.roc_auc), ("sky_removed", s.sky_recall),
-                                ("non_sky_kept", s.non_sky_kept), ("threshold", h.threshold)):
-                row[name].append(float(value))
+            figures = h.as_dict()
+            row = per_source.setdefault(h.source, {m: [] for m in SPREAD_METRICS})
+            for name in SPREAD_METRICS:
+                row[name].append(float(figures["threshold"] if name == "threshold"
+                                       else figures["all"][name]))
     return {"seeds": list(range(seed, seed + seeds)),
             "loso_mean": [mean_and_min(h)[0] for h in runs],
             "loso_min": [mean_and_min(h)[1] for h in runs], "per_source": per_source}
+
+
+def errors_per_frame(store: Samples, held: HeldOut) -> dict[str, np.ndarray]:
+    """Per image of the store, how many of its keypoints the held-out model got wrong, each
+    way: ``non_sky_removed`` (non-sky called sky) and ``sky_kept`` (sky called non-sky)."""
+    image, label = store.image[held.rows], store.label[held.rows]
+    called = held.probability >= held.threshold
+    return {name: np.bincount(image[wrong], minlength=len(store.image_ids))
+            for name, wrong in (("non_sky_removed", ~label & called),
+                                ("sky_kept", label & ~called))}
 
 
 def worst_frames_share(store: Samples, held_out: list[HeldOut], frames: int = 2
@@ -99,12 +111,8 @@ def worst_frames_share(store: Samples, held_out: list[HeldOut], frames: int = 2
     that a couple of frames decide says more about those frames than about the camera."""
     out = {}
     for h in held_out:
-        image = store.image[h.rows]
-        called = h.probability >= h.threshold
-        label = store.label[h.rows]
-        row: dict[str, float] = {"frames": float(len(np.unique(image)))}
-        for name, wrong in (("non_sky_removed", ~label & called), ("sky_kept", label & ~called)):
-            counts = np.bincount(image[wrong], minlength=int(image.max(initial=0)) + 1)
+        row: dict[str, float] = {"frames": float(len(np.unique(store.image[h.rows])))}
+        for name, counts in errors_per_frame(store, h).items():
             total = int(counts.sum())
             row[name] = float(np.sort(counts)[::-1][:frames].sum() / total) if total \
                 else float("nan")

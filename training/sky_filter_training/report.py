@@ -11,6 +11,8 @@ import numpy as np
 from sky_filter_ros import overlay, structure
 from sky_filter_ros.evaluation import scoring as metrics
 
+from . import loso
+
 
 def _fmt(v) -> str:
     return "n/a" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{v:.3f}"
@@ -307,9 +309,9 @@ def failure_gallery(out_dir: Path, store_dir: Path, samples, held_out,
     for h in held_out:
         images = samples.image[h.rows]
         label, called = samples.label[h.rows], h.probability >= h.threshold
-        for prefix, wrong, count in (("failure", ~label & called, per_source),
-                                     ("missed", label & ~called, missed_per_source)):
-            counts = np.bincount(images, weights=wrong, minlength=len(samples.image_ids))
+        errors = loso.errors_per_frame(samples, h)
+        for prefix, counts, count in (("failure", errors["non_sky_removed"], per_source),
+                                      ("missed", errors["sky_kept"], missed_per_source)):
             for i in np.argsort(-counts, kind="stable")[:count]:
                 if counts[i] == 0:
                     break
