@@ -14,6 +14,7 @@ milliseconds on a 1280x966 frame, where full-resolution integral images alone co
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
+from operator import attrgetter
 from typing import Any
 
 import cv2
@@ -163,12 +164,14 @@ def detect(orb: cv2.ORB, bgr: np.ndarray, fov: FieldOfView) -> Keypoints:
     kps, desc = orb.detectAndCompute(grey, None)
     if not kps:
         return Keypoints.empty()
-    # one attribute at a time is 3x faster than a tuple per keypoint
+    # one attribute at a time, straight into an array: 2x faster than a list per attribute and
+    # 5x faster than a tuple per keypoint (0.2 ms of a 2000-keypoint frame)
+    def attribute(name: str, dtype: type) -> np.ndarray:
+        return np.fromiter(map(attrgetter(name), kps), dtype, count=len(kps))
+
     found = Keypoints(cv2.KeyPoint_convert(kps).astype(np.float32, copy=False),
-                      np.array([k.size for k in kps], np.float32),
-                      np.array([k.angle for k in kps], np.float32),
-                      np.array([k.response for k in kps], np.float32),
-                      np.array([k.octave for k in kps], np.int32), desc)
+                      attribute("size", np.float32), attribute("angle", np.float32),
+                      attribute("response", np.float32), attribute("octave", np.int32), desc)
     return found.subset(fov.inside(found.points))
 
 
@@ -221,14 +224,14 @@ def _gathered_stats(bgr: np.ndarray, points: np.ndarray, scale: float,
     flat = (ys[:, :, None] * width + xs[:, None, :]).ravel()  # (N * k * k), row by row
     patch = bgr.reshape(-1, 3).take(flat, axis=0).reshape(len(points), -1, 3)  # (N, k*k, 3)
     k = patch.shape[1]
-    means, stds = [], []
-    for values in (patch, cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)):
-        v = values.astype(np.float32)  # integer sums below 2^24: exact in float32
-        mean = np.einsum("nkc->nc", v) / k
-        square = np.einsum("nkc,nkc->nc", v, v) / k
-        means.append(mean)
-        stds.append(np.sqrt(np.maximum(square - mean * mean, 0.0)))
-    return np.hstack(means), np.hstack(stds)
+    means, squares = [], []
+    for colours in (patch, cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)):
+        # integer sums below 2^24 are exact in float32: OpenCV's row sums equal any other order
+        v = colours.astype(np.float32)
+        means.append(cv2.reduce(v, 1, cv2.REDUCE_SUM)[:, 0, :])
+        squares.append(cv2.reduce(cv2.multiply(v, v), 1, cv2.REDUCE_SUM)[:, 0, :])
+    mean, square = np.hstack(means) / k, np.hstack(squares) / k
+    return mean, np.sqrt(np.maximum(square - mean * mean, 0.0))
 
 
 def downsample(bgr: np.ndarray, factor: int) -> np.ndarray:

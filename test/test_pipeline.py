@@ -212,6 +212,38 @@ def test_bright_share_from_the_histogram_is_numpys_percentile():
                                           values >= np.percentile(values, percent))
 
 
+def test_gradient_and_the_frames_sky_colour_match_their_definitions(fisheye_frames):
+    """The fast forms (one-pass Sobel pair, masked cv2.mean) give exactly what the definitions
+    give: |Sobel x| + |Sobel y|, and the numpy mean of the largest smooth bright region."""
+    from sky_filter_ros.structure import (
+        EIGHTH_SMOOTH_GRADIENT,
+        _at_least_percentile,
+        _gradient,
+        _regions,
+    )
+
+    rng = np.random.default_rng(5)
+    eighths = [features.downsample(fisheye_frames[i][0], 8) for i in range(2)]
+    eighths += [rng.integers(0, 256, (37, 53, 3)).astype(np.uint8),
+                cv2.GaussianBlur(rng.integers(0, 256, (60, 80, 3)).astype(np.uint8), (9, 9), 4)]
+    for eighth in eighths:
+        grey = cv2.cvtColor(eighth, cv2.COLOR_BGR2GRAY)
+        reference = (np.abs(cv2.Sobel(grey, cv2.CV_64F, 1, 0, ksize=3))
+                     + np.abs(cv2.Sobel(grey, cv2.CV_64F, 0, 1, ksize=3)))
+        np.testing.assert_array_equal(_gradient(grey), reference)
+        value = eighth.max(axis=2)
+        region = (reference < EIGHTH_SMOOTH_GRADIENT) & _at_least_percentile(value, 40.0)
+        n, labels = cv2.connectedComponents(region.astype(np.uint8), connectivity=8)
+        _, _, sky = _regions(eighth)
+        if n <= 1:
+            assert np.isnan(sky).all()
+            continue
+        largest = 1 + int(np.argmax(np.bincount(labels.ravel())[1:]))
+        inside = labels == largest
+        expected = np.array([*eighth[inside].mean(axis=0), value[inside].mean()], np.float32)
+        np.testing.assert_array_equal(sky, expected)
+
+
 def _reference_stats(pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean and variance of B, G, R, H, S, V over an (M, 3) block of BGR pixels, in float64."""
     hsv = cv2.cvtColor(pixels[:, None, :], cv2.COLOR_BGR2HSV)[:, 0, :]
