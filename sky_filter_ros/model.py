@@ -40,13 +40,36 @@ MASK_PREFIX = "mask."
 KINDS = ("mean_probability", "logit_sum")
 
 
+#: the most slots the complete layout of one ensemble may take (16 MB); a forest of 24 trees of
+#: depth 10, the training search's largest, takes 49152; deeper ensembles walk the pointers
+MAX_LAYOUT_SLOTS = 2**20
+
+
+@dataclass(frozen=True)
+class _CompleteLayout:
+    """Every tree padded to a complete binary tree of the ensemble's depth, heap-numbered.
+
+    Tree ``t`` holds slots ``base[t] + 1 .. base[t] + 2**(depth + 1) - 1`` with its root at
+    ``base[t] + 1``; the children of slot ``g`` are ``2 * g - base[t]`` and that ``+ 1``, so a
+    level of the walk is a shift and two additions instead of a lookup of the child. A leaf
+    above the last level passes every sample to its left (threshold +inf) down to the slot
+    that holds its value.
+    """
+
+    feature: np.ndarray  # (T * S,) int32
+    threshold: np.ndarray  # (T * S,) float32
+    value: np.ndarray  # (T * S,) float64
+    base: np.ndarray  # (T, 1) int32
+
+
 @dataclass
 class TreeEnsemble:
-    """All trees of a forest or a boosted ensemble in one set of flat node arrays.
+    """All trees of a forest or a boosted ensemble in one set of flat node arrays (the file's
+    form).
 
     Nodes are laid out so that a node's right child is ``left + 1``; a leaf is its own left
-    child with a threshold of +inf, so walking ``depth`` levels from every root lands each
-    sample on its leaf without any per-level masking.
+    child with a threshold of +inf. Inference walks a complete-tree copy of these arrays
+    (:class:`_CompleteLayout`), built on first use.
     """
 
     kind: str
@@ -58,6 +81,9 @@ class TreeEnsemble:
     depth: int
     baseline: float = 0.0
     n_features: int = 0
+    _complete: _CompleteLayout | None = field(default=None, init=False, repr=False,
+                                              compare=False)
+    _too_deep: bool = field(default=False, init=False, repr=False, compare=False)
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
         """P(sky) per row of ``x`` (N, n_features)."""
@@ -67,32 +93,95 @@ class TreeEnsemble:
             return np.zeros(0, np.float32)
         if x.ndim != 2 or x.shape[1] != self.n_features:
             raise ModelError(f"model reads {self.n_features} features, got shape {x.shape}")
-        # feature-major x (no copy when x is column-major, as feature_matrix makes it), and
-        # np.take into preallocated buffers: ~40% faster than fancy indexing, which allocates
-        xt = np.ascontiguousarray(x.T).ravel()
-        cols = np.arange(n, dtype=np.int32)[None, :]
-        offsets = self._feature_offsets(n)
-        idx = np.repeat(self.roots[:, None], n, axis=1)
-        at = np.empty(idx.shape, np.int32)
-        go_right = np.empty(idx.shape, bool)
-        for _ in range(self.depth):
-            np.take(offsets, idx, out=at)
-            at += cols
-            np.greater(np.take(xt, at), np.take(self.threshold, idx), out=go_right)
-            np.take(self.left, idx, out=idx)
-            idx += go_right
-        leaves = self.value[idx]
+        if n * max(self.n_features, 1) >= 2**31:
+            raise ModelError(f"{n} rows are too many for one call; split them")
+        xt = np.ascontiguousarray(x.T)  # feature-major: no copy from feature_matrix's layout
+        layout = self.complete_layout()
+        if layout is None:
+            leaves = self.value[self._walk_pointers(xt)]
+        else:
+            leaves = layout.value[self._walk_complete(xt, layout)]
         if self.kind == "mean_probability":
             p = leaves.mean(axis=0)
         else:
             p = 1.0 / (1.0 + np.exp(-(leaves.sum(axis=0) + self.baseline)))
         return p.astype(np.float32)
 
-    def _feature_offsets(self, n: int) -> np.ndarray:
-        """Each node's feature index times ``n``: its row start in the feature-major input."""
-        if n * max(self.n_features, 1) >= 2**31:
-            raise ModelError(f"{n} rows are too many for one call; split them")
-        return self.feature.astype(np.int32) * np.int32(n)
+    def _walk_complete(self, xt: np.ndarray, layout: _CompleteLayout) -> np.ndarray:
+        """(T, N) slot of each sample's leaf in every tree. np.take into preallocated buffers is
+        ~40% faster than fancy indexing, which allocates."""
+        n = xt.shape[1]
+        # the roots' level: every sample of a tree reads the same feature, one row of xt
+        roots = layout.base[:, 0] + 1
+        go_right = np.greater(xt.take(layout.feature[roots], axis=0),
+                              layout.threshold[roots][:, None])
+        slot = (layout.base + 2) + go_right  # 2 * root - base, plus the comparison
+        offsets = layout.feature * np.int32(n)  # each slot's row start in the flat xt
+        flat, cols = xt.ravel(), np.arange(n, dtype=np.int32)[None, :]
+        at = np.empty(slot.shape, np.int32)
+        for _ in range(self.depth - 1):
+            np.take(offsets, slot, out=at)
+            at += cols
+            np.greater(np.take(flat, at), np.take(layout.threshold, slot), out=go_right)
+            slot <<= 1
+            slot -= layout.base
+            slot += go_right
+        return slot
+
+    def _walk_pointers(self, xt: np.ndarray) -> np.ndarray:
+        """(T, N) leaf node of each sample in every tree, by the file's child pointers: for
+        ensembles too deep for the complete layout (about 25% slower per level)."""
+        n = xt.shape[1]
+        offsets = self.feature.astype(np.int32) * np.int32(n)
+        flat, cols = xt.ravel(), np.arange(n, dtype=np.int32)[None, :]
+        node = np.repeat(self.roots[:, None], n, axis=1)
+        at = np.empty(node.shape, np.int32)
+        go_right = np.empty(node.shape, bool)
+        for _ in range(self.depth):
+            np.take(offsets, node, out=at)
+            at += cols
+            np.greater(np.take(flat, at), np.take(self.threshold, node), out=go_right)
+            np.take(self.left, node, out=node)
+            node += go_right
+        return node
+
+    def complete_layout(self) -> _CompleteLayout | None:
+        """The complete-tree copy that :meth:`predict_proba` walks, built level by level once;
+        None when it would take more than MAX_LAYOUT_SLOTS (trees of unlimited depth).
+
+        ModelError when a tree is deeper than the stated depth: only from a damaged file,
+        which the loader then refuses."""
+        if self._complete is not None or self._too_deep:
+            return self._complete
+        trees, depth = len(self.roots), self.depth
+        slots = 2 ** (depth + 1)
+        if trees * slots > MAX_LAYOUT_SLOTS:
+            self._too_deep = True
+            return None
+        feature = np.zeros(trees * slots, np.int32)
+        threshold = np.full(trees * slots, np.inf, np.float32)
+        value = np.zeros(trees * slots, np.float64)
+        base = np.arange(trees, dtype=np.int32) * np.int32(slots)
+        # one entry per reachable slot of the level: its tree, its slot, the node it holds
+        tree, slot, node = np.arange(trees), base + 1, self.roots.astype(np.intp)
+        for level in range(depth + 1):
+            leaf = self.left[node] == node
+            if level == depth and not leaf.all():
+                raise ModelError(f"a tree is deeper than the model's stated depth {depth}")
+            inner = ~leaf
+            value[slot[leaf]] = self.value[node[leaf]]
+            feature[slot[inner]] = self.feature[node[inner]]
+            threshold[slot[inner]] = self.threshold[node[inner]]
+            if level == depth:
+                break
+            # an inner node's children go to both child slots; a leaf goes on to its left one
+            left_slot = 2 * slot - base[tree]
+            tree = np.concatenate([tree, tree[inner]])
+            slot = np.concatenate([left_slot, left_slot[inner] + 1])
+            node = np.concatenate([np.where(leaf, node, self.left[node]),
+                                   self.left[node[inner]] + 1]).astype(np.intp)
+        self._complete = _CompleteLayout(feature, threshold, value, base[:, None])
+        return self._complete
 
     @property
     def n_trees(self) -> int:
@@ -346,6 +435,10 @@ def _ensemble(path: Path, meta: dict[str, Any], a: dict[str, np.ndarray],
     except (KeyError, TypeError) as exc:
         raise ModelError(f"{path}: {what} lacks {exc}") from exc
     _check_structure(path, ensemble)
+    try:
+        ensemble.complete_layout()  # now, not on the first frame
+    except ModelError as exc:
+        raise ModelError(f"{path}: {what}: {exc}") from exc
     if prefix + "check_x" in a and prefix + "check_p" in a:
         got = ensemble.predict_proba(a[prefix + "check_x"]).astype(np.float64)
         worst = float(np.max(np.abs(got - a[prefix + "check_p"]), initial=0.0))

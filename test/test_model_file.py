@@ -48,6 +48,35 @@ def test_numpy_traversal_equals_scikit_learn(estimator):
                                atol=1e-6, rtol=0)
 
 
+@pytest.mark.parametrize("estimator", [
+    RandomForestClassifier(n_estimators=15, max_depth=9, random_state=0),
+    HistGradientBoostingClassifier(max_iter=30, max_depth=5, random_state=0),
+])
+def test_the_complete_tree_walk_equals_the_pointer_walk(estimator, monkeypatch):
+    """The two traversals land every sample on the same leaf: the complete layout serves every
+    model the training search can make, the file's pointers serve deeper ones (unlimited
+    depth above)."""
+    x, y = data()
+    estimator.fit(x[:2000], y[:2000])
+    rows = np.vstack([x[2000:], np.full((1, 8), np.nan, np.float32)])
+    complete = to_ensemble(estimator)
+    assert complete.complete_layout() is not None
+    monkeypatch.setattr(model, "MAX_LAYOUT_SLOTS", 0)
+    pointers = to_ensemble(estimator)
+    assert pointers.complete_layout() is None
+    np.testing.assert_array_equal(complete.predict_proba(rows), pointers.predict_proba(rows))
+
+
+def test_a_tree_deeper_than_its_stated_depth_is_refused(tmp_path, saved):
+    _, est, _ = saved
+    ensemble = to_ensemble(est)
+    ensemble.depth -= 1
+    path = tmp_path / "deep.joblib"
+    model.save(path, ensemble, {"name": "t"})
+    with pytest.raises(model.ModelError, match="deeper than"):
+        model.load(path)
+
+
 def test_shipped_model_reproduces_scikit_learn():
     """The shipped file carries rows and scikit-learn's own probabilities for them."""
     raw = joblib.load(DEFAULT_MODEL_PATH)
