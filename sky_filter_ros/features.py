@@ -183,16 +183,15 @@ def _pixel_index(points: np.ndarray, scale: float, width: int,
     return x, y
 
 
-def _box_stats(image: np.ndarray, points: np.ndarray, scale: float,
+def _box_stats(images: tuple[np.ndarray, ...], points: np.ndarray, scale: float,
                radius: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and std of each of the 3 channels in a (2r+1)^2 box around each point, clipped at
-    the border, (N, 3) float64 each.
+    """Mean and std of every channel of ``images`` (3-channel, all of one size) in a
+    (2r+1)^2 box around each point, clipped at the border: (N, 3 * len(images)) float64 each.
 
     Sums are exact integers (int32, and float64 for squares), so the statistics do not depend
-    on summation order.
+    on summation order. The boxes' corners are found once for all images.
     """
-    height, width = image.shape[:2]
-    sums, squares = cv2.integral2(image, sdepth=cv2.CV_32S, sqdepth=cv2.CV_64F)
+    height, width = images[0].shape[:2]
     x, y = _pixel_index(points, scale, width, height)
     x0, x1 = np.maximum(x - radius, 0), np.minimum(x + radius + 1, width)
     y0, y1 = np.maximum(y - radius, 0), np.minimum(y + radius + 1, height)
@@ -204,9 +203,13 @@ def _box_stats(image: np.ndarray, points: np.ndarray, scale: float,
         c = integral.reshape(-1, 3).take(corners, axis=0).reshape(4, len(points), 3)
         return c[0] - c[1] - c[2] + c[3]
 
-    mean = box_sums(sums).astype(np.float64) / count
-    std = np.sqrt(np.maximum(box_sums(squares) / count - mean * mean, 0.0))
-    return mean, std
+    means, stds = [], []
+    for image in images:
+        sums, squares = cv2.integral2(image, sdepth=cv2.CV_32S, sqdepth=cv2.CV_64F)
+        mean = box_sums(sums).astype(np.float64) / count
+        means.append(mean)
+        stds.append(np.sqrt(np.maximum(box_sums(squares) / count - mean * mean, 0.0)))
+    return np.hstack(means), np.hstack(stds)
 
 
 def _gathered_stats(bgr: np.ndarray, points: np.ndarray, scale: float,
@@ -277,10 +280,8 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
             keep["quarter"] = quarter
         small_mean, small_std = _gathered_stats(half, pts, 2.0, SMALL_PATCH_RADIUS)
         quarter_hsv = cv2.cvtColor(quarter, cv2.COLOR_BGR2HSV)
-        large = [_box_stats(im, pts, 4.0, LARGE_PATCH_RADIUS) for im in (quarter, quarter_hsv)]
-        large_mean = np.hstack([large[0][0], large[1][0]])
-        large_std = np.hstack([large[0][1], large[1][1]])
-        image_v = float(quarter_hsv[:, :, 2].mean()) + 1.0
+        large_mean, large_std = _box_stats((quarter, quarter_hsv), pts, 4.0, LARGE_PATCH_RADIUS)
+        image_v = float(structure.channel_means(quarter_hsv)[2]) + 1.0
         columns_by_name: dict[str, np.ndarray] = {
             **_named("centre", centre),
             **_named("small_mean", small_mean), **_named("small_std", small_std),

@@ -84,14 +84,19 @@ def _at_least_percentile(values: np.ndarray, percent: float) -> np.ndarray:
     return values >= at
 
 
-def _masked_mean(image: np.ndarray, mask: np.ndarray, count: int) -> np.ndarray:
-    """Per-channel mean of the ``count`` pixels under ``mask``, float32, exactly as numpy's
-    ``image[mask].mean(axis=0)`` gives it (10x faster than that boolean gather).
+def channel_means(image: np.ndarray, mask: np.ndarray | None = None,
+                  count: int | None = None) -> np.ndarray:
+    """Per-channel mean of an integer image (of the ``count`` pixels under ``mask``), float64,
+    exactly as numpy's ``image.reshape(-1, c).mean(axis=0)`` (or ``image[mask]``) gives it, at a
+    tenth of the cost of a boolean gather or a strided channel view.
 
     ``cv2.mean`` multiplies the exact integer sum by 1 / count; the sum is recovered from that
     by rounding (exact below 2^52), then divided as numpy divides."""
-    scaled = np.array(cv2.mean(image, mask=mask)[:image.shape[2]], np.float64)
-    return (np.rint(scaled * count) / count).astype(np.float32)
+    if count is None:
+        count = image.shape[0] * image.shape[1] if mask is None else cv2.countNonZero(mask)
+    channels = image.shape[2] if image.ndim == 3 else 1
+    scaled = np.array(cv2.mean(image, mask=mask)[:channels], np.float64)
+    return np.rint(scaled * count) / count
 
 
 def _regions(eighth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -117,7 +122,8 @@ def _regions(eighth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return area_map, np.zeros_like(area_map), np.full(4, np.nan, np.float32)
     largest = 1 + int(np.argmax(area[1:]))
     inside = (labels == largest).view(np.uint8)
-    sky = _masked_mean(cv2.merge([eighth, value]), inside, int(area_pixels[largest]))
+    sky = channel_means(cv2.merge([eighth, value]), inside, int(area_pixels[largest]))
+    sky = sky.astype(np.float32)
     return area_map, cv2.dilate(inside.astype(np.float32), kernel), sky
 
 
@@ -185,7 +191,8 @@ def _density(x: np.ndarray, y: np.ndarray, width: int, height: int) -> dict[str,
     """How many of the frame's keypoints lie near each one, relative to the frame's mean
     density: sky has almost none except along its edge, a facade has many."""
     counts = np.bincount(y * width + x, minlength=width * height).astype(np.float32)
-    integral = cv2.integral(counts.reshape(height, width), sdepth=cv2.CV_64F)  # exact
+    # exact: every sum is a keypoint count, far below float32's 2^24 integers
+    integral = cv2.integral(counts.reshape(height, width), sdepth=cv2.CV_32F)
     mean_density = max(len(x), 1) / float(width * height)
     out = {}
     for radius in DENSITY_RADII:

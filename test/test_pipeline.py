@@ -244,6 +244,21 @@ def test_gradient_and_the_frames_sky_colour_match_their_definitions(fisheye_fram
         np.testing.assert_array_equal(sky, expected)
 
 
+def test_channel_means_are_numpys_means_exactly():
+    from sky_filter_ros.structure import channel_means
+
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        h, w = (int(v) for v in rng.integers(1, 300, 2))
+        c = int(rng.choice([3, 4]))
+        image = rng.integers(0, 256, (h, w, c)).astype(np.uint8)
+        mask = (rng.random((h, w)) < rng.random()).astype(np.uint8)
+        np.testing.assert_array_equal(channel_means(image), image.reshape(-1, c).mean(axis=0))
+        if mask.any():
+            np.testing.assert_array_equal(channel_means(image, mask),
+                                          image[mask.astype(bool)].mean(axis=0))
+
+
 def _reference_stats(pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean and variance of B, G, R, H, S, V over an (M, 3) block of BGR pixels, in float64."""
     hsv = cv2.cvtColor(pixels[:, None, :], cv2.COLOR_BGR2HSV)[:, 0, :]
