@@ -158,9 +158,15 @@ def as_mono(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
 
 
-def detect(orb: cv2.ORB, bgr: np.ndarray, fov: FieldOfView) -> Keypoints:
-    """ORB keypoints and descriptors, with those outside the field of view dropped."""
-    grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+def detect(orb: cv2.ORB, bgr: np.ndarray, fov: FieldOfView,
+           grey: np.ndarray | None = None) -> Keypoints:
+    """ORB keypoints and descriptors, with those outside the field of view dropped.
+
+    ``grey``: the frame as ORB reads it, when the caller has it (a mono camera's own frame:
+    ``BGR2GRAY`` of its ``GRAY2BGR`` copy gives it back exactly, at 0.3 ms a 1280x966 frame).
+    """
+    if grey is None:
+        grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
     kps, desc = orb.detectAndCompute(grey, None)
     if not kps:
         return Keypoints.empty()

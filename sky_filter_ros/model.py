@@ -40,8 +40,8 @@ MASK_PREFIX = "mask."
 KINDS = ("mean_probability", "logit_sum")
 
 
-#: the most slots the complete layout of one ensemble may take (16 MB); a forest of 24 trees of
-#: depth 10, the training search's largest, takes 49152; deeper ensembles walk the pointers
+#: the most slots the complete layout of one ensemble may take (16 MB); the deepest forest the
+#: training search proposes (7 trees of depth 10) takes 14336; deeper ensembles walk the pointers
 MAX_LAYOUT_SLOTS = 2**20
 
 

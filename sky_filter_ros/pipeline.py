@@ -258,7 +258,8 @@ class SkyFilter:
             bgr = features.as_mono(bgr)  # what a model of mono cameras was trained on
         fov = fov or self.field_of_view(bgr)
         t1 = time.perf_counter()
-        keypoints = features.detect(self._orb, bgr, fov)
+        grey = image if image.ndim == 2 else None  # a mono camera's frame is what ORB reads
+        keypoints = features.detect(self._orb, bgr, fov, grey)
         t2 = time.perf_counter()
         kept: dict[str, np.ndarray] = {}
         p = self.classify(bgr, keypoints, fov, timings, kept)

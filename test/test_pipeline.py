@@ -93,6 +93,11 @@ def test_mono_image_is_accepted(sky_filter, fisheye_frames):
     grey = cv2.cvtColor(fisheye_frames[0][0], cv2.COLOR_BGR2GRAY)
     r = sky_filter.process(grey)
     assert len(r.points) > 100
+    # ORB reads the mono frame itself; the result is the one of its 3-channel copy
+    same = sky_filter.process(cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
+    np.testing.assert_array_equal(r.points, same.points)
+    np.testing.assert_array_equal(r.keypoints.descriptors, same.keypoints.descriptors)
+    np.testing.assert_array_equal(r.sky_probability, same.sky_probability)
 
 
 @pytest.mark.parametrize("bad", [np.zeros((10, 10), np.float32), np.zeros((10, 10, 4), np.uint8),
