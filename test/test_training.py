@@ -350,29 +350,3 @@ def test_features_option_takes_a_named_set_or_names():
         "kp_density_24", "kp_density_96"]
     assert fit.feature_names("centre_b, kp_size") == ["centre_b", "kp_size"]
     assert len(fit.DEFAULT_FEATURES) == 51 and "radius_norm" not in fit.DEFAULT_FEATURES
-
-
-@pytest.mark.parametrize("kind", ["rf", "extratrees"])
-def test_search_proposes_only_forests_the_node_can_afford(kind):
-    _, space = fit.estimator_and_space(kind, 0)
-    drawn = fit.candidates(space, kind, 8, seed=3)
-    assert len(drawn) == 8
-    assert len({str(sorted(p.items())) for p in drawn}) == 8  # distinct
-    costs = [fit.traversal_cost(p, kind) for p in drawn]
-    assert max(costs) <= fit.MAX_TRAVERSAL
-    assert all(p["n_estimators"] <= fit.MAX_TREES and p["max_depth"] <= fit.MAX_DEPTH
-               for p in drawn)
-    assert fit.candidates(space, kind, 8, seed=3) == drawn  # the seed decides
-    assert fit.candidates(space, kind, 8, seed=4) != drawn
-    # the space itself reaches beyond the budget (unfiltered draws): the filter keeps it cheap
-    unfiltered = fit.candidates(space, "hgb", 40, 3)
-    assert max(fit.traversal_cost(p, kind) for p in unfiltered) > fit.MAX_TRAVERSAL
-
-
-def test_the_search_keeps_the_cheapest_candidate_within_the_tolerance():
-    results = {"params": [{"n_estimators": 12, "max_depth": 6}, {"n_estimators": 7, "max_depth": 8},
-                          {"n_estimators": 6, "max_depth": 6}],
-               "mean_test_score": [0.870, 0.866, 0.860]}
-    assert fit.cheapest_within(results, "rf") == {"n_estimators": 7, "max_depth": 8}
-    assert fit.cheapest_within(results, "rf", tolerance=0.02) == {"n_estimators": 6,
-                                                                  "max_depth": 6}

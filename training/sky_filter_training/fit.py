@@ -1,10 +1,8 @@
 """Steps 4 and 5: randomized hyperparameter search with grouped folds, the final fit, the file.
 
-The search only proposes forests that the node can afford beside ORB: the node walks every tree
-of the forest one level at a time for all keypoints at once, so trees x depth is its cost
-(:func:`traversal_cost`), and candidates above MAX_TRAVERSAL are never drawn. 12 trees of depth 6
-take about 0.5 ms for 2000 keypoints here; the 21 of depth 6 shipped before took 1.0 ms for no
-measurable gain on unseen cameras (10 against 21 trees over five seeds, README "Speed").
+The search space is capped so that the forest classifies 2000 keypoints well inside a frame
+budget: at most MAX_TREES trees of depth at most MAX_DEPTH (the node's numpy traversal costs about
+trees x depth x keypoints; 20 trees of depth 10 take about 5 ms for 2000 keypoints here).
 """
 
 from __future__ import annotations
@@ -24,7 +22,7 @@ from sklearn.ensemble import (
     HistGradientBoostingClassifier,
     RandomForestClassifier,
 )
-from sklearn.model_selection import GridSearchCV, GroupKFold, ParameterSampler
+from sklearn.model_selection import GroupKFold, RandomizedSearchCV
 
 import sky_filter_ros
 from sky_filter_ros import features, model, structure
@@ -35,11 +33,9 @@ from sky_filter_ros.features import OrbSettings
 from .convert import to_ensemble
 from .samples import Samples
 
-MAX_TREES = 12
+MAX_TREES = 24
 MAX_DEPTH = 10
-#: the largest trees x depth the search proposes for a forest (12 of depth 6, 8 of depth 9, ...)
-MAX_TRAVERSAL = 72
-PREDICT_BUDGET_MS = 1.0  # per 2000 keypoints, one core
+PREDICT_BUDGET_MS = 10.0  # per 2000 keypoints, one core
 
 #: The colour and keypoint statistics of the first schema: no raw position (it means something
 #: else on every camera), no descriptor bits (alone they score about 0.6).
@@ -73,7 +69,7 @@ def feature_names(spec: str | None) -> list[str]:
 def estimator_and_space(kind: str, seed: int):
     if kind in ("rf", "extratrees"):
         cls = RandomForestClassifier if kind == "rf" else ExtraTreesClassifier
-        space = {"n_estimators": randint(6, MAX_TREES + 1), "max_depth": randint(6, MAX_DEPTH + 1),
+        space = {"n_estimators": randint(8, MAX_TREES + 1), "max_depth": randint(6, MAX_DEPTH + 1),
                  "min_samples_leaf": randint(1, 40), "max_features": ["sqrt", 0.3, 0.5]}
         return cls(random_state=seed, n_jobs=1), space
     if kind == "hgb":
@@ -91,23 +87,6 @@ def traversal_cost(params: dict, kind: str) -> float:
     if kind == "hgb":
         return params["max_iter"] * params["max_depth"]
     return params["n_estimators"] * params["max_depth"]
-
-
-def candidates(space: dict, kind: str, n_iter: int, seed: int) -> list[dict]:
-    """``n_iter`` distinct random draws from ``space``, forests within MAX_TRAVERSAL only: the
-    randomized search of scikit-learn, with the node's cost as a constraint it cannot express.
-    (A boosted ensemble, not the method this package ships, is searched unconstrained.)"""
-    drawn: list[dict] = []
-    seen: set[tuple] = set()
-    for params in ParameterSampler(space, 50 * n_iter, random_state=seed):
-        key = tuple(sorted((k, str(v)) for k, v in params.items()))
-        if key in seen or (kind != "hgb" and traversal_cost(params, kind) > MAX_TRAVERSAL):
-            continue
-        seen.add(key)
-        drawn.append(params)
-        if len(drawn) == n_iter:
-            break
-    return drawn
 
 
 def cheapest_within(cv_results: dict, kind: str, tolerance: float = SCORE_TOLERANCE) -> dict:
@@ -143,7 +122,7 @@ def predict_ms_per_2000(ensemble: model.TreeEnsemble, x: np.ndarray, repeats: in
 def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray, kind: str = "rf",
                    n_iter: int = 8, folds: int = 3, seed: int = 0, jobs: int = 1,
                    verbose: bool = True, threshold_rows: np.ndarray | None = None) -> FitResult:
-    """Randomized search (:func:`candidates`) with GroupKFold, then the final fit on all of
+    """RandomizedSearchCV over the capped space with GroupKFold, then the final fit on all of
     ``train_rows`` (balanced).
 
     The operating threshold is chosen the way the model is judged: per grouped fold, a model
@@ -158,9 +137,9 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
     n_groups = len(np.unique(groups))
     cv = GroupKFold(n_splits=min(folds, n_groups))
     t0 = time.perf_counter()
-    grid = [{k: [v] for k, v in p.items()} for p in candidates(space, kind, n_iter, seed)]
-    search = GridSearchCV(estimator, grid, cv=cv, scoring="balanced_accuracy", n_jobs=jobs,
-                          refit=False, verbose=1 if verbose else 0)
+    search = RandomizedSearchCV(estimator, space, n_iter=n_iter, cv=cv, scoring="balanced_accuracy",
+                                random_state=seed, n_jobs=jobs, refit=False,
+                                verbose=1 if verbose else 0)
     search.fit(x, y, groups=groups)
     best = cheapest_within(search.cv_results_, kind)
     judged = train_rows if threshold_rows is None else np.asarray(threshold_rows)

@@ -275,9 +275,8 @@ def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
                          f"{_fmt(rnd['all'][s]['balanced_accuracy'])} |")
         lines.append(f"| mean per source | {g['mean_per_source_balanced_accuracy']:.3f} | "
                      f"{rnd['all']['mean_per_source_balanced_accuracy']:.3f} |")
-    lines += ["", "## Hyperparameter search (random candidates within the node's traversal budget, "
-              "GroupKFold on the training part, balanced accuracy)", "",
-              "| params | mean balanced accuracy |", "|---|---|"]
+    lines += ["", "## Hyperparameter search (RandomizedSearchCV, GroupKFold on the training part, "
+              "balanced accuracy)", "", "| params | mean balanced accuracy |", "|---|---|"]
     for r in sorted(summary["search"], key=lambda r: -r["mean_balanced_accuracy"]):
         lines.append(f"| {r['params']} | {r['mean_balanced_accuracy']:.3f} |")
     lines += ["", "## Figures", ""]
