@@ -2,13 +2,13 @@
 
     .venv/bin/python benchmarks/bench_classifier.py [--frames 3] [--repeats 50]
 
-Why: classification is a fixed 1.4 ms of every frame, and on an all-sky frame, where ORB
-itself takes about 10 ms, that alone is a seventh of the 1.2x budget. This checks whether a
-compiled traversal already on a Jazzy robot (``cv2.ml.RTrees``, part of opencv-python) would
-be cheaper: it fits an RTrees regression forest of the shipped forest's shape (trees, depth,
-features) to the shipped model's own probabilities on real feature rows of every source, and
-times both on the same rows, one thread. (Its accuracy is not the point; its cost is: it
-has every node a depth-6 tree can have, as many as the shipped trees at most.)
+Why: classification is a fixed 1.0 ms of every frame, and on an all-sky frame, where ORB
+itself takes about 10 ms, that alone is half of the 2 ms that 1.2x leaves beside ORB. This
+checks whether a compiled traversal already on a Jazzy robot (``cv2.ml.RTrees``, part of
+opencv-python) would be cheaper: it fits an RTrees regression forest of the shipped forest's
+shape (trees, depth, features) to the shipped model's own probabilities on real feature rows of
+every source, and times both on the same rows, one thread. (Its accuracy is not the point; its
+cost is: it has every node a depth-6 tree can have, as many as the shipped trees at most.)
 """
 
 from __future__ import annotations
