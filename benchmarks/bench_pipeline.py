@@ -1,7 +1,7 @@
 """Per-stage cost of the filter on real frames of every source, one thread, beside ORB alone.
 
-    .venv/bin/python benchmarks/bench_pipeline.py [--frames 6] [--repeats 10] [--json out.json]
-        [--features 2000] [--sources fisheye_gnss_sky wsiseg_allsky camvid ade20k]
+    .venv/bin/python benchmarks/bench_pipeline.py [--frames 6] [--repeats 10] [--runs 1]
+        [--json out.json] [--features 2000] [--sources fisheye_gnss_sky wsiseg_allsky camvid ade20k]
 
 Frames: evenly spaced images of each source folder of ../shared/data (the committed samples
 when it is absent), resized to 1280x966 (WoodScape's frame size), and with --own-size also at
@@ -19,6 +19,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[var] = "1"
@@ -83,11 +84,18 @@ def bench(frames: list[np.ndarray], n_features: int, repeats: int) -> dict[str, 
     return stages
 
 
+def ratio(stages: dict[str, list[float]]) -> float:
+    return float(np.median(stages["whole_frame"]) / np.median(stages["orb_alone"]))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=6, help="frames per source")
     parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--runs", type=int, default=1,
+                        help="repeat the whole benchmark, every source in turn, and give the "
+                             "range of the ratios: a shared machine is slower for a while")
     parser.add_argument("--features", type=int, nargs="*", default=[2000])
     parser.add_argument("--sources", nargs="*", default=list(SOURCES))
     parser.add_argument("--own-size", action="store_true", help="also at the frames' own size")
@@ -95,9 +103,8 @@ def main() -> int:
     args = parser.parse_args()
     cv2.setNumThreads(1)
     print(f"one thread; OpenCV {cv2.__version__}, numpy {np.__version__}; {args.repeats} repeats "
-          f"per frame; model {SkyFilter.load().model.model_id}")
-    report = {}
-    ratios = []
+          f"per frame, {args.runs} run(s); model {SkyFilter.load().model.model_id}")
+    cases = []  # (label, source, size, n_features, images)
     for source in args.sources:
         frames, folder = load_frames(source, args.frames)
         if not frames:
@@ -107,30 +114,38 @@ def main() -> int:
             sizes["own size"] = frames
         for size, images in sizes.items():
             for n in args.features:
-                stages = bench(images, n, args.repeats)
                 label = f"{source} ({len(images)} frames from {folder}), {size}, " \
                         f"orb.n_features={n}"
-                print(f"\n{label}: {np.mean(stages['keypoints']):.0f} keypoints per frame")
-                print(f"  {'stage':18s} {'median ms':>10s} {'p95 ms':>8s}")
-                for key, values in stages.items():
-                    if key == "keypoints":
-                        continue
-                    print(f"  {key:18s} {np.median(values):10.2f} "
-                          f"{np.percentile(values, 95):8.2f}")
-                ratio = np.median(stages["whole_frame"]) / np.median(stages["orb_alone"])
-                extra = (np.median(stages["features"]) + np.median(stages["classification"])) \
-                    / np.median(stages["orb_alone"])
-                print(f"  whole frame / ORB alone: {ratio:.2f}x; features + classification: "
-                      f"{extra:.0%} of ORB alone")
-                ratios.append((source, size, n, ratio))
-                report[label] = {k: {"median": float(np.median(v)),
-                                     "p95": float(np.percentile(v, 95))}
-                                 for k, v in stages.items()}
-                report[label]["ratio_whole_to_orb"] = float(ratio)
-                report[label]["features_classification_share_of_orb"] = float(extra)
+                cases.append((label, source, size, n, images))
+    runs: dict[str, list[dict[str, list[float]]]] = {c[0]: [] for c in cases}
+    for _ in range(args.runs):
+        for label, _source, _size, n, images in cases:
+            runs[label].append(bench(images, n, args.repeats))
+    report: dict[str, dict[str, Any]] = {}
+    summary = []
+    for label, source, size, n, _images in cases:
+        stages = {k: [v for run in runs[label] for v in run[k]] for k in runs[label][0]}
+        per_run = [ratio(run) for run in runs[label]]
+        print(f"\n{label}: {np.mean(stages['keypoints']):.0f} keypoints per frame")
+        print(f"  {'stage':18s} {'median ms':>10s} {'p95 ms':>8s}")
+        for key, values in stages.items():
+            if key != "keypoints":
+                print(f"  {key:18s} {np.median(values):10.2f} {np.percentile(values, 95):8.2f}")
+        whole = float(np.median(per_run))  # the typical run; stage medians pool every run
+        extra = (np.median(stages["features"]) + np.median(stages["classification"])) \
+            / np.median(stages["orb_alone"])
+        spread = f" (runs {min(per_run):.2f}-{max(per_run):.2f}x)" if len(per_run) > 1 else ""
+        print(f"  whole frame / ORB alone: {whole:.2f}x{spread}; features + classification: "
+              f"{extra:.0%} of ORB alone")
+        summary.append((source, size, n, whole, spread))
+        report[label] = {k: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95))}
+                         for k, v in stages.items()}
+        report[label]["ratio_whole_to_orb"] = whole
+        report[label]["ratio_whole_to_orb_per_run"] = per_run
+        report[label]["features_classification_share_of_orb"] = float(extra)
     print("\nwhole frame / ORB alone, per source:")
-    for source, size, n, ratio in ratios:
-        print(f"  {source:18s} {size:9s} n_features={n}: {ratio:.2f}x")
+    for source, size, n, whole, spread in summary:
+        print(f"  {source:18s} {size:9s} n_features={n}: {whole:.2f}x{spread}")
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2))
     return 0
