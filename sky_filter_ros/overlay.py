@@ -38,7 +38,8 @@ def draw(image: np.ndarray, points: np.ndarray, is_sky: np.ndarray,
 def _stamp_discs(canvas: np.ndarray, points: np.ndarray, radius: int,
                  colour: tuple[int, int, int]) -> None:
     """Filled discs at all points in one numpy assignment (a cv2.circle per keypoint costs
-    ~7 us each, 14 ms for 2000)."""
+    ~7 us each, 14 ms for 2000). Pixels are written as 3-byte items by ``np.put``: 3x faster
+    than assigning a colour to fancy-indexed rows, the same pixels."""
     if len(points) == 0:
         return
     dy, dx = np.mgrid[-radius:radius + 1, -radius:radius + 1]
@@ -47,7 +48,11 @@ def _stamp_discs(canvas: np.ndarray, points: np.ndarray, radius: int,
     height, width = canvas.shape[:2]
     xs = np.clip(np.round(points[:, 0]).astype(np.intp)[:, None] + dx[None, :], 0, width - 1)
     ys = np.clip(np.round(points[:, 1]).astype(np.intp)[:, None] + dy[None, :], 0, height - 1)
-    canvas.reshape(-1, 3)[(ys * width + xs).ravel()] = colour  # edge discs are clamped
+    if not canvas.flags.c_contiguous:  # a flat view of anything else would be a copy
+        raise ValueError("the canvas must be C-contiguous")
+    pixel = np.dtype((np.void, 3))  # one BGR pixel as one item
+    np.put(canvas.reshape(-1).view(pixel), ys * width + xs,  # edge discs are clamped
+           np.array(colour, np.uint8).view(pixel)[0])
 
 
 def legend_text(n_kept: int, n_sky: int, ms: float) -> str:

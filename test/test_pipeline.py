@@ -351,3 +351,25 @@ def test_the_mono_model_sees_colour_frames_as_a_greyscale_camera_would(fisheye_f
     np.testing.assert_array_equal(colour.sky_probability, grey.sky_probability)
     np.testing.assert_array_equal(colour.usable, grey.usable)
     assert 0 < colour.n_sky < len(colour.is_sky)
+
+
+def test_overlay_marks_each_keypoint_in_its_class_colour():
+    """Every pixel of a keypoint's disc (clamped at the border) takes its class colour, sky
+    drawn over kept; every other pixel keeps the image's."""
+    from sky_filter_ros import overlay
+
+    image = np.full((200, 300, 3), 128, np.uint8)
+    rng = np.random.default_rng(2)
+    points = np.vstack([rng.uniform(0, [299, 199], (60, 2)), [[0, 0], [299, 199], [1.4, 198.6]]])
+    is_sky = rng.random(len(points)) < 0.5
+    drawn = overlay.draw(image, points.astype(np.float32), is_sky)
+    radius = 2  # the drawing's radius for a 300 px wide frame
+    expected = image.copy()
+    for colour, which in ((overlay.KEPT_BGR, ~is_sky), (overlay.SKY_BGR, is_sky)):
+        for x, y in points[which]:
+            for dy in range(-radius, radius + 1):
+                for dx in range(-radius, radius + 1):
+                    if dx * dx + dy * dy <= radius * radius + radius:
+                        expected[min(max(int(round(y)) + dy, 0), 199),
+                                 min(max(int(round(x)) + dx, 0), 299)] = colour
+    np.testing.assert_array_equal(drawn, expected)
