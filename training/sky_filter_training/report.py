@@ -457,7 +457,8 @@ def model_card(summary: dict) -> str:
                      "seen and left out: "
                      f"`{summary.get('mask_report_path', 'docs/mask_report/mask_report.md')}`.")
     lines += [f"- Predict time {summary['predict_ms_per_2000']:.2f} ms per 2000 keypoints "
-              "(numpy, one thread). Full report: "
+              "(numpy, one thread, measured when the model was trained; today's cost per "
+              "frame: the README's Speed section). Full report: "
               f"`{Path(summary.get('report_path', 'docs/model_report/report.json')).parent}"
               "/report.md`.",
               "- **Limits**: see the README's Accuracy section (where it still fails)."]
