@@ -154,8 +154,14 @@ def to_bgr(image: np.ndarray) -> np.ndarray:
 def as_mono(image: np.ndarray) -> np.ndarray:
     """A colour frame as a greyscale camera gives it, in the 3-channel layout the features read
     (B = G = R): what a model for mono cameras is trained on and fed."""
-    bgr = to_bgr(image)
-    return cv2.cvtColor(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
+    return mono_planes(image)[1]
+
+
+def mono_planes(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(grey, :func:`as_mono` of it): the grey plane too, which is what ORB reads (:func:`detect`
+    need not convert it again)."""
+    grey = cv2.cvtColor(to_bgr(image), cv2.COLOR_BGR2GRAY)
+    return grey, cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
 
 
 def detect(orb: cv2.ORB, bgr: np.ndarray, fov: FieldOfView,

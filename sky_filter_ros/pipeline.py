@@ -254,11 +254,11 @@ class SkyFilter:
                 f"{self.settings.max_image_pixels}")
         if bgr.shape[0] < 2 or bgr.shape[1] < 2:
             raise InputError("too_small", f"image of {bgr.shape[1]}x{bgr.shape[0]} is too small")
+        grey = image if image.ndim == 2 else None  # a mono camera's frame is what ORB reads
         if self.model.input_kind == "mono" and image.ndim == 3:
-            bgr = features.as_mono(bgr)  # what a model of mono cameras was trained on
+            grey, bgr = features.mono_planes(bgr)  # what a model of mono cameras was trained on
         fov = fov or self.field_of_view(bgr)
         t1 = time.perf_counter()
-        grey = image if image.ndim == 2 else None  # a mono camera's frame is what ORB reads
         keypoints = features.detect(self._orb, bgr, fov, grey)
         t2 = time.perf_counter()
         kept: dict[str, np.ndarray] = {}
