@@ -239,13 +239,13 @@ def _gathered_stats(bgr: np.ndarray, points: np.ndarray, scale: float,
     flat = (ys[:, :, None] * width + xs[:, None, :]).ravel()  # (N * k * k), row by row
     patch = bgr.reshape(-1, 3).take(flat, axis=0).reshape(len(points), -1, 3)  # (N, k*k, 3)
     k = patch.shape[1]
-    means, squares = [], []
+    sums, square_sums = [], []
     for colours in (patch, cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)):
         # integer sums below 2^24 are exact in float32: OpenCV's row sums equal any other order
         v = colours.astype(np.float32)
-        means.append(cv2.reduce(v, 1, cv2.REDUCE_SUM)[:, 0, :])
-        squares.append(cv2.reduce(cv2.multiply(v, v), 1, cv2.REDUCE_SUM)[:, 0, :])
-    mean, square = np.hstack(means) / k, np.hstack(squares) / k
+        sums.append(cv2.reduce(v, 1, cv2.REDUCE_SUM)[:, 0, :])
+        square_sums.append(cv2.reduce(cv2.multiply(v, v), 1, cv2.REDUCE_SUM)[:, 0, :])
+    mean, square = np.hstack(sums) / k, np.hstack(square_sums) / k
     return mean, np.sqrt(np.maximum(square - mean * mean, 0.0))
 
 

@@ -40,8 +40,8 @@ MASK_PREFIX = "mask."
 KINDS = ("mean_probability", "logit_sum")
 
 
-#: the most slots the complete layout of one ensemble may take (16 MB); the deepest forest the
-#: training search proposes (7 trees of depth 10) takes 14336; deeper ensembles walk the pointers
+#: the most slots the complete layout of one ensemble may take (16 MB); the largest forest the
+#: training search proposes (24 trees of depth 10) takes 49152; deeper ensembles walk the pointers
 MAX_LAYOUT_SLOTS = 2**20
 
 
@@ -83,7 +83,6 @@ class TreeEnsemble:
     n_features: int = 0
     _complete: _CompleteLayout | None = field(default=None, init=False, repr=False,
                                               compare=False)
-    _too_deep: bool = field(default=False, init=False, repr=False, compare=False)
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
         """P(sky) per row of ``x`` (N, n_features)."""
@@ -151,13 +150,10 @@ class TreeEnsemble:
 
         ModelError when a tree is deeper than the stated depth: only from a damaged file,
         which the loader then refuses."""
-        if self._complete is not None or self._too_deep:
-            return self._complete
         trees, depth = len(self.roots), self.depth
         slots = 2 ** (depth + 1)
-        if trees * slots > MAX_LAYOUT_SLOTS:
-            self._too_deep = True
-            return None
+        if self._complete is not None or trees * slots > MAX_LAYOUT_SLOTS:
+            return self._complete
         feature = np.zeros(trees * slots, np.int32)
         threshold = np.full(trees * slots, np.inf, np.float32)
         value = np.zeros(trees * slots, np.float64)
