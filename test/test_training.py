@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from helpers import SAMPLES, as_learnt, console_script, load_sample, sample_rows
 
-from sky_filter_ros.errors import DatasetError, IncompatibleModel
+from sky_filter_ros.errors import DatasetError, IncompatibleModel, SettingsError
 from sky_filter_ros.evaluation import datasets, scoring
 from sky_filter_ros.evaluation.labels import label_keypoints, tree_convention
 from sky_filter_ros.features import OrbSettings
@@ -109,6 +109,20 @@ def test_balancing_and_splits(tmp_path):
         assert store.label[j].sum() == (~store.label[j]).sum() > 0
     capped = samples.balance(store, rows, per_class=10, seed=1)
     assert len(capped) == 10 * 2 * len(set(store.sources))
+    # equal sources: every source gives the smallest source's smaller class count, per class
+    smallest = min(min(store.label[s].sum(), (~store.label[s]).sum())
+                   for s in (rows[store.source == src] for src in set(store.sources)))
+    own_counts = {src: (store.source[balanced] == src).sum() for src in set(store.sources)}
+    assert len(set(own_counts.values())) > 1  # the samples' sources differ: the test can fail
+    equal = samples.Balancing().rows(store, rows, seed=1)
+    for source in set(store.sources):
+        j = equal[store.source[equal] == source]
+        assert store.label[j].sum() == (~store.label[j]).sum() == smallest
+    assert len(samples.Balancing(per_class=3).rows(store, rows, seed=1)) == 3 * 2 * len(
+        set(store.sources))
+    assert samples.Balancing.from_dict(samples.Balancing().as_dict()) == samples.Balancing()
+    # a model file from before balancing was recorded: each source's own count, capped at 10k
+    assert samples.Balancing.from_dict(None) == samples.Balancing(10_000, True, False)
     train, val = samples.group_split(store, seed=0)
     assert len(train) and len(val) and len(train) + len(val) == len(store)
     assert not set(store.group[train]) & set(store.group[val])
@@ -116,6 +130,25 @@ def test_balancing_and_splits(tmp_path):
         assert source in set(store.source[train]) and source in set(store.source[val])
     rtrain, rval = samples.random_split(store, 0.2, seed=0)
     assert abs(len(rval) / len(store) - 0.2) < 0.01 and not set(rtrain) & set(rval)
+
+
+def test_search_folds_hold_out_whole_sources_or_fall_back_to_groups(tmp_path):
+    store = _store(tmp_path)
+    rows = np.arange(len(store))
+    sources = sorted(set(store.sources))
+    assert len(sources) >= fit.MIN_SOURCE_FOLDS
+    fold_of, cv = fit.search_folds(store, rows, "sources")
+    held = [set(store.source[rows[va]]) for _, va in cv.split(rows, groups=fold_of[rows])]
+    assert sorted(s for h in held for s in h) == sources  # one source per fold, each once
+    two = rows[np.isin(store.source, sources[:2])]
+    fold_of, cv = fit.search_folds(store, two, "sources")  # too few sources: groups
+    assert np.array_equal(fold_of, store.group)
+    for tr, va in cv.split(two, groups=fold_of[two]):
+        assert not set(store.group[two[tr]]) & set(store.group[two[va]])
+    fold_of, _ = fit.search_folds(store, rows, "groups")
+    assert np.array_equal(fold_of, store.group)
+    with pytest.raises(SettingsError, match="search folds"):
+        fit.search_folds(store, rows, "cameras")
 
 
 def test_woodscape_reader_rasterises_sky_in_z_order(tmp_path):

@@ -69,13 +69,13 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     columns = column_indices(names)
     train, val = (samples.group_split(store, seed=args.seed) if args.split == "group"
                   else samples.random_split(store, seed=args.seed))
-    train_bal = samples.balance(store, train, args.per_class, per_source=not args.global_balance,
-                                seed=args.seed)
+    balancing = _balancing(args)
+    train_bal = balancing.rows(store, train, args.seed)
     print(f"{len(store)} keypoints, {len(train_bal)} balanced training rows, {len(val)} "
           f"validation rows ({args.split} split)", file=sys.stderr)
     result = fit.search_and_fit(store, train_bal, columns, args.model, n_iter=args.n_iter,
                                 seed=args.seed, jobs=args.jobs, verbose=not args.quiet,
-                                threshold_rows=train)
+                                threshold_rows=train, folds_by=args.search_folds)
     src, lab = store.source[val], store.label[val]
     p = result.ensemble.predict_proba(store.x[val][:, columns])
     bd = store.boundary_distance[val]
@@ -99,7 +99,7 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     summary_validation = {args.split: validation}
     if args.split == "group" and args.compare_random:
         rtrain, rval = samples.random_split(store, seed=args.seed)
-        rbal = samples.balance(store, rtrain, args.per_class, seed=args.seed)
+        rbal = balancing.rows(store, rtrain, args.seed)
         est = result.estimator.__class__(**result.estimator.get_params())
         est.fit(store.x[rbal][:, columns], store.label[rbal])
         rp = est.predict_proba(store.x[rval][:, columns])[:, 1]
@@ -111,7 +111,8 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         "data": data or str(args.data or out), "images": len(store.image_ids),
         "keypoints": int(len(store)), "sources": sorted(set(store.sources)),
         "per_source_keypoints": {s: int((store.source == s).sum()) for s in set(store.sources)},
-        "balanced_training_rows": int(len(train_bal)), "split": args.split, "seed": args.seed,
+        "balanced_training_rows": int(len(train_bal)), "balancing": balancing.as_dict(),
+        "search_folds": args.search_folds, "split": args.split, "seed": args.seed,
         "terms": args.terms, "input": _store_field(out, "input", "colour"),
         "label_convention": _store_field(out, "label_convention", "as-labelled"),
     }
@@ -152,6 +153,8 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         "estimator": type(result.estimator).__name__, "best_params": result.best_params,
         "n_trees": result.ensemble.n_trees, "depth": result.ensemble.depth,
         "n_nodes": result.ensemble.n_nodes, "model_bytes": model_out.stat().st_size,
+        "balancing": balancing.as_dict(), "balanced_training_rows": int(len(train_bal)),
+        "search_folds": args.search_folds,
         "feature_names": names, "orb": OrbSettings(**_orb_args(args)).to_dict(),
         "operating_threshold": result.operating_threshold, "predict_ms_per_2000": predict_ms,
         "predict_budget_ms": fit.PREDICT_BUDGET_MS, "validation": summary_validation,
@@ -185,8 +188,9 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
     if not args.loso:
         return {}
     print("leave-one-source-out ...", file=sys.stderr)
-    held = loso.run(store, columns, args.model, n_iter=args.n_iter, per_class=args.per_class,
-                    seed=args.seed, jobs=args.jobs)
+    balancing = _balancing(args)
+    held = loso.run(store, columns, args.model, n_iter=args.n_iter, balancing=balancing,
+                    seed=args.seed, jobs=args.jobs, folds_by=args.search_folds)
     mean, low = loso.mean_and_min(held)
     lab = store.label[np.concatenate([h.rows for h in held])]
     prob = np.concatenate([h.probability for h in held])
@@ -199,8 +203,9 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
 
     def spread_over_seeds(cols: np.ndarray, first: list[loso.HeldOut]) -> dict | None:
         return (loso.seed_spread(store, cols, first, args.loso_seeds, args.model,
-                                 n_iter=args.n_iter, per_class=args.per_class, seed=args.seed,
-                                 jobs=args.jobs) if args.loso_seeds > 1 else None)
+                                 n_iter=args.n_iter, balancing=balancing, seed=args.seed,
+                                 jobs=args.jobs, folds_by=args.search_folds)
+                if args.loso_seeds > 1 else None)
 
     spread = spread_over_seeds(columns, held)
     comparison = [{"features": "shipped", "n_features": len(names), "model": args.model,
@@ -211,13 +216,14 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
         set_names = list(fit.FEATURE_SETS[set_name])
         cols = column_indices(set_names)
         train, val = samples.group_split(store, seed=args.seed)
-        bal = samples.balance(store, train, args.per_class, per_source=True, seed=args.seed)
+        bal = balancing.rows(store, train, args.seed)
         r = fit.search_and_fit(store, bal, cols, args.model, n_iter=args.n_iter, seed=args.seed,
-                               jobs=args.jobs, verbose=False, threshold_rows=train)
+                               jobs=args.jobs, verbose=False, threshold_rows=train,
+                               folds_by=args.search_folds)
         g = metrics.breakdown(store.label[val], r.ensemble.predict_proba(store.x[val][:, cols]),
                               store.source[val], store.boundary_distance[val], 0.5)["all"]
-        h = loso.run(store, cols, args.model, n_iter=args.n_iter, per_class=args.per_class,
-                     seed=args.seed, jobs=args.jobs)
+        h = loso.run(store, cols, args.model, n_iter=args.n_iter, balancing=balancing,
+                     seed=args.seed, jobs=args.jobs, folds_by=args.search_folds)
         m, lo = loso.mean_and_min(h)
         set_spread = spread_over_seeds(cols, h)
         comparison.append({"features": set_name, "n_features": len(set_names),
@@ -251,6 +257,11 @@ def cmd_mask(args) -> int:
     print((Path(args.report_dir) / "mask_report.md").read_text())
     print(f"wrote {summary['model']['path']} ({summary['seconds']} s)")
     return 0
+
+
+def _balancing(args) -> samples.Balancing:
+    return samples.Balancing(per_class=args.per_class, per_source=not args.global_balance,
+                             equal_sources=args.source_balance == "equal")
 
 
 def _orb_args(args) -> dict:
@@ -297,6 +308,14 @@ def build_parser() -> argparse.ArgumentParser:
                        help="rows per class per source (default: as many as the smaller allows)")
         p.add_argument("--global-balance", action="store_true",
                        help="balance the pooled set instead of each source")
+        p.add_argument("--source-balance", choices=["equal", "own"], default="equal",
+                       help="equal: every source gives as many rows per class as the source "
+                       "with the fewest examples of a class (the default: what carries over to "
+                       "unseen cameras); own: each source as many as its own smaller class")
+        p.add_argument("--search-folds", choices=list(fit.SEARCH_FOLDS), default="sources",
+                       help="what the search's folds and the threshold's out-of-fold "
+                       "predictions hold out: whole sources (the default; groups when there "
+                       f"are fewer than {fit.MIN_SOURCE_FOLDS}) or groups of the same sources")
         p.add_argument("--features", help="comma-separated feature names, or a named set ("
                        + ", ".join(sorted(fit.FEATURE_SETS)) + "); default: the shipped set")
         p.add_argument("--seed", type=int, default=0)
@@ -369,7 +388,8 @@ def main(argv: list[str] | None = None) -> int:
                        "sha256": loaded.sha256, "model_bytes": Path(args.model).stat().st_size,
                        "mask": loaded.mask_metadata, "report_path": args.report,
                        "mask_report_path": args.mask_report, "input": loaded.input_kind,
-                       "label_convention": loaded.label_convention}
+                       "label_convention": loaded.label_convention,
+                       "balancing": meta["training_data"].get("balancing")}
             card = report.model_card(summary)
             Path(args.out).write_text(card)
             print(f"wrote {args.out}")

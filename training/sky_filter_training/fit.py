@@ -119,9 +119,31 @@ def predict_ms_per_2000(ensemble: model.TreeEnsemble, x: np.ndarray, repeats: in
     return float(np.median(times))
 
 
+#: What the search's folds hold out: whole ``sources`` (cameras; each fold leaves one out, and
+#: with fewer than MIN_SOURCE_FOLDS sources the search falls back to groups) or ``groups``
+#: (recordings of the same cameras). Scored on sources, the search picks the forest that
+#: carries over to a camera it has not seen; on groups it picks deeper forests that fit the
+#: seen cameras better and an unseen one worse (the training report's search table).
+SEARCH_FOLDS = ("sources", "groups")
+MIN_SOURCE_FOLDS = 3
+
+
+def search_folds(samples: Samples, rows: np.ndarray, by: str, folds: int = 3
+                 ) -> tuple[np.ndarray, GroupKFold]:
+    """Per row of the store, what a fold holds out (its source or its group), and the splitter
+    the search and the threshold's out-of-fold predictions use for ``rows``."""
+    if by not in SEARCH_FOLDS:
+        raise SettingsError(f"search folds must be one of {SEARCH_FOLDS}, got {by!r}")
+    n_sources = len(np.unique(samples.source[rows]))
+    if by == "sources" and n_sources >= MIN_SOURCE_FOLDS:
+        return samples.source, GroupKFold(n_splits=n_sources)
+    return samples.group, GroupKFold(n_splits=min(folds, len(np.unique(samples.group[rows]))))
+
+
 def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray, kind: str = "rf",
                    n_iter: int = 8, folds: int = 3, seed: int = 0, jobs: int = 1,
-                   verbose: bool = True, threshold_rows: np.ndarray | None = None) -> FitResult:
+                   verbose: bool = True, threshold_rows: np.ndarray | None = None,
+                   folds_by: str = "groups") -> FitResult:
     """RandomizedSearchCV over the capped space with GroupKFold, then the final fit on all of
     ``train_rows`` (balanced).
 
@@ -132,10 +154,9 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
     the sky ones (:func:`~sky_filter_ros.evaluation.scoring.target_threshold`) is kept.
     """
     x, y = samples.x[train_rows][:, columns], samples.label[train_rows]
-    groups = samples.group[train_rows]
+    fold_of, cv = search_folds(samples, train_rows, folds_by, folds)
+    groups = fold_of[train_rows]
     estimator, space = estimator_and_space(kind, seed)
-    n_groups = len(np.unique(groups))
-    cv = GroupKFold(n_splits=min(folds, n_groups))
     t0 = time.perf_counter()
     search = RandomizedSearchCV(estimator, space, n_iter=n_iter, cv=cv, scoring="balanced_accuracy",
                                 random_state=seed, n_jobs=jobs, refit=False,
@@ -143,7 +164,7 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
     search.fit(x, y, groups=groups)
     best = cheapest_within(search.cv_results_, kind)
     judged = train_rows if threshold_rows is None else np.asarray(threshold_rows)
-    judged_groups = samples.group[judged]
+    judged_groups = fold_of[judged]
     oof = np.zeros(len(judged), np.float32)
     for tr, va in cv.split(x, y, groups):
         held_out = np.isin(judged_groups, np.unique(groups[va]))

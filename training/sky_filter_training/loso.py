@@ -1,7 +1,7 @@
 """Leave-one-source-out: the figure for "a camera it has never seen".
 
-For each source, the whole fitting pipeline (per-source balancing, grouped search, operating
-threshold from grouped out-of-fold predictions) runs on the other sources only, and the model
+For each source, the whole fitting pipeline (balancing, search, operating threshold from the
+search folds' out-of-fold predictions) runs on the other sources only, and the model
 scores every keypoint of the held-out source. A grouped validation split still shares cameras
 and places with training; this does not.
 """
@@ -46,17 +46,19 @@ def held_out_scores(store: Samples, rows: np.ndarray, probability: np.ndarray,
 
 
 def run(store: Samples, columns: np.ndarray, kind: str = "rf", n_iter: int = 8,
-        per_class: int | None = None, seed: int = 0, jobs: int = 1,
-        verbose: bool = False) -> list[HeldOut]:
-    """Train without each source in turn and score it."""
+        balancing: samples.Balancing = samples.Balancing(), seed: int = 0, jobs: int = 1,
+        verbose: bool = False, folds_by: str = "sources") -> list[HeldOut]:
+    """Train without each source in turn and score it (the minimum of equal-source balancing
+    is then over the other sources only, as it would be for a camera nobody has labelled)."""
     out = []
     source = store.source
     for held in sorted(set(store.sources)):
         train = np.flatnonzero(source != held)
         test = np.flatnonzero(source == held)
-        balanced = samples.balance(store, train, per_class, per_source=True, seed=seed)
+        balanced = balancing.rows(store, train, seed)
         result = fit.search_and_fit(store, balanced, columns, kind, n_iter=n_iter, seed=seed,
-                                    jobs=jobs, verbose=verbose, threshold_rows=train)
+                                    jobs=jobs, verbose=verbose, threshold_rows=train,
+                                    folds_by=folds_by)
         p = result.ensemble.predict_proba(store.x[test][:, columns])
         out.append(HeldOut(held, result.operating_threshold, test, p,
                            held_out_scores(store, test, p, result.operating_threshold)))
@@ -74,13 +76,15 @@ SPREAD_METRICS = ("balanced_accuracy", "roc_auc", "sky_removed", "non_sky_kept",
 
 
 def seed_spread(store: Samples, columns: np.ndarray, first: list[HeldOut], seeds: int,
-                kind: str = "rf", n_iter: int = 8, per_class: int | None = None,
-                seed: int = 0, jobs: int = 1) -> dict[str, Any]:
+                kind: str = "rf", n_iter: int = 8,
+                balancing: samples.Balancing = samples.Balancing(),
+                seed: int = 0, jobs: int = 1, folds_by: str = "sources") -> dict[str, Any]:
     """The left-out figures again with other random seeds (undersampling, search, forest):
     how far a single run's figure is from the next, so a change smaller than that is not read
     as progress. ``first`` is the run with ``seed`` itself, reused."""
-    runs = [first] + [run(store, columns, kind, n_iter=n_iter, per_class=per_class,
-                          seed=seed + k, jobs=jobs) for k in range(1, seeds)]
+    runs = [first] + [run(store, columns, kind, n_iter=n_iter, balancing=balancing,
+                          seed=seed + k, jobs=jobs, folds_by=folds_by)
+                      for k in range(1, seeds)]
     per_source: dict[str, dict[str, list[float]]] = {}
     for held in runs:
         for h in held:

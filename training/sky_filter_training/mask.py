@@ -75,16 +75,17 @@ class KeypointJudge:
         return self.ensemble.predict_proba(x) >= self.threshold
 
 
-def fold_keypoint_judges(store_dir: Path, m: model.ModelFile, seed: int, jobs: int,
-                         per_class: int = 10000) -> dict[str, KeypointJudge]:
-    """Per source, the keypoint model refitted without it (the shipped hyperparameters, on the
-    keypoint sample store of ``sky-filter-train run``), so its votes on that source are honest."""
+def fold_keypoint_judges(store_dir: Path, m: model.ModelFile, seed: int,
+                         jobs: int) -> dict[str, KeypointJudge]:
+    """Per source, the keypoint model refitted without it (the shipped hyperparameters and
+    balancing, on the keypoint sample store of ``sky-filter-train run``), so its votes on that
+    source are honest."""
     store = samples.load_store(store_dir)
     columns = features.column_indices(m.feature_names)
+    balancing = samples.Balancing.from_dict(m.metadata.get("training_data", {}).get("balancing"))
     judges = {}
     for source in sorted(set(store.sources)):
-        rows = samples.balance(store, np.flatnonzero(store.source != source), per_class,
-                               per_source=True, seed=seed)
+        rows = balancing.rows(store, np.flatnonzero(store.source != source), seed)
         forest = RandomForestClassifier(**m.metadata["hyperparameters"], random_state=seed,
                                         n_jobs=jobs)
         forest.fit(store.x[rows][:, columns], store.label[rows])

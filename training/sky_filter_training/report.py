@@ -135,7 +135,7 @@ def _unseen_camera_lines(summary: dict) -> list[str]:
     if not unseen:
         return []
     lines = ["## A camera it has never seen: leave-one-source-out",
-             "For each source, the whole fit (balancing, grouped search, operating threshold) "
+             "For each source, the whole fit (balancing, search, operating threshold) "
              "ran on the other sources only; the model then scored every keypoint of the left-out "
              "source. Targets: balanced accuracy >= 0.85 on average and >= 0.75 on each source, "
              "ROC AUC >= 0.90, non-sky kept >= 0.90 with sky removed >= 0.80.", "",
@@ -222,16 +222,18 @@ def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
         f"file {summary['model_bytes']} bytes.",
         f"Features ({len(summary['feature_names'])}): {', '.join(summary['feature_names'])}.",
         f"ORB: {summary['orb']}.",
-        f"Operating threshold (the node's default sky_threshold; chosen on grouped out-of-fold "
-        f"predictions for all keypoints of the training part): "
+        f"Operating threshold (the node's default sky_threshold; chosen on the search folds' "
+        f"out-of-fold predictions for all keypoints of the training part): "
         f"{summary['operating_threshold']:.2f}.",
         f"Predict time per 2000 keypoints (numpy traversal, one thread): "
         f"{summary['predict_ms_per_2000']:.2f} ms (budget {summary['predict_budget_ms']} ms).",
         "",
         *_unseen_camera_lines(summary),
         "## Grouped validation (no group in both train and validation)",
-        f"Validation groups: {', '.join(summary['validation_groups'])}. Training was balanced "
-        "per source by undersampling; validation keypoints are all of those images, unbalanced.",
+        f"Validation groups: {', '.join(summary['validation_groups'])}. Training was "
+        f"{_balancing_words(summary.get('balancing'))} "
+        f"({summary.get('balanced_training_rows', '?')} rows); validation keypoints are all of "
+        "those images, unbalanced.",
         "",
         f"**Mean of per-source balanced accuracy, all keypoints, centre-pixel label, threshold "
         f"0.5: {v['threshold_0.5']['all']['mean_per_source_balanced_accuracy']:.3f}** "
@@ -275,8 +277,11 @@ def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
                          f"{_fmt(rnd['all'][s]['balanced_accuracy'])} |")
         lines.append(f"| mean per source | {g['mean_per_source_balanced_accuracy']:.3f} | "
                      f"{rnd['all']['mean_per_source_balanced_accuracy']:.3f} |")
-    lines += ["", "## Hyperparameter search (RandomizedSearchCV, GroupKFold on the training part, "
-              "balanced accuracy)", "", "| params | mean balanced accuracy |", "|---|---|"]
+    held_out = ("one source held out per fold" if summary.get("search_folds") == "sources"
+                else "groups held out")
+    lines += ["", f"## Hyperparameter search (RandomizedSearchCV on the training part, {held_out}"
+              "; balanced accuracy; of the candidates within 0.005 of the best, the cheapest is "
+              "kept)", "", "| params | mean balanced accuracy |", "|---|---|"]
     for r in sorted(summary["search"], key=lambda r: -r["mean_balanced_accuracy"]):
         lines.append(f"| {r['params']} | {r['mean_balanced_accuracy']:.3f} |")
     lines += ["", "## Figures", ""]
@@ -394,6 +399,22 @@ def _feature_families(names: list[str]) -> str:
     return ", ".join(chosen[:-1]) + (" and " if len(chosen) > 1 else "") + chosen[-1]
 
 
+def _balancing_words(balancing: dict | None) -> str:
+    """How the training rows were undersampled, in words (``Balancing.as_dict``; a report
+    from before it was recorded says only what every run did)."""
+    if not balancing:
+        return "balanced per source by undersampling"
+    if not balancing.get("per_source", True):
+        words = "balanced on the pooled set by undersampling"
+    elif balancing.get("equal_sources"):
+        words = ("balanced per source by undersampling, every source giving as many rows per "
+                 "class as the smallest class of any source")
+    else:
+        words = "balanced per source by undersampling, each source as many as it has"
+    cap = balancing.get("per_class")
+    return words + (f", at most {cap} per class" if cap else "")
+
+
 def model_card(summary: dict) -> str:
     """The model card shipped beside a model file, from its training report's summary."""
     v = summary["validation"]["group"]
@@ -423,7 +444,7 @@ def model_card(summary: dict) -> str:
         + (" (colour input is greyed first)" if summary.get("input") == "mono" else "") + ".",
         f"- **Training data**: `{summary['data']}`, {summary['images']} real photos, "
         f"{summary['keypoints']} labelled keypoints (void dropped), sources "
-        f"{', '.join(summary['sources'])}; balanced per source by undersampling. Label "
+        f"{', '.join(summary['sources'])}; {_balancing_words(summary.get('balancing'))}. Label "
         f"convention: **{summary.get('label_convention', 'as-labelled')}**"
         + (" (every mask relabelled as CamVid and ADE20K label trees: the sky seen between "
            "branches counts as tree; README, Accuracy)"

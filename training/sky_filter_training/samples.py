@@ -2,9 +2,12 @@
 
 Balancing is per source by default: balancing the pooled set takes its sky examples mostly from
 the all-sky camera and its non-sky ones from the car camera, and the model then learns the camera
-instead of the sky. The default split is by group (a recording, a run of frames): neighbouring
-frames are near-duplicates, so a random keypoint split leaks the validation scenes into training.
-``random`` reproduces the source method's 80/20 keypoint split for comparison only.
+instead of the sky. By default every source also gives the same number of rows
+(:class:`Balancing`), so the source with the most keypoints of one class does not decide what
+the model learns about the cameras it has never seen. The default split is by group (a
+recording, a run of frames): neighbouring frames are near-duplicates, so a random keypoint
+split leaks the validation scenes into training. ``random`` reproduces the source method's
+80/20 keypoint split for comparison only.
 """
 
 from __future__ import annotations
@@ -70,26 +73,70 @@ def load_store(out_dir: Path, image_ids: list[str] | None = None) -> Samples:
 
 
 def balance(samples: Samples, rows: np.ndarray, per_class: int | None = None,
-            per_source: bool = True, seed: int = 0) -> np.ndarray:
+            per_source: bool = True, seed: int = 0, equal_sources: bool = False) -> np.ndarray:
     """Row indices with equal sky and non-sky counts (per source by default), undersampled.
 
     ``per_class``: rows per class (per source when ``per_source``); default as many as the
-    smaller class allows, capped at 1,000,000.
+    smaller class allows, capped at 1,000,000. ``equal_sources`` (with ``per_source``): every
+    source gives as many rows per class as the source with the fewest examples of a class has
+    (still capped by ``per_class``); a source without one of the classes is left out of that
+    minimum, as it is of the balanced rows.
     """
     rng = np.random.default_rng(seed)
     rows = np.asarray(rows)
     strata = samples.source[rows] if per_source else np.zeros(len(rows), dtype="<U1")
-    picked = []
+    classes = []
     for stratum in np.unique(strata):
         r = rows[strata == stratum]
-        sky, ground = r[samples.label[r]], r[~samples.label[r]]
-        k = min(len(sky), len(ground), per_class or 1_000_000)
+        classes.append((r[samples.label[r]], r[~samples.label[r]]))
+    cap = per_class or 1_000_000
+    if equal_sources and per_source:
+        cap = min([cap, *(min(len(sky), len(ground)) for sky, ground in classes
+                          if len(sky) and len(ground))])
+    picked = []
+    for sky, ground in classes:
+        k = min(len(sky), len(ground), cap)
         if k == 0:
             continue
         picked += [rng.choice(sky, k, replace=False), rng.choice(ground, k, replace=False)]
     if not picked:
         raise DatasetError("no class has examples to balance")
     return np.sort(np.concatenate(picked))
+
+
+@dataclass(frozen=True)
+class Balancing:
+    """How the training rows are undersampled: the one setting every fit of a run shares (the
+    model, each left-out fold, each compared feature set, the mask's keypoint judges), so their
+    figures compare the same recipe.
+
+    ``equal_sources`` is the default because it is what carries over to a camera left out of
+    training: with each source's own count the all-sky imager, with the most non-sky and sky
+    rows, outweighs the sources with few sky keypoints, and the forests fit its look (the
+    README's Accuracy section gives the left-out figures of both recipes).
+    """
+
+    per_class: int | None = None
+    per_source: bool = True
+    equal_sources: bool = True
+
+    def rows(self, samples: Samples, rows: np.ndarray, seed: int) -> np.ndarray:
+        return balance(samples, rows, self.per_class, per_source=self.per_source, seed=seed,
+                       equal_sources=self.equal_sources)
+
+    def as_dict(self) -> dict[str, object]:
+        return {"per_class": self.per_class, "per_source": self.per_source,
+                "equal_sources": self.equal_sources}
+
+    @classmethod
+    def from_dict(cls, values: dict[str, object] | None) -> Balancing:
+        """From a model file's ``training_data.balancing``; a file without it was trained with
+        each source's own count (the recipe before equal sources), capped at 10,000."""
+        if not values:
+            return cls(per_class=10_000, equal_sources=False)
+        return cls(per_class=values.get("per_class"),  # type: ignore[arg-type]
+                   per_source=bool(values.get("per_source", True)),
+                   equal_sources=bool(values.get("equal_sources", False)))
 
 
 def held_out_groups(sources: Sequence[str] | np.ndarray, groups: Sequence[str] | np.ndarray,
