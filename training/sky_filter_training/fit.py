@@ -1,4 +1,4 @@
-"""Steps 4 and 5: randomized hyperparameter search with grouped folds, the final fit, the file.
+"""Steps 4 and 5: randomized hyperparameter search over held-out folds, the final fit, the file.
 
 The search space is capped so that the forest classifies 2000 keypoints well inside a frame
 budget: at most MAX_TREES trees of depth at most MAX_DEPTH (the node's numpy traversal costs about
@@ -143,12 +143,13 @@ def search_folds(samples: Samples, rows: np.ndarray, by: str, folds: int = 3
 def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray, kind: str = "rf",
                    n_iter: int = 8, folds: int = 3, seed: int = 0, jobs: int = 1,
                    verbose: bool = True, threshold_rows: np.ndarray | None = None,
-                   folds_by: str = "groups") -> FitResult:
-    """RandomizedSearchCV over the capped space with GroupKFold, then the final fit on all of
-    ``train_rows`` (balanced).
+                   folds_by: str = "sources") -> FitResult:
+    """RandomizedSearchCV over the capped space with the folds of :func:`search_folds` (whole
+    sources or groups held out, ``folds_by``), then the final fit on all of ``train_rows``
+    (balanced).
 
-    The operating threshold is chosen the way the model is judged: per grouped fold, a model
-    fitted on the other groups' balanced rows scores all keypoints of the held-out groups
+    The operating threshold is chosen the way the model is judged: per fold, a model fitted on
+    the other folds' balanced rows scores all keypoints of the held-out sources or groups
     (``threshold_rows``: the unbalanced training part; default ``train_rows``), and the threshold
     whose worst source comes closest to keeping 90% of the non-sky keypoints and removing 80% of
     the sky ones (:func:`~sky_filter_ros.evaluation.scoring.target_threshold`) is kept.
