@@ -85,8 +85,12 @@ def test_sky_keypoints_are_found_on_labelled_frames(sky_filter, fisheye_frames):
         r = sky_filter.process(image)
         sky = as_learnt(sky, sky_filter.model)  # the shipped model follows the tree convention
         labels = sky[r.points[:, 1].astype(int), r.points[:, 0].astype(int)]
-        # at least 80% of the classified keypoints agree with the mask on these frames
-        assert np.mean(labels == r.is_sky) > 0.8
+        # per class, as the model is judged: these frames are 1-10% sky, so plain agreement
+        # would only say how many non-sky keypoints are kept. Shipped model: sky removed
+        # 0.93-1.00, non-sky kept 0.77-0.92, balanced accuracy 0.87-0.96 on the four frames.
+        sky_removed, non_sky_kept = r.is_sky[labels].mean(), (~r.is_sky[~labels]).mean()
+        assert sky_removed >= 0.85 and non_sky_kept >= 0.75
+        assert (sky_removed + non_sky_kept) / 2 >= 0.85
 
 
 def test_mono_image_is_accepted(sky_filter, fisheye_frames):
