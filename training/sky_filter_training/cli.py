@@ -305,7 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--compare-random", action="store_true",
                        help="also fit on the random 80/20 split and report it side by side")
         p.add_argument("--per-class", type=int, default=None,
-                       help="rows per class per source (default: as many as the smaller allows)")
+                       help="at most this many rows per class per source (default: as many "
+                       "as --source-balance allows)")
         p.add_argument("--global-balance", action="store_true",
                        help="balance the pooled set instead of each source")
         p.add_argument("--source-balance", choices=["equal", "own"], default="equal",
