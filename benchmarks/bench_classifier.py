@@ -2,8 +2,9 @@
 
     .venv/bin/python benchmarks/bench_classifier.py [--frames 3] [--repeats 50]
 
-Why: classification is a fixed 1.0 ms of every frame, and on an all-sky frame, where ORB
-itself takes about 10 ms, that alone is half of the 2 ms that 1.2x leaves beside ORB. This
+Why: classification is a fixed cost of every frame (about 0.5 ms for the shipped 9-tree
+forest), and on an all-sky frame, where ORB itself takes about 10 ms, 1.2x leaves only 2 ms
+beside ORB for everything. This
 checks whether a compiled traversal already on a Jazzy robot (``cv2.ml.RTrees``, part of
 opencv-python) would be cheaper: it fits an RTrees regression forest of the shipped forest's
 shape (trees, depth, features) to the shipped model's own probabilities on real feature rows of

@@ -135,7 +135,8 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     for name in report.overlay_figures(report_dir, out, store, p, val, 0.5):
         figures[name] = (f"{where}: model overlay at threshold 0.5 (sky blue, kept red) beside the "
                          "sky mask (orange = sky)")
-    unseen = _unseen_camera(args, store, names, columns, headline, out, report_dir, figures)
+    unseen = _unseen_camera(args, store, names, columns, headline, out, report_dir, figures,
+                            balancing)
     if unseen:
         val_meta["leave_one_source_out"] = {
             "mean_per_source_balanced_accuracy": unseen["loso_mean"],
@@ -182,13 +183,13 @@ def _over_seeds(spread: dict | None) -> dict:
     return {"loso_mean_over_seeds": spread["loso_mean"], "loso_min_over_seeds": spread["loso_min"]}
 
 
-def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figures) -> dict:
+def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figures,
+                   balancing: samples.Balancing) -> dict:
     """LOSO of the shipped feature set (with its failure gallery), and grouped + LOSO of the
     feature sets of --compare-features, for the report's comparison table."""
     if not args.loso:
         return {}
     print("leave-one-source-out ...", file=sys.stderr)
-    balancing = _balancing(args)
     held = loso.run(store, columns, args.model, n_iter=args.n_iter, balancing=balancing,
                     seed=args.seed, jobs=args.jobs, folds_by=args.search_folds)
     mean, low = loso.mean_and_min(held)

@@ -121,9 +121,9 @@ def predict_ms_per_2000(ensemble: model.TreeEnsemble, x: np.ndarray, repeats: in
 
 #: What the search's folds hold out: whole ``sources`` (cameras; each fold leaves one out, and
 #: with fewer than MIN_SOURCE_FOLDS sources the search falls back to groups) or ``groups``
-#: (recordings of the same cameras). Scored on sources, the search picks the forest that
-#: carries over to a camera it has not seen; on groups it picks deeper forests that fit the
-#: seen cameras better and an unseen one worse (the training report's search table).
+#: (recordings of the same cameras). Scored on sources, the search ranks the candidates by how
+#: they carry over to a camera it has not seen; on groups they score nearly alike, deep or
+#: shallow, so it cannot tell (the training report's search table, README "Accuracy").
 SEARCH_FOLDS = ("sources", "groups")
 MIN_SOURCE_FOLDS = 3
 

@@ -13,7 +13,7 @@ split leaks the validation scenes into training. ``random`` reproduces the sourc
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -111,9 +111,9 @@ class Balancing:
     figures compare the same recipe.
 
     ``equal_sources`` is the default because it is what carries over to a camera left out of
-    training: with each source's own count the all-sky imager, with the most non-sky and sky
-    rows, outweighs the sources with few sky keypoints, and the forests fit its look (the
-    README's Accuracy section gives the left-out figures of both recipes).
+    training: with each source's own count the all-sky imager and the car camera, with the most
+    rows of both classes, outweigh the sources with few sky keypoints, and the forests fit their
+    look (the README's Accuracy section gives the left-out figures of both recipes).
     """
 
     per_class: int | None = None
@@ -125,8 +125,7 @@ class Balancing:
                        equal_sources=self.equal_sources)
 
     def as_dict(self) -> dict[str, object]:
-        return {"per_class": self.per_class, "per_source": self.per_source,
-                "equal_sources": self.equal_sources}
+        return asdict(self)
 
     @classmethod
     def from_dict(cls, values: dict[str, object] | None) -> Balancing:
