@@ -49,6 +49,7 @@ FEATURE_NAMES: tuple[str, ...] = (
     *(f"bit_{i:03d}" for i in range(256)),
 )
 FEATURE_INDEX = {name: i for i, name in enumerate(FEATURE_NAMES)}
+SMALL_PATCH: tuple[str, ...] = tuple(n for n in FEATURE_NAMES if n.startswith("small_"))
 CONTEXT_FEATURES: tuple[str, ...] = tuple(n for n in FEATURE_NAMES if not n.startswith("bit_"))
 DESCRIPTOR_BITS: tuple[str, ...] = tuple(n for n in FEATURE_NAMES if n.startswith("bit_"))
 
@@ -290,13 +291,12 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
         quarter = downsample(half, 2)
         if keep is not None:
             keep["quarter"] = quarter
-        small_mean, small_std = _gathered_stats(half, pts, 2.0, SMALL_PATCH_RADIUS)
+        asked = {FEATURE_NAMES[i] for i in wanted}
         quarter_hsv = cv2.cvtColor(quarter, cv2.COLOR_BGR2HSV)
         large_mean, large_std = _box_stats((quarter, quarter_hsv), pts, 4.0, LARGE_PATCH_RADIUS)
         image_v = float(structure.channel_means(quarter_hsv)[2]) + 1.0
         columns_by_name: dict[str, np.ndarray] = {
             **_named("centre", centre),
-            **_named("small_mean", small_mean), **_named("small_std", small_std),
             **_named("large_mean", large_mean), **_named("large_std", large_std),
             "centre_blue_minus_red": centre[:, 0] - centre[:, 2],
             "large_blue_minus_red": large_mean[:, 0] - large_mean[:, 2],
@@ -306,7 +306,10 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
             "kp_octave": keypoints.octave,
             "radius_norm": fov.radius_norm(pts),
         }
-        asked = {FEATURE_NAMES[i] for i in wanted}
+        if asked & set(SMALL_PATCH):  # 0.8 ms a frame: only for a model that reads them
+            small_mean, small_std = _gathered_stats(half, pts, 2.0, SMALL_PATCH_RADIUS)
+            columns_by_name.update(_named("small_mean", small_mean))
+            columns_by_name.update(_named("small_std", small_std))
         if asked & set(structure.NAMES):  # maps that cost: only the families asked for
             columns_by_name.update(structure.columns(quarter, pts, large_mean, asked))
         for name, values in columns_by_name.items():
