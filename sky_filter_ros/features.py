@@ -9,6 +9,9 @@ reproduce.
 Colour statistics are computed on area-downsampled copies of the image (half size for the small
 patch, quarter size for the large one) with integral images: that keeps the per-frame cost to a few
 milliseconds on a 1280x966 frame, where full-resolution integral images alone cost more than 10 ms.
+Families that cost a map or a gather of their own (the small patch, the structure columns) are
+computed only when a model asks for one of their columns: the frame's cost is that of the
+model's features, not of the schema (``benchmarks/bench_features.py`` gives each family's).
 """
 
 from __future__ import annotations

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from helpers import SAMPLES, as_learnt, console_script, load_sample, sample_rows
 
-from sky_filter_ros import features
 from sky_filter_ros.errors import DatasetError, IncompatibleModel, SettingsError
 from sky_filter_ros.evaluation import datasets, scoring
 from sky_filter_ros.evaluation.labels import label_keypoints, tree_convention
@@ -383,8 +382,7 @@ def test_features_option_takes_a_named_set_or_names():
     assert fit.feature_names("colour+density") == list(fit.COLOUR_FEATURES) + [
         "kp_density_24", "kp_density_96"]
     assert fit.feature_names("centre_b, kp_size") == ["centre_b", "kp_size"]
-    assert len(fit.DEFAULT_FEATURES) == 39 and "radius_norm" not in fit.DEFAULT_FEATURES
-    # the shipped set leaves the small patch out; the comparison set is it with the patch
-    assert not set(fit.DEFAULT_FEATURES) & set(features.SMALL_PATCH)
-    assert fit.feature_names("with-small-patch") == list(fit.DEFAULT_FEATURES[:6]) + list(
-        features.SMALL_PATCH) + list(fit.DEFAULT_FEATURES[6:])
+    assert len(fit.DEFAULT_FEATURES) == 51 and "radius_norm" not in fit.DEFAULT_FEATURES
+    cheaper = fit.feature_names("without-small-patch")
+    assert len(cheaper) == 39 and cheaper == [n for n in fit.DEFAULT_FEATURES
+                                               if not n.startswith("small_")]

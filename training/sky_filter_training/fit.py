@@ -41,24 +41,21 @@ PREDICT_BUDGET_MS = 10.0  # per 2000 keypoints, one core
 #: else on every camera), no descriptor bits (alone they score about 0.6).
 COLOUR_FEATURES: tuple[str, ...] = tuple(n for n in features.CONTEXT_FEATURES
                                          if n != "radius_norm" and n not in structure.NAMES)
-#: The shipped set before the small patch left it: every colour statistic, keypoint density,
-#: regions and near texture (kept as a comparison: what leaving the small patch out cost).
-WITH_SMALL_PATCH: tuple[str, ...] = (COLOUR_FEATURES + structure.DENSITY + structure.REGIONS
+#: What the shipped model reads: those, the density of the frame's keypoints around each one,
+#: where it sits among the frame's smooth bright regions and its colour relative to the largest
+#: one (the frame's own sky), and the texture of the two smallest boxes: the set that did best
+#: on sources left out of training (the training report's feature-set table).
+DEFAULT_FEATURES: tuple[str, ...] = (COLOUR_FEATURES + structure.DENSITY + structure.REGIONS
                                      + structure.TEXTURE_NEAR)
-#: What the shipped model reads: the colour and keypoint statistics but the small patch's (its
-#: 3x3 half-size statistics cost a fifth of the feature stage, and the texture boxes tell what
-#: they told: the training report's feature-set table), the density of the frame's keypoints
-#: around each one, where it sits among the frame's smooth bright regions and its colour
-#: relative to the largest one (the frame's own sky), and the texture of the two smallest boxes.
-DEFAULT_FEATURES: tuple[str, ...] = tuple(n for n in WITH_SMALL_PATCH
-                                          if n not in features.SMALL_PATCH)
 #: Feature sets the training report compares on seen (grouped) and unseen (LOSO) cameras.
+#: ``without-small-patch``: the shipped set less the small patch's twelve statistics, the one
+#: colour family with a gather of its own, for a robot that would rather save its cost.
 FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "colour": COLOUR_FEATURES,
     "colour+density": COLOUR_FEATURES + structure.DENSITY,
     "colour+texture": COLOUR_FEATURES + structure.TEXTURE,
     "colour+structure": COLOUR_FEATURES + structure.NAMES,
-    "with-small-patch": WITH_SMALL_PATCH,
+    "without-small-patch": tuple(n for n in DEFAULT_FEATURES if n not in features.SMALL_PATCH),
 }
 
 

@@ -1,0 +1,109 @@
+"""What each feature family costs a frame, beside ORB alone, on real frames of every source.
+
+    .venv/bin/python benchmarks/bench_features.py [--frames 4] [--repeats 10] [--json out.json]
+
+The feature stage computes only the families a model asks for, so a family's cost is the time
+of the matrix with it minus the time of the matrix without it, through the public
+``features.feature_matrix`` on the same frames and keypoints (1280x966, ORB 2000, one thread),
+each variant run in turn on every repeat, after ORB as in the pipeline, so that a slow phase
+of the machine and what ORB leaves in the caches fall on all of them alike. ``base`` is what
+every model pays (the half- and quarter-size copies, the centre pixel, the large patch's
+statistics, the keypoint attributes); the shipped model's whole matrix and its classification
+are timed too. It answers where the filter's cost beside ORB goes, and what a feature set
+would save.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[var] = "1"
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+from bench_pipeline import SOURCES, load_frames  # noqa: E402
+
+from sky_filter_ros import features, structure  # noqa: E402
+from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
+
+#: the columns every model in this package reads, whatever else it asks for
+BASE = tuple(n for n in features.CONTEXT_FEATURES
+             if n.startswith(("centre_", "large_", "kp_")) and n not in structure.NAMES)
+FAMILIES = {
+    "small patch (3x3 at half size)": features.SMALL_PATCH,
+    "texture, 8 and 24 px boxes": structure.TEXTURE_NEAR,
+    "texture, 48 and 96 px boxes": tuple(n for n in structure.TEXTURE
+                                         if n not in structure.TEXTURE_NEAR),
+    "keypoint density": structure.DENSITY,
+    "regions and colour relative to the frame's sky": structure.REGIONS,
+}
+
+
+def bench(frames: list[np.ndarray], repeats: int) -> dict[str, list[float]]:
+    sky_filter = SkyFilter.load()
+    orb = sky_filter.settings.orb.create()
+    shipped = features.column_indices(sky_filter.model.feature_names)
+    variants = {"base": features.column_indices(BASE)}
+    variants.update({name: features.column_indices(BASE + cols) for name, cols in FAMILIES.items()})
+    variants["shipped model's matrix"] = shipped
+    times: dict[str, list[float]] = {k: [] for k in ("orb alone", *variants, "classification")}
+    for image in frames:
+        fov = sky_filter.field_of_view(image)
+        grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        keypoints = features.detect(orb, image, fov, grey)
+        for _ in range(repeats):
+            for name, cols in variants.items():
+                # ORB before each variant, as in the pipeline: what it leaves in the caches
+                # falls on every variant alike
+                t = time.perf_counter()
+                orb.detectAndCompute(grey, None)
+                times["orb alone"].append((time.perf_counter() - t) * 1e3)
+                t = time.perf_counter()
+                x = features.feature_matrix(image, keypoints, fov, cols)
+                times[name].append((time.perf_counter() - t) * 1e3)
+            t = time.perf_counter()
+            sky_filter.model.ensemble.predict_proba(x)  # x: the shipped matrix, timed last
+            times["classification"].append((time.perf_counter() - t) * 1e3)
+    return times
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=4, help="frames per source")
+    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--sources", nargs="*", default=list(SOURCES))
+    parser.add_argument("--json", help="also write the figures to this file")
+    args = parser.parse_args()
+    cv2.setNumThreads(1)
+    print(f"one thread; OpenCV {cv2.__version__}, numpy {np.__version__}; 1280x966, ORB 2000; "
+          f"{args.repeats} repeats per frame; model {SkyFilter.load().model.model_id}")
+    report = {}
+    for source in args.sources:
+        frames, folder = load_frames(source, args.frames)
+        if not frames:
+            continue
+        times = bench([cv2.resize(f, (1280, 966)) for f in frames], args.repeats)
+        median = {k: float(np.median(v)) for k, v in times.items()}
+        orb, base = median["orb alone"], median["base"]
+        print(f"\n{source} ({len(frames)} frames from {folder}): median ms per frame")
+        print(f"  {'':48s} {'ms':>6s} {'of ORB alone':>13s}")
+        for name, ms in median.items():
+            cost = ms - base if name in FAMILIES else ms
+            label = f"+ {name}" if name in FAMILIES else name
+            print(f"  {label:48s} {cost:6.2f} {cost / orb:12.1%}")
+        report[source] = {"median_ms": median,
+                          "family_ms": {n: median[n] - base for n in FAMILIES}}
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
