@@ -1,6 +1,7 @@
 """What each feature family costs a frame, beside ORB alone, on real frames of every source.
 
     .venv/bin/python benchmarks/bench_features.py [--frames 4] [--repeats 10] [--json out.json]
+        [--model my_model.joblib]
 
 The feature stage computes only the families a model asks for, so a family's cost is the time
 of the matrix with it minus the time of the matrix without it, through the public
@@ -8,9 +9,9 @@ of the matrix with it minus the time of the matrix without it, through the publi
 each variant run in turn on every repeat, after ORB as in the pipeline, so that a slow phase
 of the machine and what ORB leaves in the caches fall on all of them alike. ``base`` is what
 every model pays (the half- and quarter-size copies, the centre pixel, the large patch's
-statistics, the keypoint attributes); the shipped model's whole matrix and its classification
-are timed too. It answers where the filter's cost beside ORB goes, and what a feature set
-would save.
+statistics, the keypoint attributes); the whole matrix of the model (the shipped one, or
+``--model``'s) and its classification are timed too. It answers where the filter's cost beside
+ORB goes, and what a feature set would save.
 """
 
 from __future__ import annotations
@@ -45,13 +46,14 @@ FAMILIES = {
 }
 
 
-def bench(frames: list[np.ndarray], repeats: int) -> dict[str, list[float]]:
-    sky_filter = SkyFilter.load()
+def bench(frames: list[np.ndarray], repeats: int,
+          model_path: str | None = None) -> dict[str, list[float]]:
+    sky_filter = SkyFilter.load(model_path)
     orb = sky_filter.settings.orb.create()
-    shipped = features.column_indices(sky_filter.model.feature_names)
+    columns = features.column_indices(sky_filter.model.feature_names)
     variants = {"base": features.column_indices(BASE)}
     variants.update({name: features.column_indices(BASE + cols) for name, cols in FAMILIES.items()})
-    variants["shipped model's matrix"] = shipped
+    variants["the model's whole matrix"] = columns
     times: dict[str, list[float]] = {k: [] for k in ("orb alone", *variants, "classification")}
     for image in frames:
         fov = sky_filter.field_of_view(image)
@@ -68,7 +70,7 @@ def bench(frames: list[np.ndarray], repeats: int) -> dict[str, list[float]]:
                 x = features.feature_matrix(image, keypoints, fov, cols)
                 times[name].append((time.perf_counter() - t) * 1e3)
             t = time.perf_counter()
-            sky_filter.model.ensemble.predict_proba(x)  # x: the shipped matrix, timed last
+            sky_filter.model.ensemble.predict_proba(x)  # x: the model's matrix, timed last
             times["classification"].append((time.perf_counter() - t) * 1e3)
     return times
 
@@ -80,16 +82,18 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--sources", nargs="*", default=list(SOURCES))
     parser.add_argument("--json", help="also write the figures to this file")
+    parser.add_argument("--model", help="a model file other than the shipped one: its matrix "
+                                        "and classification are the last two rows")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     print(f"one thread; OpenCV {cv2.__version__}, numpy {np.__version__}; 1280x966, ORB 2000; "
-          f"{args.repeats} repeats per frame; model {SkyFilter.load().model.model_id}")
+          f"{args.repeats} repeats per frame; model {SkyFilter.load(args.model).model.model_id}")
     report = {}
     for source in args.sources:
         frames, folder = load_frames(source, args.frames)
         if not frames:
             continue
-        times = bench([cv2.resize(f, (1280, 966)) for f in frames], args.repeats)
+        times = bench([cv2.resize(f, (1280, 966)) for f in frames], args.repeats, args.model)
         median = {k: float(np.median(v)) for k, v in times.items()}
         orb, base = median["orb alone"], median["base"]
         print(f"\n{source} ({len(frames)} frames from {folder}): median ms per frame")

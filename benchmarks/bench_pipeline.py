@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_pipeline.py [--frames 6] [--repeats 10] [--runs 1]
         [--json out.json] [--features 2000] [--sources fisheye_gnss_sky wsiseg_allsky camvid ade20k]
+        [--model my_model.joblib]
 
 Frames: evenly spaced images of each source folder of ../shared/data (the committed samples
 when it is absent), resized to 1280x966 (WoodScape's frame size), and with --own-size also at
@@ -54,8 +55,9 @@ def timed(fn, *args):
     return out, (time.perf_counter() - t) * 1e3
 
 
-def bench(frames: list[np.ndarray], n_features: int, repeats: int) -> dict[str, list[float]]:
-    f = SkyFilter.load(n_features=n_features)
+def bench(frames: list[np.ndarray], n_features: int, repeats: int,
+          model_path: str | None = None) -> dict[str, list[float]]:
+    f = SkyFilter.load(model_path, n_features=n_features)
     orb = OrbSettings(n_features=n_features).create()
     stages: dict[str, list[float]] = {k: [] for k in (
         "image_conversion", "fov_mask", "orb_detect", "features", "classification",
@@ -100,10 +102,12 @@ def main() -> int:
     parser.add_argument("--sources", nargs="*", default=list(SOURCES))
     parser.add_argument("--own-size", action="store_true", help="also at the frames' own size")
     parser.add_argument("--json", help="also write the figures to this file")
+    parser.add_argument("--model", help="a model file other than the shipped one (a model you "
+                                        "trained: what its feature set costs)")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     print(f"one thread; OpenCV {cv2.__version__}, numpy {np.__version__}; {args.repeats} repeats "
-          f"per frame, {args.runs} run(s); model {SkyFilter.load().model.model_id}")
+          f"per frame, {args.runs} run(s); model {SkyFilter.load(args.model).model.model_id}")
     cases = []  # (label, source, size, n_features, images)
     for source in args.sources:
         frames, folder = load_frames(source, args.frames)
@@ -120,7 +124,7 @@ def main() -> int:
     runs: dict[str, list[dict[str, list[float]]]] = {c[0]: [] for c in cases}
     for _ in range(args.runs):
         for label, _source, _size, n, images in cases:
-            runs[label].append(bench(images, n, args.repeats))
+            runs[label].append(bench(images, n, args.repeats, args.model))
     report: dict[str, dict[str, Any]] = {}
     summary = []
     for label, source, size, n, _images in cases:
