@@ -28,7 +28,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_pipeline import SOURCES, load_frames  # noqa: E402
+from bench_pipeline import add_frame_options, load_frames, one_thread  # noqa: E402
 
 from sky_filter_ros import features, structure  # noqa: E402
 from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
@@ -46,14 +46,12 @@ FAMILIES = {
 }
 
 
-def bench(frames: list[np.ndarray], repeats: int,
-          model_path: str | None = None) -> dict[str, list[float]]:
-    sky_filter = SkyFilter.load(model_path)
+def bench(sky_filter: SkyFilter, frames: list[np.ndarray],
+          repeats: int) -> dict[str, list[float]]:
     orb = sky_filter.settings.orb.create()
-    columns = features.column_indices(sky_filter.model.feature_names)
     variants = {"base": features.column_indices(BASE)}
     variants.update({name: features.column_indices(BASE + cols) for name, cols in FAMILIES.items()})
-    variants["the model's whole matrix"] = columns
+    variants["the model's whole matrix"] = features.column_indices(sky_filter.model.feature_names)
     times: dict[str, list[float]] = {k: [] for k in ("orb alone", *variants, "classification")}
     for image in frames:
         fov = sky_filter.field_of_view(image)
@@ -78,22 +76,16 @@ def bench(frames: list[np.ndarray], repeats: int,
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=4, help="frames per source")
-    parser.add_argument("--repeats", type=int, default=10)
-    parser.add_argument("--sources", nargs="*", default=list(SOURCES))
-    parser.add_argument("--json", help="also write the figures to this file")
-    parser.add_argument("--model", help="a model file other than the shipped one: its matrix "
-                                        "and classification are the last two rows")
+    add_frame_options(parser, frames=4)
     args = parser.parse_args()
-    cv2.setNumThreads(1)
-    print(f"one thread; OpenCV {cv2.__version__}, numpy {np.__version__}; 1280x966, ORB 2000; "
-          f"{args.repeats} repeats per frame; model {SkyFilter.load(args.model).model.model_id}")
+    one_thread(args, f"1280x966, ORB 2000; {args.repeats} repeats per frame")
+    sky_filter = SkyFilter.load(args.model)
     report = {}
     for source in args.sources:
         frames, folder = load_frames(source, args.frames)
         if not frames:
             continue
-        times = bench([cv2.resize(f, (1280, 966)) for f in frames], args.repeats, args.model)
+        times = bench(sky_filter, [cv2.resize(f, (1280, 966)) for f in frames], args.repeats)
         median = {k: float(np.median(v)) for k, v in times.items()}
         orb, base = median["orb alone"], median["base"]
         print(f"\n{source} ({len(frames)} frames from {folder}): median ms per frame")

@@ -49,6 +49,24 @@ def load_frames(source: str, limit: int) -> tuple[list[np.ndarray], str]:
     return [cv2.imread(str(p)) for p in paths], str(folder)
 
 
+def add_frame_options(parser: argparse.ArgumentParser, frames: int) -> None:
+    """The options every per-source benchmark of the filter takes: which frames, how often,
+    which model, where the figures go."""
+    parser.add_argument("--frames", type=int, default=frames, help="frames per source")
+    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--sources", nargs="*", default=list(SOURCES))
+    parser.add_argument("--json", help="also write the figures to this file")
+    parser.add_argument("--model", help="a model file other than the shipped one (a model you "
+                                        "trained: what its feature set costs)")
+
+
+def one_thread(args: argparse.Namespace, conditions: str) -> None:
+    """Pin OpenCV to one thread, as the figures are defined, and say what they were made on."""
+    cv2.setNumThreads(1)
+    print(f"one thread; OpenCV {cv2.__version__}, numpy {np.__version__}; {conditions}; "
+          f"model {SkyFilter.load(args.model).model.model_id}")
+
+
 def timed(fn, *args):
     t = time.perf_counter()
     out = fn(*args)
@@ -93,21 +111,14 @@ def ratio(stages: dict[str, list[float]]) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=6, help="frames per source")
-    parser.add_argument("--repeats", type=int, default=10)
+    add_frame_options(parser, frames=6)
     parser.add_argument("--runs", type=int, default=1,
                         help="repeat the whole benchmark, every source in turn, and give the "
                              "range of the ratios: a shared machine is slower for a while")
     parser.add_argument("--features", type=int, nargs="*", default=[2000])
-    parser.add_argument("--sources", nargs="*", default=list(SOURCES))
     parser.add_argument("--own-size", action="store_true", help="also at the frames' own size")
-    parser.add_argument("--json", help="also write the figures to this file")
-    parser.add_argument("--model", help="a model file other than the shipped one (a model you "
-                                        "trained: what its feature set costs)")
     args = parser.parse_args()
-    cv2.setNumThreads(1)
-    print(f"one thread; OpenCV {cv2.__version__}, numpy {np.__version__}; {args.repeats} repeats "
-          f"per frame, {args.runs} run(s); model {SkyFilter.load(args.model).model.model_id}")
+    one_thread(args, f"{args.repeats} repeats per frame, {args.runs} run(s)")
     cases = []  # (label, source, size, n_features, images)
     for source in args.sources:
         frames, folder = load_frames(source, args.frames)

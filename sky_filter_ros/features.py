@@ -309,7 +309,7 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
             "kp_octave": keypoints.octave,
             "radius_norm": fov.radius_norm(pts),
         }
-        if asked & set(SMALL_PATCH):  # 0.8 ms a frame: only for a model that reads them
+        if asked & set(SMALL_PATCH):  # 0.5-0.7 ms a frame: only for a model that reads them
             small_mean, small_std = _gathered_stats(half, pts, 2.0, SMALL_PATCH_RADIUS)
             columns_by_name.update(_named("small_mean", small_mean))
             columns_by_name.update(_named("small_std", small_std))
