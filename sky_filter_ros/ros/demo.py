@@ -22,6 +22,8 @@ import cv2
 from .. import image_conversion, keypoint_cloud, package_files
 from . import local_dds, sample_bag
 
+PASSES = 4  # replays of the bag at most, each at half the speed of the last
+
 
 def _read_image(path: Path) -> Any:
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -43,7 +45,7 @@ def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0,
         images: list[Path] | None = None) -> int:
     """The live node on the committed samples, or on ``images`` (one camera: the node takes the
     field of view of each frame size from its first frame); returns 0 when every frame came
-    back."""
+    back within ``PASSES`` replays."""
     domain = 180 + os.getpid() % 40
     env = local_dds.environment(domain)
     os.environ.update(env)
@@ -110,15 +112,31 @@ def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0,
                 time.sleep(0.05)
             print(next(x for x in log if "ready in" in x))
             time.sleep(1.0)  # discovery
-            player = subprocess.run([_script("sky-filter"), "bag", "play", str(bag)], env=env,
-                                    capture_output=True, text=True, timeout=timeout_s)
-            print(player.stdout.strip())
-            end = time.monotonic() + 10
-            while min(len(overlays), len(masks), len(masked)) < frames \
-                    and time.monotonic() < end:
-                time.sleep(0.1)
+            stamps = [sample_bag.stamp_ns(i, rate_hz) for i in range(frames)]
+            for attempt in range(1, PASSES + 1):
+                speed = 0.5 ** (attempt - 1)
+                player = subprocess.run([_script("sky-filter"), "bag", "play", str(bag),
+                                         "--rate", str(speed)], env=env,
+                                        capture_output=True, text=True, timeout=timeout_s)
+                print(player.stdout.strip())
+                end = time.monotonic() + 10
+                while time.monotonic() < end and not all(
+                        t in s for t in stamps for s in (clouds, overlays, masks, masked)):
+                    time.sleep(0.1)
+                missing = [i for i, t in enumerate(stamps) if t not in clouds]
+                if not missing or attempt == PASSES:
+                    break
+                # the node keeps only its newest frame while it is busy (right for a robot,
+                # which wants the latest view): on a loaded machine some frames of a pass are
+                # superseded, and a slower replay brings them (same stamps) back
+                print(f"frames {missing} did not come back (superseded while the node was busy, "
+                      f"or lost on the way); replaying at {rate_hz * speed / 2:g} Hz, pass "
+                      f"{attempt + 1} of {PASSES}")
             total_kept = total_removed = 0
-            for i, stamp in enumerate(sorted(clouds)):
+            for i, stamp in enumerate(stamps):
+                if stamp not in clouds:
+                    print(f"frame {i}: did not come back")
+                    continue
                 kept = len(keypoint_cloud.decode(clouds[stamp]))
                 sky = sky_clouds.get(stamp)
                 removed = len(keypoint_cloud.decode(sky)) if sky is not None else 0
@@ -132,11 +150,12 @@ def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0,
                 print(f"frame {i}: kept {kept}, removed {removed} (sky){where}")
                 total_kept += kept
                 total_removed += removed
-            print(f"{len(clouds)} of {frames} frames processed by the live node: "
+            returned = sum(t in clouds for t in stamps)
+            print(f"{returned} of {frames} frames processed by the live node: "
                   f"{total_kept} keypoints kept, {total_removed} removed as sky. Overlays: "
                   "sky keypoints blue, kept red; masks: 255 = usable, 0 = sky or outside the "
                   "lens; masked: sky and outside smoothly filled.")
-            return 0 if len(clouds) == frames else 1
+            return 0 if returned == frames else 1
         finally:
             executor.shutdown()
             listener.destroy_node()

@@ -16,6 +16,13 @@ from .. import image_conversion, package_files
 
 TOPIC = "/camera/fisheye/image_raw"
 FRAME_ID = "fisheye_optical"
+START_NS = 1_700_000_000 * 10**9
+
+
+def stamp_ns(index: int, rate_hz: float) -> int:
+    """The header stamp (and bag time) of the bag's ``index``-th frame: how a reader of the
+    node's output tells which frame a message belongs to."""
+    return START_NS + int(index * 1e9 / rate_hz)
 
 
 def sample_images(sources: tuple[str, ...] = ("fisheye_gnss_sky", "wsiseg_allsky")) -> list:
@@ -44,7 +51,6 @@ def write(path: Path, storage: str = "mcap", rate_hz: float = 5.0, repeat: int =
     typestore = get_typestore(Stores.ROS2_JAZZY)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     msgtype = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
-    start_ns = 1_700_000_000 * 10**9
     with Writer(path, version=9, storage_plugin=plugin) as writer:
         conn = writer.add_connection(topic + ("/compressed" if compressed else ""), msgtype,
                                      typestore=typestore)
@@ -55,7 +61,7 @@ def write(path: Path, storage: str = "mcap", rate_hz: float = 5.0, repeat: int =
         i = 0
         for _ in range(repeat):
             for image in images if images is not None else [im for _, im, _ in sample_images()]:
-                stamp = start_ns + int(i * 1e9 / rate_hz)
+                stamp = stamp_ns(i, rate_hz)
                 if compressed:
                     msg = CompressedImage(format="jpeg",
                                           data=cv2.imencode(".jpg", image)[1].tobytes())
