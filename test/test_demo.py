@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 import subprocess
+from collections import defaultdict
 
 from helpers import console_script
 
@@ -12,22 +13,36 @@ from sky_filter_ros.pipeline import SkyFilter
 from sky_filter_ros.ros import sample_bag
 
 
+def _counts(first, image) -> tuple[int, int]:
+    """Kept and removed on ``image`` by a node whose FoV for this size came from ``first``."""
+    sky_filter = SkyFilter.load()  # the node's defaults
+    sky_filter.process(first)
+    result = sky_filter.process(image)
+    return int((~result.is_sky).sum()), int(result.is_sky.sum())
+
+
 def test_demo_prints_each_frames_counts_under_its_own_number(tmp_path):
-    # 8 Hz is faster than the node finishes a frame with every output on a busy machine, so
-    # some frames are superseded and the demo's replays must bring them back under their own
-    # numbers (numbering by arrival once printed another frame's counts)
+    # 8 Hz can be faster than the node finishes a frame with every output on a busy machine:
+    # superseded frames must come back, by the demo's replays, under their own numbers
+    # (numbering by arrival once printed another frame's counts)
     demo = subprocess.run([console_script("sky-filter"), "demo", "--out", str(tmp_path),
                            "--rate", "8"], capture_output=True, text=True, timeout=240)
     assert demo.returncode == 0, demo.stdout + demo.stderr
     printed = {int(i): (int(k), int(r)) for i, k, r in
                re.findall(r"^frame (\d+): kept (\d+), removed (\d+)", demo.stdout, re.M)}
-    reference = SkyFilter.load()  # the node's defaults; frames in bag order (its FoV cache too)
-    expected = {}
-    for i, (_, image, _) in enumerate(sample_bag.sample_images()):
-        result = reference.process(image)
-        expected[i] = (int((~result.is_sky).sum()), int(result.is_sky.sum()))
-    assert printed == expected
-    assert len({k for k, _ in expected.values()}) == len(expected)  # the frames tell apart
-    for i in expected:
+    images = [im for _, im, _ in sample_bag.sample_images()]
+    assert sorted(printed) == list(range(len(images)))
+    cameras = defaultdict(list)
+    for i, image in enumerate(images):
+        cameras[image.shape].append(i)
+    assert len(cameras) == 2  # upward fisheye and all-sky frames
+    # auto FoV is detected on the first frame of each size the node processed, which need not
+    # be the bag's first when a frame was superseded: some one frame of each camera decided
+    for frames in cameras.values():
+        candidates = [[_counts(images[j], images[i]) for i in frames] for j in frames]
+        assert [printed[i] for i in frames] in candidates, (printed, candidates)
+    assert len(set(printed.values())) == len(images)  # the frames tell apart
+    assert "field of view of 926x926 frames: circle: " in demo.stdout
+    for i in printed:
         for name in ("overlay", "mask", "masked"):
             assert (tmp_path / f"{name}_{i:02d}.png").is_file()

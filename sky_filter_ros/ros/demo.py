@@ -132,6 +132,9 @@ def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0,
                 print(f"frames {missing} did not come back (superseded while the node was busy, "
                       f"or lost on the way); replaying at {rate_hz * speed / 2:g} Hz, pass "
                       f"{attempt + 1} of {PASSES}")
+            for line in log:  # which frame decided each camera's FoV depends on arrivals
+                if "field of view of" in line:
+                    print(line)
             total_kept = total_removed = 0
             for i, stamp in enumerate(stamps):
                 if stamp not in clouds:

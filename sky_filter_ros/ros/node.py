@@ -108,6 +108,7 @@ class SkyFilterNode(Node):
         self.stats = NodeStats()
         self._last_warning: dict[str, float] = {}
         self._warned_input = False
+        self._fov_logged: dict[tuple[int, int], str] = {}
         self._pending: tuple[Any, bool] | None = None
         self._cv = threading.Condition()
         self._running = True
@@ -230,8 +231,18 @@ class SkyFilterNode(Node):
             self.pub_debug.publish(frame_outputs.debug_image(MESSAGE_TYPES, msg.header, image,
                                                              result, ms))
             self.stats.add("debug_images")
-        self.stats.frame_done(ms, result.n_kept, result.n_sky, result.fov.describe())
+        fov = result.fov.describe()
+        self.stats.frame_done(ms, result.n_kept, result.n_sky, fov)
+        self._log_fov(image.shape[1], image.shape[0], fov)
         self._maybe_log()
+
+    def _log_fov(self, width: int, height: int, fov: str) -> None:
+        """Say which field of view a camera's frames get, when it is first found or changes: in
+        auto mode it is detected on the first frame of each size and kept, so a frame with
+        flare on the lens barrel decides it for the whole run (fov.mode circle fixes it)."""
+        if self._fov_logged.get((width, height)) != fov:
+            self._fov_logged[(width, height)] = fov
+            self.get_logger().info(f"field of view of {width}x{height} frames: {fov}")
 
     def _check_input(self, image: Any, f: SkyFilter) -> None:
         """Say once when greyscale frames meet a model trained on colour: it removes many more
