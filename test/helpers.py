@@ -107,3 +107,20 @@ def rss_mb(pid: str | int = "self") -> float:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024
     raise RuntimeError(f"no VmRSS for process {pid}")
+
+
+def growth_beside_steps(trace: dict[int, float], after: int, steps: int = 2) -> float:
+    """Resident memory growth, MB, from frame ``after`` to the end of ``trace`` (frame -> MB),
+    less its ``steps`` largest rises between successive samples.
+
+    Allocator arenas and DDS history grow in single steps of several MB until they reach their
+    working size, at no fixed frame (an end-minus-middle bound failed once on a step landing
+    late), and memory swings up and down by a frame buffer from sample to sample; neither is a
+    leak, and taking out the largest rises takes out both. A leak raises every interval, so
+    what is left grows with the run.
+    """
+    frames = sorted(i for i in trace if i >= after)
+    rises = sorted(trace[b] - trace[a] for a, b in zip(frames[:-1], frames[1:], strict=True))
+    if len(rises) <= 2 * steps:
+        raise ValueError(f"too few samples after frame {after} to tell a trend: {trace}")
+    return trace[frames[-1]] - trace[frames[0]] - sum(max(r, 0.0) for r in rises[-steps:])

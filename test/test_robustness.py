@@ -6,6 +6,7 @@ import threading
 import time
 
 import cv2
+import numpy as np
 import pytest
 from helpers import rss_mb
 from hypothesis import HealthCheck, given, settings
@@ -151,9 +152,16 @@ def test_overload_keeps_the_node_responsive(ros, start_node, fisheye_frames):
     assert stamps == sorted(stamps)
     assert max(stamps) > sent - 60
     assert max(latencies) < 0.2, latencies
-    # memory does not grow: the last third no higher than the first third + 10%
+    # memory stays bounded: frames it cannot take are dropped, not queued. Its level swings by
+    # a frame buffer from second to second, and while the machine is busy the subscription's
+    # queue (qos.depth 5) fills with frames waiting for the worker (seen in CI: +19 MB for a
+    # few seconds), so the last third's typical level is held within two frames of the first
+    # third's peak, and its peak within the queue and two frames more
+    frame_mb = frames[0].step * frames[0].height / 2**20
     third = len(memory) // 3
-    assert max(memory[-third:]) <= max(memory[:third]) * 1.10, memory
+    before = max(memory[:third])
+    assert float(np.median(memory[-third:])) <= before + 2 * frame_mb, memory
+    assert max(memory[-third:]) <= before + (5 + 2) * frame_mb, memory
 
 
 def test_burst_of_atomic_parameter_changes_never_half_applies(ros, start_node, fisheye_frames):
