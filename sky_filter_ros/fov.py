@@ -30,16 +30,18 @@ class FovSettings:
 
     ``mode``: ``auto`` finds the image circle from the flat border colour: two circles side by
     side on a dual-fisheye frame (Ricoh Theta and alike), one on a fisheye frame, none on a
-    perspective or equirectangular frame (the whole frame is used); ``circle`` takes centre and
-    radius in pixels, ``dual`` a second circle as well; ``file`` reads a mask image (non-zero =
-    inside); ``none`` uses the whole frame. Keypoints closer than ``margin`` pixels to a rim are
-    dropped, because their ORB patch reaches over the rim and describes the lens edge, not the
-    scene.
+    perspective or equirectangular frame (the whole frame is used), on the first frame of a
+    size and then by a vote over more (:mod:`sky_filter_ros.fov_consensus`); ``circle`` takes
+    centre and radius in pixels, ``dual`` a second circle as well; ``file`` reads a mask image
+    (non-zero = inside); ``none`` uses the whole frame. Keypoints closer than ``margin`` pixels to
+    a rim are dropped, because their ORB patch reaches over the rim and describes the lens edge,
+    not the scene.
     """
 
     mode: str = setting("auto", "field of view: auto (detect one fisheye circle or the two of a "
-                        "dual-fisheye frame, once per frame size), circle (centre and radius "
-                        "below), dual (two circles), file (mask image), none (whole frame)",
+                        "dual-fisheye frame per frame size: on its first frame, then settled by "
+                        "a vote over 9 frames, one in 30), circle (centre and radius below), "
+                        "dual (two circles), file (mask image), none (whole frame)",
                         choices=FOV_MODES)
     center_x: float = setting(0.0, "fov circle centre x, pixels (modes circle, dual: the first "
                               "lens)", low=-1e5, high=1e5)
@@ -224,8 +226,10 @@ def _rim_points(level: np.ndarray, above_border: float) -> np.ndarray:
     cx, cy = (width - 1) / 2, (height - 1) / 2
     reach = 0.62 * max(width, height)
     n_r = int(reach)
+    # WARP_FILL_OUTLIERS: without it the samples beyond the frame are left as whatever memory
+    # held (masked off below, but never read uninitialised memory)
     polar = cv2.warpPolar(level, (n_r, RIM_RAYS), (cx, cy), reach,
-                          cv2.WARP_POLAR_LINEAR + cv2.INTER_LINEAR)
+                          cv2.WARP_POLAR_LINEAR + cv2.INTER_LINEAR + cv2.WARP_FILL_OUTLIERS)
     angle = np.arange(RIM_RAYS) * 2 * np.pi / RIM_RAYS
     cos, sin = np.cos(angle), np.sin(angle)
     with np.errstate(divide="ignore"):  # rays start at the centre: the edge is as far both ways

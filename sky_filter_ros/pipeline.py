@@ -20,7 +20,8 @@ from . import dense_mask, features, model
 from .dense_mask import MaskSettings
 from .errors import IncompatibleModel, InputError, SettingsError
 from .features import Keypoints, OrbSettings
-from .fov import FieldOfView, FovSettings, fov_from_settings
+from .fov import FieldOfView, FovSettings, detect_fov, fov_from_settings
+from .fov_consensus import VOTES, FovVote
 from .settings import check_fields, setting
 
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "models" / "sky_filter_default.joblib"
@@ -138,7 +139,7 @@ class SkyFilter:
         self._orb = settings.orb.create()
         # shared with copies of the same FoV settings (reconfigure), so threads that each hold
         # a copy see one field of view per frame size
-        self._fov_cache: dict[tuple[int, int], FieldOfView] = {}
+        self._fov_cache: dict[tuple[int, int], FovVote] = {}
         self._fov_lock = threading.Lock()
         self._mask_forest: model.TreeEnsemble | None = None
         self._mask_problem = ""
@@ -211,14 +212,32 @@ class SkyFilter:
         return dense_mask.usable_mask(cell_p, (height, width), self.settings.mask, inside)
 
     def field_of_view(self, bgr: np.ndarray) -> FieldOfView:
-        """The lens circle for frames of this size: detected once per frame size, then reused."""
+        """The field of view for frames of this size (one camera): set by the settings, or in
+        auto mode detected on its first frame and settled by a vote over a few more
+        (:mod:`sky_filter_ros.fov_consensus`)."""
         key = (int(bgr.shape[0]), int(bgr.shape[1]))
         with self._fov_lock:
-            fov = self._fov_cache.get(key)
-            if fov is None:
-                fov = fov_from_settings(self.settings.fov, bgr)
-                self._fov_cache[key] = fov
-        return fov
+            vote = self._fov_cache.get(key)
+            if vote is None:
+                auto = self.settings.fov.mode == "auto"
+                vote = FovVote(fov_from_settings(self.settings.fov, bgr), VOTES if auto else 1)
+                self._fov_cache[key] = vote
+            elif vote.wants_detection():
+                vote.add(detect_fov(bgr, self.settings.fov.margin))
+            return vote.current
+
+    def fov_settling(self) -> bool:
+        """Whether the auto field of view of a frame size seen so far still awaits detections:
+        until then the order frames are processed in decides it."""
+        with self._fov_lock:
+            return not all(vote.settled for vote in self._fov_cache.values())
+
+    def fov_uncertain(self, width: int, height: int) -> str:
+        """Why the auto field of view of this frame size is uncertain ("" when its detections
+        agreed, or before they are all in): a fixed camera is then best set by hand."""
+        with self._fov_lock:
+            vote = self._fov_cache.get((height, width))
+            return vote.uncertain if vote is not None else ""
 
     def classify(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
                  timings: dict[str, float] | None = None,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import time
 
+import cv2
 import numpy as np
 import pytest
 from helpers import DOMAIN_ID, console_script
@@ -230,3 +231,48 @@ def test_process_writes_masks_masked_image_and_camera_info(tmp_path, sky_filter)
     plain = tmp_path / "plain"
     bag.process(bag_in, plain, sky_filter, bag.ProcessOptions(progress=False))
     assert not {"/sky_filter/mask", "/sky_filter/image_masked"} & set(topic_counts(plain))
+
+
+class _Jittery(SkyFilter):
+    """Starts each frame after a random pause, as a busy machine does: two threads then reach
+    the field of view out of order unless frames are held in order."""
+
+    rng = np.random.default_rng(0)
+
+    def process(self, image, fov=None, with_mask=False):
+        time.sleep(float(self.rng.uniform(0, 0.01)))
+        return super().process(image, fov, with_mask)
+
+
+def test_field_of_view_vote_is_the_same_with_threads(tmp_path):
+    """The vote over a camera's first frames (fov_consensus) decides what later frames keep, so
+    frames are processed in order until it settles: two threads detect on the same frames as
+    one, and give the same keypoints as the pipeline frame by frame."""
+    from sky_filter_ros.fov import detect_fov
+    from sky_filter_ros.fov_consensus import VOTE_EVERY, VOTES
+
+    clear = cv2.resize(sample_bag.sample_images(("wsiseg_allsky",))[0][1], (240, 225),
+                       interpolation=cv2.INTER_AREA)
+    assert sample_bag.sample_images(("wsiseg_allsky",))[0][0].endswith("051")
+    # each frame's lens a pixel further right than the last's (mod 7): a detection on any
+    # other frame than the vote's own gives another circle
+    images = [np.roll(clear, i % 7, axis=1) for i in range(VOTE_EVERY * VOTES)]
+    bag_in = sample_bag.write(tmp_path / "in", images=images)
+    voted = [detect_fov(images[i]) for i in range(0, VOTE_EVERY * VOTES, VOTE_EVERY)]
+    assert len({f.circles for f in voted}) == 7
+    outputs = []
+    for jobs in (1, 2):
+        sky_filter = _Jittery.load(n_features=300)
+        out = tmp_path / f"out{jobs}"
+        bag.process(bag_in, out, sky_filter, bag.ProcessOptions(progress=False, jobs=jobs))
+        assert sky_filter._fov_cache[(225, 240)].detections == voted, jobs
+        outputs.append([(t, bytes(m.data)) for t, m in
+                        read_topic(out, "/sky_filter/keypoints", PointCloud2)])
+    assert outputs[0] == outputs[1]
+    reference = SkyFilter.load(n_features=300)
+    clouds = read_topic(tmp_path / "out2", "/sky_filter/keypoints", PointCloud2)
+    for i, (image, (_, cloud)) in enumerate(zip(images, clouds, strict=True)):
+        result = reference.process(image)
+        points = keypoint_cloud.decode(cloud)
+        np.testing.assert_array_equal(points["x"], result.points[~result.is_sky, 0],
+                                      err_msg=f"frame {i}")

@@ -8,13 +8,14 @@ import cv2
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from helpers import as_learnt
+from helpers import as_learnt, load_sample, sample_rows
 from ros_helpers import NODE, Collector, FrameSender, image_msg, set_parameters
 from sensor_msgs.msg import Image
 
 from sky_filter_ros import image_conversion, keypoint_cloud
 from sky_filter_ros.dense_mask import MaskSettings
 from sky_filter_ros.fov import detect_fov
+from sky_filter_ros.fov_consensus import VOTE_EVERY, VOTES
 from sky_filter_ros.pipeline import SkyFilter
 
 
@@ -347,3 +348,22 @@ def test_greyscale_frames_with_a_colour_model_are_warned_about_once(ros, start_n
     assert node.wait_for_line("greyscale frames, and model")
     assert "sky_filter_mono.joblib" in node.output()
     assert sum("greyscale frames, and model" in line for line in node.lines) == 1
+
+
+def test_auto_field_of_view_is_voted_on_logged_and_doubted(ros, start_node):
+    """A glare first frame gives the all-sky imager a circle 20 px too large; the vote over
+    the next frames replaces it, the node says so, and warns that auto is uncertain here."""
+    frames = {row["stem"][-3:]: load_sample(row)[0] for row in sample_rows()
+              if row["source"] == "wsiseg_allsky"}
+    node = start_node(["-p", "orb.n_features:=300"])
+    sender = FrameSender(ros)
+    assert sender.wait_connected(), node.output()
+    sender.send(image_msg(frames["001"], 7000))
+    first = f"field of view of 480x450 frames: {detect_fov(frames['001']).describe()}"
+    assert node.wait_for_line(first), node.output()
+    for i in range(VOTE_EVERY * (VOTES - 1)):  # resent frames only count more
+        sender.send(image_msg(frames["051"], 7001 + i))
+    voted = f"field of view of 480x450 frames: {detect_fov(frames['051']).describe()}"
+    assert node.wait_for_line(voted), node.output()
+    assert node.wait_for_line("auto field of view of 480x450 frames is uncertain (circles up to")
+    assert sum("is uncertain" in line for line in node.lines) == 1

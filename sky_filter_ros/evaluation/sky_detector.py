@@ -58,8 +58,11 @@ def classify(image: np.ndarray, points: np.ndarray, fov: FieldOfView) -> np.ndar
     if fov.is_circle:
         radius = int(fov.radius)
         n_angles = WORK_SIZE * 2
+        # WARP_FILL_OUTLIERS: a lens circle cut by the frame edge (the all-sky imager's) has
+        # samples beyond the frame, which are otherwise left as whatever memory held, and the
+        # border search then differed from run to run
         polar = cv2.warpPolar(image, (WORK_SIZE, n_angles), (fov.center_x, fov.center_y),
-                              radius, cv2.WARP_POLAR_LINEAR)
+                              radius, cv2.WARP_POLAR_LINEAR + cv2.WARP_FILL_OUTLIERS)
         border = sky_border(np.ascontiguousarray(polar.transpose(1, 0, 2)))  # per angle
         dx, dy = points[:, 0] - fov.center_x, points[:, 1] - fov.center_y
         angle = (np.arctan2(dy, dx) % (2 * np.pi)) / (2 * np.pi) * n_angles

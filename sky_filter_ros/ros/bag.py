@@ -123,6 +123,9 @@ class _FrameProcessor:
         self._filter, self._compressed, self._options = sky_filter, compressed, options
         self._local = threading.local()
 
+    def fov_settling(self) -> bool:
+        return self._filter.fov_settling()
+
     def __call__(self, msg: Any) -> _Frame:
         if not hasattr(self._local, "filter"):
             self._local.filter = self._filter.reconfigure()
@@ -190,8 +193,10 @@ def _process_in_order(frames: Iterable[tuple[int, Any]], processor: _FrameProces
                       compressed: bool, jobs: int) -> Iterator[tuple[int, Future[_Frame]]]:
     """(stamp, finished future) per frame, in input order, with ``jobs`` frames in flight.
 
-    The live node takes a camera's field of view from its first frame of a size: such a frame
-    finishes before any later one starts, so threads cannot race to detect it differently.
+    The live node takes a camera's field of view from its first frame of a size and settles it
+    by a vote over the next few hundred frames (:mod:`sky_filter_ros.fov_consensus`): such
+    frames finish one at a time, in order, so threads cannot race to decide it differently and
+    a bag gives the same output every time.
     """
     sizes_seen: set[tuple[int, int] | None] = set()
     pending: deque[tuple[int, Future[_Frame]]] = deque()
@@ -205,7 +210,7 @@ def _process_in_order(frames: Iterable[tuple[int, Any]], processor: _FrameProces
                     future = pool.submit(processor, msg)
                     # a compressed frame's size is only known once decoded: its first one waits
                     size = None if compressed else (int(msg.height), int(msg.width))
-                    if size not in sizes_seen:
+                    if size not in sizes_seen or processor.fov_settling():
                         sizes_seen.add(size)
                         wait([future])
                 pending.append((stamp, future))

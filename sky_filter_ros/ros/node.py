@@ -109,6 +109,7 @@ class SkyFilterNode(Node):
         self._last_warning: dict[str, float] = {}
         self._warned_input = False
         self._fov_logged: dict[tuple[int, int], str] = {}
+        self._fov_warned: set[tuple[int, int]] = set()
         self._pending: tuple[Any, bool] | None = None
         self._cv = threading.Condition()
         self._running = True
@@ -233,16 +234,23 @@ class SkyFilterNode(Node):
             self.stats.add("debug_images")
         fov = result.fov.describe()
         self.stats.frame_done(ms, result.n_kept, result.n_sky, fov)
-        self._log_fov(image.shape[1], image.shape[0], fov)
+        self._log_fov(f, image.shape[1], image.shape[0], fov)
         self._maybe_log()
 
-    def _log_fov(self, width: int, height: int, fov: str) -> None:
-        """Say which field of view a camera's frames get, when it is first found or changes: in
-        auto mode it is detected on the first frame of each size and kept, so a frame with
-        flare on the lens barrel decides it for the whole run (fov.mode circle fixes it)."""
-        if self._fov_logged.get((width, height)) != fov:
-            self._fov_logged[(width, height)] = fov
+    def _log_fov(self, f: SkyFilter, width: int, height: int, fov: str) -> None:
+        """Say which field of view a camera's frames get, when it is first found or changes (in
+        auto mode: on the first frame, then once the vote over more frames settles it), and
+        warn once when those detections disagreed: a fixed camera is then best set by hand."""
+        key = (width, height)
+        if self._fov_logged.get(key) != fov:
+            self._fov_logged[key] = fov
             self.get_logger().info(f"field of view of {width}x{height} frames: {fov}")
+        uncertain = f.fov_uncertain(width, height)
+        if uncertain and key not in self._fov_warned:
+            self._fov_warned.add(key)
+            self.get_logger().warning(
+                f"auto field of view of {width}x{height} frames is uncertain ({uncertain}); "
+                f"using {fov}: set fov.mode and its circle(s) for a fixed camera")
 
     def _check_input(self, image: Any, f: SkyFilter) -> None:
         """Say once when greyscale frames meet a model trained on colour: it removes many more
