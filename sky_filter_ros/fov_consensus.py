@@ -69,6 +69,12 @@ class FovVote:
     def settled(self) -> bool:
         return len(self.detections) >= self.votes
 
+    def frames_until_detection(self) -> int | None:
+        """How many frames of this size come before the next one detected on (0: the next),
+        or None once settled: what lets a caller with frames in flight keep their order only
+        where it matters."""
+        return None if self.settled else -self.frames % VOTE_EVERY
+
     def wants_detection(self) -> bool:
         """Whether the frame about to be processed is one to detect on (counts it)."""
         self.frames += 1

@@ -227,10 +227,17 @@ class SkyFilter:
             return vote.current
 
     def fov_settling(self) -> bool:
-        """Whether the auto field of view of a frame size seen so far still awaits detections:
-        until then the order frames are processed in decides it."""
+        """Whether a field of view still awaits detections (before any frame, the first's; then
+        the auto vote's of a size seen so far): until then the order of frames decides it."""
         with self._fov_lock:
-            return not all(vote.settled for vote in self._fov_cache.values())
+            return not self._fov_cache or not all(v.settled for v in self._fov_cache.values())
+
+    def frames_until_fov_detection(self, width: int, height: int) -> int | None:
+        """Frames of this size processed before the next one whose field of view is detected
+        (0: the next; a size not seen yet is detected on its first), None once settled."""
+        with self._fov_lock:
+            vote = self._fov_cache.get((height, width))
+            return 0 if vote is None else vote.frames_until_detection()
 
     def fov_uncertain(self, width: int, height: int) -> str:
         """Why the auto field of view of this frame size is uncertain ("" when its detections

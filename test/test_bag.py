@@ -238,10 +238,15 @@ class _Jittery(SkyFilter):
     the field of view out of order unless frames are held in order."""
 
     rng = np.random.default_rng(0)
+    spans: list[tuple[float, float]] = []  # when each frame ran
 
     def process(self, image, fov=None, with_mask=False):
+        start = time.monotonic()
         time.sleep(float(self.rng.uniform(0, 0.01)))
-        return super().process(image, fov, with_mask)
+        try:
+            return super().process(image, fov, with_mask)
+        finally:
+            self.spans.append((start, time.monotonic()))
 
 
 def test_field_of_view_vote_is_the_same_with_threads(tmp_path):
@@ -263,9 +268,19 @@ def test_field_of_view_vote_is_the_same_with_threads(tmp_path):
     outputs = []
     for jobs in (1, 2):
         sky_filter = _Jittery.load(n_features=300)
+        _Jittery.spans.clear()
         out = tmp_path / f"out{jobs}"
         bag.process(bag_in, out, sky_filter, bag.ProcessOptions(progress=False, jobs=jobs))
         assert sky_filter._fov_cache[(225, 240)].detections == voted, jobs
+        # only the nine frames detected on run alone: with two threads most frames still
+        # start before the one before them has ended
+        spans = sorted(_Jittery.spans)
+        overlapping = sum(later[0] < earlier[1]
+                          for earlier, later in zip(spans[:-1], spans[1:], strict=True))
+        if jobs == 1:
+            assert overlapping == 0
+        else:
+            assert overlapping > len(images) // 2, overlapping
         outputs.append([(t, bytes(m.data)) for t, m in
                         read_topic(out, "/sky_filter/keypoints", PointCloud2)])
     assert outputs[0] == outputs[1]

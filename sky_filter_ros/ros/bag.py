@@ -115,7 +115,7 @@ class _FrameProcessor:
     """Turns a deserialised image message into serialised output messages, as the node does.
 
     Each pool thread gets its own SkyFilter copy (cv2.ORB objects are not shared); the copies
-    share the field-of-view cache, so every thread sees the camera's first-frame FoV.
+    share the field-of-view cache, so every thread sees the camera's one field of view.
     """
 
     def __init__(self, sky_filter: SkyFilter, compressed: bool, options: ProcessOptions) -> None:
@@ -123,8 +123,14 @@ class _FrameProcessor:
         self._filter, self._compressed, self._options = sky_filter, compressed, options
         self._local = threading.local()
 
-    def fov_settling(self) -> bool:
-        return self._filter.fov_settling()
+    def must_run_alone(self, size: tuple[int, int] | None, ahead: int) -> bool:
+        """Whether the next frame (of ``size``, None: compressed, not known yet) must wait for
+        the ``ahead`` frames of its size in flight and run alone: it may be the one the field
+        of view vote detects on, or its first frame."""
+        if size is None:
+            return self._filter.fov_settling()
+        until = self._filter.frames_until_fov_detection(size[1], size[0])
+        return until is not None and ahead >= until
 
     def __call__(self, msg: Any) -> _Frame:
         if not hasattr(self._local, "filter"):
@@ -194,11 +200,14 @@ def _process_in_order(frames: Iterable[tuple[int, Any]], processor: _FrameProces
     """(stamp, finished future) per frame, in input order, with ``jobs`` frames in flight.
 
     The live node takes a camera's field of view from its first frame of a size and settles it
-    by a vote over the next few hundred frames (:mod:`sky_filter_ros.fov_consensus`): such
-    frames finish one at a time, in order, so threads cannot race to decide it differently and
-    a bag gives the same output every time.
+    by a vote over detections on every ``VOTE_EVERY``-th frame after it
+    (:mod:`sky_filter_ros.fov_consensus`), counted as the pipeline sees them. Threads could
+    reorder that count, so a frame due for a detection waits for the frames before it and is
+    processed alone; the frames between run in parallel. A bag thus gives the same output
+    every time, and as the node would in order. Compressed frames' sizes are known only once
+    decoded: they run one at a time until every size's vote has settled.
     """
-    sizes_seen: set[tuple[int, int] | None] = set()
+    in_flight: list[tuple[tuple[int, int] | None, Future[_Frame]]] = []
     pending: deque[tuple[int, Future[_Frame]]] = deque()
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         try:
@@ -207,11 +216,15 @@ def _process_in_order(frames: Iterable[tuple[int, Any]], processor: _FrameProces
                     future: Future[_Frame] = Future()
                     future.set_exception(msg)
                 else:
-                    future = pool.submit(processor, msg)
-                    # a compressed frame's size is only known once decoded: its first one waits
                     size = None if compressed else (int(msg.height), int(msg.width))
-                    if size not in sizes_seen or processor.fov_settling():
-                        sizes_seen.add(size)
+                    in_flight = [(s, f) for s, f in in_flight if not f.done()]
+                    alone = processor.must_run_alone(size, sum(s == size for s, _ in in_flight))
+                    if alone:
+                        wait([f for _, f in in_flight])
+                        in_flight = []
+                    future = pool.submit(processor, msg)
+                    in_flight.append((size, future))
+                    if alone:
                         wait([future])
                 pending.append((stamp, future))
                 while pending and (pending[0][1].done() or len(pending) > 2 * jobs):
