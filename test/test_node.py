@@ -357,6 +357,7 @@ def test_auto_field_of_view_is_voted_on_logged_and_doubted(ros, start_node):
               if row["source"] == "wsiseg_allsky"}
     node = start_node(["-p", "orb.n_features:=300"])
     sender = FrameSender(ros)
+    diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
     assert sender.wait_connected(), node.output()
     sender.send(image_msg(frames["001"], 7000))
     first = f"field of view of 480x450 frames: {detect_fov(frames['001']).describe()}"
@@ -367,3 +368,9 @@ def test_auto_field_of_view_is_voted_on_logged_and_doubted(ros, start_node):
     assert node.wait_for_line(voted), node.output()
     assert node.wait_for_line("auto field of view of 480x450 frames is uncertain (circles up to")
     assert sum("is uncertain" in line for line in node.lines) == 1
+
+    def doubted(msg) -> bool:
+        values = {kv.key: kv.value for s in msg.status for kv in s.values}
+        return values.get("field_of_view_uncertain", "").startswith("circles up to") and \
+            msg.status[0].message == "auto field of view uncertain: set fov.mode"
+    assert diagnostics.wait(doubted, timeout=5.0) is not None, node.output()

@@ -110,6 +110,7 @@ class SkyFilterNode(Node):
         self._warned_input = False
         self._fov_logged: dict[tuple[int, int], str] = {}
         self._fov_warned: set[tuple[int, int]] = set()
+        self._fov_doubt = ""  # why the last frame's auto field of view is uncertain, if it is
         self._pending: tuple[Any, bool] | None = None
         self._cv = threading.Condition()
         self._running = True
@@ -246,6 +247,7 @@ class SkyFilterNode(Node):
             self._fov_logged[key] = fov
             self.get_logger().info(f"field of view of {width}x{height} frames: {fov}")
         uncertain = f.fov_uncertain(width, height)
+        self._fov_doubt = uncertain  # one assignment: the diagnostics timer reads it
         if uncertain and key not in self._fov_warned:
             self._fov_warned.add(key)
             self.get_logger().warning(
@@ -294,6 +296,9 @@ class SkyFilterNode(Node):
             status.level, status.message = DiagnosticStatus.WARN, "no frame processed yet"
         elif snap.bad_frames:
             status.level, status.message = DiagnosticStatus.WARN, "bad frames dropped"
+        elif self._fov_doubt:
+            status.level = DiagnosticStatus.WARN
+            status.message = "auto field of view uncertain: set fov.mode"
         values = {
             "frequency_hz": f"{snap.rate_hz:.2f}",
             "processing_ms_median": f"{snap.time_percentile(50):.2f}",
@@ -303,6 +308,7 @@ class SkyFilterNode(Node):
             "sky_threshold": f"{f.settings.sky_threshold:.3f}",
             "model_id": f.model.model_id,
             "field_of_view": snap.last_fov or "none yet",
+            "field_of_view_uncertain": self._fov_doubt or "no",
             "frames_dropped": str(snap.dropped_total),
             **{k: str(v) for k, v in sorted(snap.counts.items())},
         }
