@@ -265,9 +265,9 @@ class SkyFilter:
         ``with_mask``: also the dense mask (IncompatibleModel when the model file has no mask
         forest).
 
-        ``fov``: this image's field of view; by default the one of its frame size (detected on
-        the first frame of that size, as a node sees one camera). Training detects it on every
-        image, since a folder mixes cameras.
+        ``fov``: this image's field of view; by default the one of its frame size
+        (:meth:`field_of_view`, as a node sees one camera). Training detects it on every image,
+        since a folder mixes cameras.
         """
         if isinstance(image, np.ndarray) and image.size > self.settings.max_image_pixels * 3:
             raise InputError("too_large", f"image of {image.shape} exceeds max_image_pixels")

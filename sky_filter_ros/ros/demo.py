@@ -44,7 +44,7 @@ def _script(name: str) -> str:
 def run(out_dir: Path, rate_hz: float = 2.0, timeout_s: float = 60.0,
         images: list[Path] | None = None) -> int:
     """The live node on the committed samples, or on ``images`` (one camera: the node takes the
-    field of view of each frame size from its first frame); returns 0 when every frame came
+    field of view of each frame size from its first frames); returns 0 when every frame came
     back within ``PASSES`` replays."""
     domain = 180 + os.getpid() % 40
     env = local_dds.environment(domain)
