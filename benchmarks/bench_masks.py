@@ -32,7 +32,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_pipeline import SOURCES, load_frames  # noqa: E402
+from bench_pipeline import SOURCES, load_frames, settle_fov  # noqa: E402
 from sensor_msgs.msg import Image, PointCloud2, PointField  # noqa: E402
 
 from sky_filter_ros import dense_mask, frame_outputs, masked_image  # noqa: E402
@@ -47,7 +47,8 @@ def cost(frames: list[np.ndarray], repeats: int) -> dict[str, float]:
     f = SkyFilter.load()
     times: dict[str, list[float]] = defaultdict(list)
     for image in frames:
-        f.process(image, with_mask=True)  # FoV and its mask are made once per frame size
+        settle_fov(f, image)
+        f.process(image, with_mask=True)  # the FoV's mask is made once per field of view
         for _ in range(repeats):
             t0 = time.perf_counter()
             f.process(image)

@@ -73,6 +73,13 @@ def timed(fn, *args):
     return out, (time.perf_counter() - t) * 1e3
 
 
+def settle_fov(f: SkyFilter, image: np.ndarray) -> None:
+    """Run the auto field of view's vote to its end on this frame's size before timing: a
+    node pays its few detections once at start-up, not on the frames measured here."""
+    while f.fov_settling():
+        f.field_of_view(image)
+
+
 def bench(frames: list[np.ndarray], n_features: int, repeats: int,
           model_path: str | None = None) -> dict[str, list[float]]:
     f = SkyFilter.load(model_path, n_features=n_features)
@@ -82,7 +89,7 @@ def bench(frames: list[np.ndarray], n_features: int, repeats: int,
         "message_building", "debug_overlay", "whole_frame", "orb_alone", "keypoints")}
     for image in frames:
         msg = image_conversion.fill_image(Image(), image, "bgr8")
-        f.process(image)  # the FoV is detected once per frame size, then reused
+        settle_fov(f, image)
         grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         for _ in range(repeats):
             _, orb_ms = timed(orb.detectAndCompute, grey, None)
