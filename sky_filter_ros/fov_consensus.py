@@ -23,6 +23,7 @@ from .fov import Circle, FieldOfView
 VOTES = 9  # detections per frame size, the first frame's included
 VOTE_EVERY = 30  # frames between detections (a second at 30 Hz)
 UNCERTAIN_PX = 4.0  # detections whose circles differ by more than this disagree
+_CIRCLE = ("center_x", "center_y", "radius")
 
 
 def consensus(detections: list[FieldOfView]) -> FieldOfView:
@@ -32,8 +33,7 @@ def consensus(detections: list[FieldOfView]) -> FieldOfView:
     n_circles = next(len(d.circles) for d in detections if counts[len(d.circles)] == top)
     agreeing = [d for d in detections if len(d.circles) == n_circles]
     circles = tuple(
-        Circle(*(float(np.median([getattr(d.circles[i], a) for d in agreeing]))
-                 for a in ("center_x", "center_y", "radius")))
+        Circle(*(float(np.median([getattr(d.circles[i], a) for d in agreeing])) for a in _CIRCLE))
         for i in range(n_circles))
     first = detections[0]
     return FieldOfView(first.width, first.height, circles, first.margin)
@@ -46,7 +46,7 @@ def disagreement(detections: list[FieldOfView], settled: FieldOfView) -> str:
         return ", ".join(f"{n} x {kind}" for kind, n in kinds.most_common())
     spread = max((abs(getattr(c, a) - getattr(s, a))
                   for d in detections for c, s in zip(d.circles, settled.circles, strict=True)
-                  for a in ("center_x", "center_y", "radius")), default=0.0)
+                  for a in _CIRCLE), default=0.0)
     if spread > UNCERTAIN_PX:
         return f"circles up to {spread:.0f} px from their median"
     return ""
@@ -77,8 +77,9 @@ class FovVote:
 
     def wants_detection(self) -> bool:
         """Whether the frame about to be processed is one to detect on (counts it)."""
+        due = self.frames_until_detection() == 0
         self.frames += 1
-        return not self.settled and (self.frames - 1) % VOTE_EVERY == 0
+        return due
 
     def add(self, detection: FieldOfView) -> None:
         self.detections.append(detection)
