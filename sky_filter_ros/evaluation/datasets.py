@@ -15,7 +15,7 @@ from __future__ import annotations
 import csv
 import json
 import re
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -239,6 +239,21 @@ def open_any(path: str | Path) -> Collection:
                            "sky_masks/, or rgb_images/ + instance_annotations/)")
     col.check_not_empty(str(path))
     return col
+
+
+def open_all(paths: Sequence[str | Path]) -> Collection:
+    """Several labelled data sets as one (``shared/data`` and a folder of a user's own camera):
+    each read by :func:`open_any`. A source name that two of them use is refused: training and
+    leave-one-source-out would take two cameras for one."""
+    parts = [open_any(p) for p in paths]
+    seen: dict[str, str] = {}
+    for path, part in zip(paths, parts, strict=True):
+        for source in {i.source for i in part.items}:
+            if source in seen and seen[source] != str(path):
+                raise DatasetError(f"source {source!r} is in both {seen[source]} and {path}: "
+                                   "rename one (its folder name, or its manifest column)")
+            seen[source] = str(path)
+    return Collection([i for c in parts for i in c.items], [s for c in parts for s in c.skipped])
 
 
 def iter_sources(items: list[LabelledImage]) -> Iterator[str]:

@@ -3,6 +3,8 @@
     sky-filter-train run ../shared/data --out work/train --model-out model.joblib
     sky-filter-train extract DATA --out DIR        # step 1 only (resumable)
     sky-filter-train fit --out DIR --model-out M   # steps 2-5 on an existing store
+    sky-filter-train run ../shared/data my_camera/ --out work/mine --model-out mine.joblib
+    sky-filter-train few-shot --out DIR            # what k labelled frames of a camera buy
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # HistGradientBoosting stalls with 2 busy threads
@@ -17,27 +20,40 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # HistGradientBoosting stalls wit
 import numpy as np  # noqa: E402
 
 from sky_filter_ros.dense_mask import MaskSettings
-from sky_filter_ros.errors import SkyFilterError
+from sky_filter_ros.errors import SettingsError, SkyFilterError
 from sky_filter_ros.evaluation import datasets
 from sky_filter_ros.evaluation import scoring as metrics
 from sky_filter_ros.features import OrbSettings, column_indices  # noqa: E402
 
-from . import extract, fit, loso, mask, report, samples  # noqa: E402
+from . import extract, few_shot, fit, loso, mask, report, samples  # noqa: E402
 
 
 def _orb_from_args(args) -> OrbSettings:
     return OrbSettings(n_features=args.n_features, fast_threshold=args.fast_threshold)
 
 
-def cmd_extract(args) -> dict:
+def _data_name(args) -> str:
+    return ", ".join(map(str, args.data))
+
+
+def _collection(args) -> datasets.Collection:
+    """The labelled images of every DATA argument (WoodScape and semantic labels: one)."""
+    if (args.woodscape or args.labels) and len(args.data) > 1:
+        raise SettingsError("--woodscape and --labels read one data folder; convert it to "
+                            "images/ + sky_masks/ to train on it beside others")
     if args.woodscape:
-        col = datasets.woodscape(args.data)
+        col = datasets.woodscape(args.data[0])
     elif args.labels:
-        col = datasets.semantic_labels(args.data, args.labels, args.sky_class,
+        col = datasets.semantic_labels(args.data[0], args.labels, args.sky_class,
                                        tuple(args.void_class or ()))
     else:
-        col = datasets.open_any(args.data)
-    col.check_not_empty(str(args.data))
+        col = datasets.open_all(args.data)
+    col.check_not_empty(_data_name(args))
+    return col
+
+
+def cmd_extract(args) -> dict:
+    col = _collection(args)
     for f, reason in col.skipped:
         print(f"skipped {f}: {reason}", file=sys.stderr)
     items = col.items
@@ -108,7 +124,8 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     model_out = Path(args.model_out)
     predict_ms = fit.predict_ms_per_2000(result.ensemble, store.x[val][:, columns])
     data_summary = {
-        "data": data or str(args.data or out), "images": len(store.image_ids),
+        "data": data or (_data_name(args) if args.data else str(out)),
+        "images": len(store.image_ids),
         "keypoints": int(len(store)), "sources": sorted(set(store.sources)),
         "per_source_keypoints": {s: int((store.source == s).sum()) for s in set(store.sources)},
         "balanced_training_rows": int(len(train_bal)), "balancing": balancing.as_dict(),
@@ -238,10 +255,51 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
             "worst_frames_share": loso.worst_frames_share(store, held)}
 
 
+def cmd_few_shot(args) -> int:
+    import json
+
+    from sky_filter_ros import model
+
+    loaded = model.load(args.model)
+    out = Path(args.out)
+    stored = _store_field(out, "label_convention", "as-labelled")
+    if stored != loaded.label_convention:
+        raise SettingsError(f"{out} is labelled {stored!r}, {args.model} was trained "
+                            f"{loaded.label_convention!r}: extract the store in its convention")
+    try:
+        frames = tuple(few_shot.ALL if v.strip() == "all" else int(v)
+                       for v in args.frames.split(","))
+    except ValueError as exc:
+        raise SettingsError(f"--frames: comma-separated counts or 'all', got {args.frames!r}"
+                            ) from exc
+    meta = loaded.metadata
+    store = samples.load_store(out)
+    threshold = float(meta["operating_threshold"])
+    trials = few_shot.run(store, column_indices(list(meta["feature_names"])),
+                          dict(meta["hyperparameters"]), threshold, frames, seeds=args.seeds,
+                          balancing=replace(samples.Balancing.from_dict(
+                              meta["training_data"].get("balancing")),
+                              small_source_rows=args.small_source_rows), seed=args.seed,
+                          split_seed=int(meta["training_data"].get("seed", 0)))
+    small_words = (f" (but a source with fewer than {args.small_source_rows} rows of a class "
+                   "does not set the equal count)" if args.small_source_rows else "")
+    text = (f"# A few labelled frames of a camera: {loaded.model_id}\n\n"
+            f"Store {out} ({len(store.image_ids)} images); the model file's "
+            f"{len(meta['feature_names'])} features, forest {meta['hyperparameters']} and "
+            f"balancing{small_words}, no search per fit.\n\n"
+            + few_shot.markdown(trials, threshold))
+    report_path = Path(args.report) if args.report else out / "few_shot.md"
+    report_path.parent.mkdir(parents=True, exist_ok=True)
+    report_path.write_text(text)
+    report_path.with_suffix(".json").write_text(json.dumps(
+        {"model": loaded.model_id, "threshold": threshold,
+         "per_source": few_shot.summary(trials)}, indent=1))
+    print(text)
+    return 0
+
+
 def cmd_mask(args) -> int:
-    col = datasets.open_any(args.data)
-    col.check_not_empty(str(args.data))
-    items = col.items
+    items = _collection(args).items
     if args.limit_per_source:
         items = [i for s in datasets.iter_sources(items)
                  for i in [j for j in items if j.source == s][:args.limit_per_source]]
@@ -275,8 +333,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     def data_args(p):
-        p.add_argument("data", help="manifest.tsv, a folder with one, a mask folder "
-                       "(images/ + sky_masks/), a folder of those, or a WoodScape folder")
+        p.add_argument("data", nargs="+", help="manifest.tsv, a folder with one, a mask "
+                       "folder (images/ + sky_masks/), a folder of those, or a WoodScape "
+                       "folder; several are read as one (shared/data and your camera's)")
         p.add_argument("--labels", help="folder of semantic label images (with --sky-class)")
         p.add_argument("--sky-class", type=int, default=23, help="sky class id (Cityscapes 23)")
         p.add_argument("--void-class", type=int, action="append", help="class ids to ignore")
@@ -366,6 +425,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-features", type=int, default=OrbSettings().n_features)
     p.add_argument("--fast-threshold", type=int, default=OrbSettings().fast_threshold)
     p.add_argument("--quiet", action="store_true")
+    p = sub.add_parser("few-shot", help="what k labelled frames of a camera buy over "
+                       "leaving it out, per source, with a model file's recipe")
+    p.add_argument("--out", required=True, help="the sample store (the --out of run)")
+    p.add_argument("--model", default="sky_filter_ros/models/sky_filter_default.joblib",
+                   help="the model file whose features, forest, balancing and threshold are used")
+    p.add_argument("--frames", default=",".join(
+        "all" if k == few_shot.ALL else str(k) for k in few_shot.FRAMES),
+        help="comma-separated frame counts; all = every frame of the training groups")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--small-source-rows", type=int, default=0,
+                   help="with equal sources, a source with fewer rows of a class gives all "
+                   "it has and does not set the others' count (default 0: every source sets "
+                   "it, as the training command does)")
+    p.add_argument("--report", help="Markdown file to write (and .json beside it); "
+                   "default OUT/few_shot.md")
     p = sub.add_parser("run", help="extract, then fit, write the model and the report")
     data_args(p)
     common(p)
@@ -396,6 +471,8 @@ def main(argv: list[str] | None = None) -> int:
             Path(args.out).write_text(card)
             print(f"wrote {args.out}")
             return 0
+        if args.command == "few-shot":
+            return cmd_few_shot(args)
         if args.command == "extract":
             cmd_extract(args)
             return 0
@@ -404,7 +481,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "fit":
             return cmd_fit(args)
         summary = cmd_extract(args)
-        return cmd_fit(args, summary["image_ids"], str(args.data))
+        return cmd_fit(args, summary["image_ids"], _data_name(args))
     except (SkyFilterError, OSError) as exc:  # data set, settings, model; missing files
         print(f"sky-filter-train: error: {exc}", file=sys.stderr)
         return 2

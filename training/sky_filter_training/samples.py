@@ -73,14 +73,20 @@ def load_store(out_dir: Path, image_ids: list[str] | None = None) -> Samples:
 
 
 def balance(samples: Samples, rows: np.ndarray, per_class: int | None = None,
-            per_source: bool = True, seed: int = 0, equal_sources: bool = False) -> np.ndarray:
+            per_source: bool = True, seed: int = 0, equal_sources: bool = False,
+            small_source_rows: int = 0) -> np.ndarray:
     """Row indices with equal sky and non-sky counts (per source by default), undersampled.
 
     ``per_class``: rows per class (per source when ``per_source``); default as many as the
     smaller class allows, capped at 1,000,000. ``equal_sources`` (with ``per_source``): every
     source gives as many rows per class as the source with the fewest examples of a class has
     (still capped by ``per_class``); a source without one of the classes is left out of that
-    minimum, as it is of the balanced rows.
+    minimum, as it is of the balanced rows, and so is a source with fewer than
+    ``small_source_rows`` (it gives all it has), unless every source is that small. The default
+    0 lets every source set the count: a few labelled frames of a user's own camera then weigh
+    as much as each other source, which is what makes them count (``sky-filter-train few-shot
+    --small-source-rows``: with 2,000, five upward fisheye frames bought 0.023 where they buy
+    0.083; README "Your own camera").
     """
     rng = np.random.default_rng(seed)
     rows = np.asarray(rows)
@@ -91,8 +97,9 @@ def balance(samples: Samples, rows: np.ndarray, per_class: int | None = None,
         classes.append((r[samples.label[r]], r[~samples.label[r]]))
     cap = per_class or 1_000_000
     if equal_sources and per_source:
-        cap = min([cap, *(min(len(sky), len(ground)) for sky, ground in classes
-                          if len(sky) and len(ground))])
+        counts = [min(len(sky), len(ground)) for sky, ground in classes if len(sky) and len(ground)]
+        large = [c for c in counts if c >= small_source_rows]
+        cap = min([cap, *(large or counts)])
     picked = []
     for sky, ground in classes:
         k = min(len(sky), len(ground), cap)
@@ -119,10 +126,12 @@ class Balancing:
     per_class: int | None = None
     per_source: bool = True
     equal_sources: bool = True
+    small_source_rows: int = 0
 
     def rows(self, samples: Samples, rows: np.ndarray, seed: int) -> np.ndarray:
         return balance(samples, rows, self.per_class, per_source=self.per_source, seed=seed,
-                       equal_sources=self.equal_sources)
+                       equal_sources=self.equal_sources,
+                       small_source_rows=self.small_source_rows)
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -130,12 +139,14 @@ class Balancing:
     @classmethod
     def from_dict(cls, values: dict[str, object] | None) -> Balancing:
         """From a model file's ``training_data.balancing``; a file without it was trained with
-        each source's own count (the recipe before equal sources), capped at 10,000."""
+        each source's own count (the recipe before equal sources), capped at 10,000; one
+        without ``small_source_rows`` let every source set the equal count, as 0 does."""
         if not values:
             return cls(per_class=10_000, equal_sources=False)
         return cls(per_class=values.get("per_class"),  # type: ignore[arg-type]
                    per_source=bool(values.get("per_source", True)),
-                   equal_sources=bool(values.get("equal_sources", False)))
+                   equal_sources=bool(values.get("equal_sources", False)),
+                   small_source_rows=int(values.get("small_source_rows", 0)))  # type: ignore[call-overload]
 
 
 def held_out_groups(sources: Sequence[str] | np.ndarray, groups: Sequence[str] | np.ndarray,
