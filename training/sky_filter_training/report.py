@@ -409,9 +409,6 @@ def _balancing_words(balancing: dict | None) -> str:
     elif balancing.get("equal_sources"):
         words = ("balanced per source by undersampling, every source giving as many rows per "
                  "class as the smallest class of any source")
-        small = balancing.get("small_source_rows")
-        if small:
-            words += f" of at least {small} rows (a smaller source gives all it has)"
     else:
         words = "balanced per source by undersampling, each source as many as it has"
     cap = balancing.get("per_class")
