@@ -138,3 +138,9 @@ def test_few_shot_cli_with_the_shipped_recipe(tmp_path):
     run = subprocess.run([console_script("sky-filter-train"), "few-shot", "--out", str(other),
                           "--model", str(SHIPPED)], capture_output=True, text=True, timeout=300)
     assert run.returncode == 2 and "labelled 'as-labelled'" in run.stderr
+
+
+def test_a_source_of_one_recording_is_refused_with_what_to_do():
+    with pytest.raises(DatasetError, match="name its images by recording"):
+        samples.held_out_groups(["mine", "mine", "a", "a"], ["mine/frame", "mine/frame",
+                                                              "a/1", "a/2"])

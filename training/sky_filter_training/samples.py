@@ -160,7 +160,9 @@ def held_out_groups(sources: Sequence[str] | np.ndarray, groups: Sequence[str] |
     for source in np.unique(sources):
         names, counts = np.unique(groups[sources == source], return_counts=True)
         if len(names) < 2:
-            raise DatasetError(f"source {source} has one group only: it cannot be split by group")
+            raise DatasetError(f"source {source} has one group only: it cannot be split by "
+                               "group; name its images by recording (run1_0001.png, "
+                               "run2_0001.png) or give a manifest.tsv with a group column")
         order = rng.permutation(len(names))
         taken = 0
         for j in order:
