@@ -1,7 +1,9 @@
 # Default parameters of the sky_filter node (loaded by launch/sky_filter.launch.py).
 # sky_threshold is not set here: its default is the operating threshold recorded in the model
 # file. Set it to override (0..1; higher removes fewer keypoints).
-sky_filter:
+# "/**": every node given this file, in any namespace. ROS 2 matches a section to the node's full
+# name, so a section keyed "sky_filter" would be ignored, silently, by /front/sky_filter.
+/**:
   ros__parameters:
     model_path: ""            # empty = the model shipped with the package
     orb:

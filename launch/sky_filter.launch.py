@@ -1,5 +1,7 @@
 """ros2 launch sky_filter_ros sky_filter.launch.py image:=/camera/image_raw
-[camera_info:=/camera/camera_info] [params_file:=...]"""
+[camera_info:=/camera/camera_info] [params_file:=...] [namespace:=front]
+
+One launch per camera, each in its own namespace: /front/sky_filter/keypoints and so on."""
 
 import os
 
@@ -19,6 +21,8 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("camera_info", default_value="camera_info",
                               description="input sensor_msgs/CameraInfo topic, relayed to "
                               "~/camera_info"),
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="the node's namespace: one per camera"),
         DeclareLaunchArgument("params_file",
                               default_value=os.path.join(share, "config", "sky_filter.yaml"),
                               description="parameter YAML"),
@@ -26,6 +30,7 @@ def generate_launch_description() -> LaunchDescription:
             package="sky_filter_ros",
             executable="sky_filter_node",
             name="sky_filter",
+            namespace=LaunchConfiguration("namespace"),
             output="screen",
             parameters=[LaunchConfiguration("params_file")],
             remappings=[("image", LaunchConfiguration("image")),

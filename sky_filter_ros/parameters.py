@@ -126,3 +126,39 @@ def read_yaml(path: str | Path, node_name: str = NODE_NAME) -> dict[str, Any]:
     if reason:
         raise SettingsError(f"{path}: {reason}")
     return flat
+
+
+def _tokens(name: str) -> list[str]:
+    return [t for t in name.strip("/").split("/") if t]
+
+
+def _tokens_match(pattern: list[str], name: list[str]) -> bool:
+    if not pattern:
+        return not name
+    if pattern[0] == "**":
+        return any(_tokens_match(pattern[1:], name[i:]) for i in range(len(name) + 1))
+    return bool(name) and pattern[0] in ("*", name[0]) and _tokens_match(pattern[1:], name[1:])
+
+
+def applies_to(key: str, fully_qualified_name: str) -> bool:
+    """Whether ROS 2 applies a parameter file's section ``key`` to the node of that name: rcl
+    reads a key without a leading slash from the root, ``*`` as one name token and ``**`` as
+    any number of them."""
+    return _tokens_match(_tokens(key), _tokens(fully_qualified_name))
+
+
+def sections_not_applied(path: str | Path, fully_qualified_name: str) -> list[str]:
+    """The sections of a parameter YAML that name this node (their last token is its name)
+    but that ROS 2 does not apply to it: a file written for the node at the root and given to a
+    namespaced one (``sky_filter:`` for ``/front/sky_filter``), whose values rcl then ignores
+    without a word. An unreadable file gives no sections: rcl has refused it already."""
+    import yaml
+
+    try:
+        document = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return []
+    node = _tokens(fully_qualified_name)[-1:]
+    return [str(key) for key, section in document.items()
+            if isinstance(section, dict) and "ros__parameters" in section
+            and _tokens(str(key))[-1:] == node and not applies_to(str(key), fully_qualified_name)]

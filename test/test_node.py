@@ -8,15 +8,16 @@ import cv2
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from helpers import as_learnt, load_sample, sample_rows
+from helpers import ROOT, as_learnt, load_sample, sample_rows
 from ros_helpers import NODE, Collector, FrameSender, image_msg, set_parameters
 from sensor_msgs.msg import Image
 
-from sky_filter_ros import image_conversion, keypoint_cloud
+from sky_filter_ros import image_conversion, keypoint_cloud, parameters
 from sky_filter_ros.dense_mask import MaskSettings
 from sky_filter_ros.fov import detect_fov
 from sky_filter_ros.fov_consensus import VOTE_EVERY, VOTES
 from sky_filter_ros.pipeline import SkyFilter
+from sky_filter_ros.ros.node import params_files
 
 
 @pytest.fixture(scope="module")
@@ -374,3 +375,51 @@ def test_auto_field_of_view_is_voted_on_logged_and_doubted(ros, start_node):
         return values.get("field_of_view_uncertain", "").startswith("circles up to") and \
             msg.status[0].message == "auto field of view uncertain: set fov.mode"
     assert diagnostics.wait(doubted, timeout=5.0) is not None, node.output()
+
+
+# (section key, node's full name, whether rcl applies it): each checked against the real node
+# (a section setting sky_threshold, the node's log of its threshold) when this table was written
+RCL_MATCHES = [("sky_filter", "/sky_filter", True), ("sky_filter", "/test/sky_filter", False),
+               ("/**", "/test/sky_filter", True), ("**", "/a/b/sky_filter", True),
+               ("/**/sky_filter", "/test/sky_filter", True),
+               ("/**/sky_filter", "/sky_filter", True),
+               ("/*/sky_filter", "/test/sky_filter", True),
+               ("/*/sky_filter", "/sky_filter", False),
+               ("/*/sky_filter", "/a/b/sky_filter", False),
+               ("/test/*", "/test/sky_filter", True),
+               ("/other/sky_filter", "/test/sky_filter", False),
+               ("/test/sky_filter", "/test/sky_filter", True)]
+
+
+@pytest.mark.parametrize(("key", "name", "applied"), RCL_MATCHES)
+def test_parameter_file_sections_match_as_rcl_matches(key, name, applied):
+    assert parameters.applies_to(key, name) is applied
+
+
+def test_sections_that_name_the_node_but_do_not_apply_are_found(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text("sky_filter:\n  ros__parameters:\n    sky_threshold: 0.7\n"
+                    "/**:\n  ros__parameters:\n    orb:\n      n_features: 900\n"
+                    "camera_driver:\n  ros__parameters:\n    fps: 30\n")
+    assert parameters.sections_not_applied(path, "/test/sky_filter") == ["sky_filter"]
+    assert parameters.sections_not_applied(path, "/sky_filter") == []
+    assert parameters.sections_not_applied(tmp_path / "missing.yaml", "/sky_filter") == []
+    assert params_files(["node", "--ros-args", "-r", "__ns:=/a", "--params-file", "x.yaml",
+                         "--", "--params-file", "not_ros.yaml"]) == ["x.yaml"]
+
+
+def test_shipped_yaml_applies_in_a_namespace_and_a_section_that_does_not_is_named(
+        start_node, tmp_path):
+    shipped = (ROOT / "config" / "sky_filter.yaml").read_text()
+    assert "\n  ros__parameters:\n" in shipped
+    edited = tmp_path / "shipped_edited.yaml"
+    edited.write_text(shipped.replace("\n  ros__parameters:\n",
+                                      "\n  ros__parameters:\n    sky_threshold: 0.73\n", 1))
+    node = start_node(["--params-file", str(edited)])  # in /test, as every test node
+    assert "(threshold 0.73)" in node.output(), node.output()
+    root_keyed = tmp_path / "root_keyed.yaml"
+    root_keyed.write_text("sky_filter:\n  ros__parameters:\n    sky_threshold: 0.73\n")
+    node = start_node(["--params-file", str(root_keyed)])
+    assert f"parameters file {root_keyed}: its section 'sky_filter' is not applied to this " \
+           "node /test/sky_filter" in node.output(), node.output()
+    assert "(threshold 0.50)" in node.output()

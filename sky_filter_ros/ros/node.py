@@ -11,6 +11,7 @@ worker writes them while the diagnostics timer reads them.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -65,10 +66,31 @@ class NodeConfig:
     publish_image_masked: bool
 
 
+def params_files(argv: list[str]) -> list[str]:
+    """The ``--params-file`` arguments among the ROS arguments (launch passes its files so)."""
+    files, in_ros_args = [], False
+    for i, arg in enumerate(argv):
+        if arg == "--ros-args":
+            in_ros_args = True
+        elif arg == "--":
+            in_ros_args = False
+        elif in_ros_args and arg == "--params-file" and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return files
+
+
 class SkyFilterNode(Node):
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, argv: list[str] | None = None, **kwargs: Any) -> None:
+        """``argv``: the process's arguments (default ``sys.argv``), read for parameter files
+        whose sections name this node but do not apply to it."""
         super().__init__(parameters.NODE_NAME, **kwargs)
         started = time.perf_counter()
+        fqn = self.get_fully_qualified_name()
+        for path in params_files(sys.argv if argv is None else argv):
+            for key in parameters.sections_not_applied(path, fqn):
+                self.get_logger().warning(
+                    f"parameters file {path}: its section {key!r} is not applied to this node "
+                    f"{fqn} (ROS 2 matches the full name): key it '/**' or '{fqn}'")
         path_spec = parameters.SPEC_BY_NAME["model_path"]
         model_path = self.declare_parameter("model_path", "", _descriptor(path_spec)).value
         loaded = SkyFilter.load(model_path or None)  # raises ModelError: refuse to start
@@ -329,7 +351,7 @@ def main(args: list[str] | None = None) -> int:
     node = None
     code = 0
     try:
-        node = SkyFilterNode()
+        node = SkyFilterNode(argv=sys.argv if args is None else args)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
