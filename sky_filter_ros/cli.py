@@ -128,6 +128,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                                 fit_items, convention, args.mono)
     print(f"label convention: {convention}; input: {summary['input']}")
     print(evaluate.table(summary))
+    print(evaluate.trade_off_table(summary))
     print(f"static mask region per source: {json.dumps(summary['static_mask_fractions'])} "
           f"(chosen on {summary['static_mask_fit_on']}); ms per frame: "
           f"{json.dumps({k: round(v, 1) for k, v in summary['ms_per_frame'].items()})}")

@@ -12,7 +12,7 @@ from helpers import SAMPLES, console_script
 
 from sky_filter_ros import model
 from sky_filter_ros.evaluation import evaluate as evaluation
-from sky_filter_ros.evaluation import sky_detector
+from sky_filter_ros.evaluation import scoring, sky_detector
 from sky_filter_ros.evaluation.datasets import mask_folder
 from sky_filter_ros.features import FEATURE_SCHEMA, OrbSettings
 from sky_filter_ros.fov import FovSettings, whole_frame
@@ -99,6 +99,21 @@ def test_evaluate_cli_on_the_samples(tmp_path):
     # scored the way the shipped model learnt its labels, unless told otherwise
     assert summary["label_convention"] == SkyFilter.load().model.label_convention == "tree"
     assert "label convention: tree;" in run.stdout
+    # the trade-off over sky_threshold: at the node's threshold it is the model's own score,
+    # and a higher threshold never keeps fewer non-sky keypoints nor removes more sky ones
+    threshold = f"{summary['sky_threshold']:.2f}"
+    for source, rows in summary["thresholds"].items():
+        if source == "pooled":
+            continue
+        model = summary["per_source"][source]["model"]["all"]
+        assert rows[threshold]["balanced_accuracy"] == pytest.approx(model["balanced_accuracy"])
+        assert rows[threshold]["non_sky_kept"] == pytest.approx(model["non_sky_kept_share"])
+        kept = [r["non_sky_kept"] for r in rows.values()]
+        removed = [r["sky_recall"] for r in rows.values()]
+        assert kept == sorted(kept) and removed == sorted(removed, reverse=True)
+        suggested = summary["suggested_sky_threshold"][source]
+        assert f"{suggested:.2f}" in rows and suggested >= scoring.THRESHOLD_FLOOR
+        assert f"suggested sky_threshold for {source}: {suggested:.2f}" in run.stdout
 
 
 def test_evaluate_a_bag_with_masks(tmp_path):

@@ -35,6 +35,7 @@ class ImageScore:
     label: np.ndarray
     boundary_distance: np.ndarray
     model: np.ndarray
+    probability: np.ndarray  # the model's P(sky), for the trade-off over sky_threshold
     shen_wang: np.ndarray
     radius_norm: np.ndarray
     y_norm: np.ndarray
@@ -62,7 +63,7 @@ def score_image(sky_filter: SkyFilter, item: LabelledImage, convention: str = "a
     fov = result.fov
     return ImageScore(
         item.image_id, item.source, result.points[k], labels.is_sky[k],
-        labels.boundary_distance[k], result.is_sky[k], shen_wang[k],
+        labels.boundary_distance[k], result.is_sky[k], result.sky_probability[k], shen_wang[k],
         fov.radius_norm(result.points[k]), result.points[k, 1] / image.shape[0], fov.is_circle,
         (t1 - t0) * 1e3, (t2 - t1) * 1e3), image, fov
 
@@ -125,7 +126,46 @@ def summarise(scores: list[ImageScore], fractions: dict[str, float]) -> dict:
         out["per_source"][source] = methods([s for s in scores if s.source == source])
     for s in scores:
         out["per_image"][s.image_id] = methods([s])["model"]["all"]
+    out.update(threshold_trade_off(scores))
     return out
+
+
+def threshold_trade_off(scores: list[ImageScore]) -> dict:
+    """Per source, the model's sky removed / non-sky kept over ``sky_threshold``, and the
+    threshold that comes closest to keeping 90% of the non-sky keypoints and removing 80% of the
+    sky ones (the rule that chose the shipped default): what to set for a camera whose frames a
+    user has labelled."""
+    label = np.concatenate([s.label for s in scores])
+    probability = np.concatenate([s.probability for s in scores])
+    source = np.concatenate([np.full(len(s.label), s.source) for s in scores])
+    suggested = {str(src): scoring.target_threshold(label[source == src],
+                                                    probability[source == src],
+                                                    source[source == src])
+                 for src in np.unique(source)}
+    return {"thresholds": scoring.threshold_table(label, probability, source,
+                                                  TRADE_OFF_THRESHOLDS),
+            "suggested_sky_threshold": suggested}
+
+
+#: the sky_threshold values of the trade-off: 0.3 and 0.4, then the target rule's candidates
+#: (0.05 steps from its floor, 0.5, to 0.95; it suggests none below the floor)
+TRADE_OFF_THRESHOLDS = (0.3, 0.4, *(float(t) for t in np.round(np.arange(
+    scoring.THRESHOLD_FLOOR, 0.951, 0.05), 2)))
+
+
+def trade_off_table(summary: dict) -> str:
+    """Per source: sky removed and non-sky kept at each sky_threshold, and the one suggested."""
+    lines = []
+    for source, suggested in summary["suggested_sky_threshold"].items():
+        rows = summary["thresholds"][source]
+        lines.append(f"{source}: sky_threshold  sky removed  non-sky kept  bal.acc")
+        for t, r in rows.items():
+            mark = "  <- suggested" if float(t) == suggested else ""
+            lines.append(f"{'':{len(source)}s}  {t:>13s}  {r['sky_recall']:11.3f}  "
+                         f"{r['non_sky_kept']:12.3f}  {r['balanced_accuracy']:7.3f}{mark}")
+        lines.append(f"suggested sky_threshold for {source}: {suggested:.2f} (closest to keeping "
+                     "90% of its non-sky keypoints and removing 80% of its sky ones)")
+    return "\n".join(lines)
 
 
 def evaluate(sky_filter: SkyFilter, items: list[LabelledImage], out_dir: Path | None,
