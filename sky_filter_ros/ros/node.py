@@ -351,7 +351,7 @@ def main(args: list[str] | None = None) -> int:
     node = None
     code = 0
     try:
-        node = SkyFilterNode(argv=sys.argv if args is None else args)
+        node = SkyFilterNode(argv=args)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
