@@ -78,11 +78,22 @@ def test_several_data_folders_are_read_as_one(tmp_path):
     shipped = datasets.open_any(SAMPLES)
     assert len(both.items) == len(shipped.items) + len(rows)
     assert {i.source for i in both.items} == {i.source for i in shipped.items} | {"my_camera"}
+    # the training command takes both: the store holds the four sources
+    store = tmp_path / "store"
+    run = subprocess.run([console_script("sky-filter-train"), "extract", str(SAMPLES), str(mine),
+                          "--out", str(store), "--quiet", "--jobs", "1", "--n-features", "300"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert set(samples.load_store(store).sources) == {i.source for i in both.items}
     again = _camera_folder(tmp_path / "other", "my_camera", rows[:1])
     with pytest.raises(DatasetError, match="'my_camera' is in both"):
         datasets.open_all([mine, again])
     with pytest.raises(DatasetError, match="'camvid' is in both"):
         datasets.open_all([SAMPLES, _camera_folder(tmp_path / "x", "camvid", rows[:1])])
+    run = subprocess.run([console_script("sky-filter-train"), "extract", str(mine), str(again),
+                          "--out", str(tmp_path / "refused"), "--quiet"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 2 and "'my_camera' is in both" in run.stderr
 
 
 def test_k_frames_come_from_the_training_groups_only(tmp_path):
