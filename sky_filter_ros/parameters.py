@@ -109,15 +109,15 @@ def _flatten(prefix: str, tree: Mapping[str, Any], out: dict[str, Any]) -> None:
 
 
 def read_yaml(path: str | Path, node_name: str = NODE_NAME) -> dict[str, Any]:
-    """The parameters for ``node_name`` from a ROS 2 parameter YAML, flattened to dotted names."""
+    """The parameters for ``node_name`` from a ROS 2 parameter YAML, flattened to dotted names:
+    its section for the node at the root (``sky_filter``, ``/**`` and the like), else the first
+    one for a node of that name in a namespace (a file written for ``/front/sky_filter``)."""
     import yaml
 
-    document = yaml.safe_load(Path(path).read_text()) or {}
-    section = None
-    for key in (node_name, f"/{node_name}", "/**", "**"):
-        if key in document:
-            section = document[key]
-            break
+    sections = {str(k): v for k, v in (yaml.safe_load(Path(path).read_text()) or {}).items()}
+    applying = [k for k in sections if applies_to(k, f"/{node_name}")] or \
+        [k for k in sections if _tokens(k)[-1:] == [node_name]]
+    section = sections[applying[0]] if applying else None
     if section is None or "ros__parameters" not in section:
         raise SettingsError(f"{path} has no ros__parameters for node {node_name!r}")
     flat: dict[str, Any] = {}

@@ -14,6 +14,7 @@ from sensor_msgs.msg import Image
 
 from sky_filter_ros import image_conversion, keypoint_cloud, parameters
 from sky_filter_ros.dense_mask import MaskSettings
+from sky_filter_ros.errors import SettingsError
 from sky_filter_ros.fov import detect_fov
 from sky_filter_ros.fov_consensus import VOTE_EVERY, VOTES
 from sky_filter_ros.pipeline import SkyFilter
@@ -404,6 +405,15 @@ def test_sections_that_name_the_node_but_do_not_apply_are_found(tmp_path):
     assert parameters.sections_not_applied(path, "/test/sky_filter") == ["sky_filter"]
     assert parameters.sections_not_applied(path, "/sky_filter") == []
     assert parameters.sections_not_applied(tmp_path / "missing.yaml", "/sky_filter") == []
+    # the bag tools (one node, no namespace) read the section for the node at the root, else
+    # the first for a node of its name in a namespace
+    assert parameters.read_yaml(path)["sky_threshold"] == 0.7
+    namespaced = tmp_path / "front.yaml"
+    namespaced.write_text("/front/sky_filter:\n  ros__parameters:\n    sky_threshold: 0.6\n"
+                          "camera_driver:\n  ros__parameters:\n    fps: 30\n")
+    assert parameters.read_yaml(namespaced) == {"sky_threshold": 0.6}
+    with pytest.raises(SettingsError, match="no ros__parameters for node 'other'"):
+        parameters.read_yaml(namespaced, node_name="other")
     assert params_files(["node", "--ros-args", "-r", "__ns:=/a", "--params-file", "x.yaml",
                          "--", "--params-file", "not_ros.yaml"]) == ["x.yaml"]
 
