@@ -115,6 +115,9 @@ def test_k_frames_come_from_the_training_groups_only(tmp_path):
             assert len(seen) == expected and seen <= set(training_images)
     with pytest.raises(SettingsError, match="frames must be"):
         few_shot.training_rows(store, "camvid", -5, validation, rng)
+    # refused before any fit: a fit with these hyperparameters would fail with another error
+    with pytest.raises(SettingsError, match="got -5"):
+        few_shot.run(store, np.arange(3), {"n_estimators": -1}, 0.5, frames=(0, -5), seeds=1)
     trials = few_shot.run(store, np.arange(3),
                           {"n_estimators": 3, "max_depth": 3}, 0.5, frames=(0, few_shot.ALL),
                           seeds=2)

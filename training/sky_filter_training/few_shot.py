@@ -40,18 +40,19 @@ class Trial:
     scores: metrics.Scores
 
 
+def _check_frames(frames: int) -> None:
+    if frames < 0 and frames != ALL:
+        raise SettingsError(f"frames must be >= 0 or {ALL} (all), got {frames}")
+
+
 def training_rows(store: Samples, held: str, frames: int, validation_groups: set[str],
                   rng: np.random.Generator) -> tuple[np.ndarray, int]:
     """Rows of every other source and of ``frames`` images of ``held`` drawn from outside its
     validation groups (all of them for ``ALL``), and how many of its images that is."""
     sources, groups = np.asarray(store.sources), np.asarray(store.groups)
+    _check_frames(frames)
     pool = np.flatnonzero((sources == held) & ~np.isin(groups, sorted(validation_groups)))
-    if frames == ALL:
-        picked = pool
-    elif frames >= 0:
-        picked = rng.choice(pool, min(frames, len(pool)), replace=False)
-    else:
-        raise SettingsError(f"frames must be >= 0 or {ALL} (all), got {frames}")
+    picked = pool if frames == ALL else rng.choice(pool, min(frames, len(pool)), replace=False)
     rows = np.flatnonzero((store.source != held) | np.isin(store.image, picked))
     return rows, len(picked)
 
@@ -62,7 +63,10 @@ def run(store: Samples, columns: np.ndarray, hyperparameters: dict, threshold: f
         split_seed: int = 0) -> list[Trial]:
     """Every source, every count of ``frames``, ``seeds`` seeds (which frames are drawn, the
     undersampling and the forest). The validation groups are the grouped split's
-    (:func:`samples.held_out_groups` with ``split_seed``, as the model file's)."""
+    (:func:`samples.held_out_groups` with ``split_seed``, as the model file's). A bad count is
+    refused before the first fit, not after the fits of the counts before it."""
+    for k in frames:
+        _check_frames(k)
     validation_groups = samples.held_out_groups(store.sources, store.groups, seed=split_seed)
     in_validation = np.isin(store.group, sorted(validation_groups))
     trials = []
