@@ -6,9 +6,8 @@ import threading
 import time
 
 import cv2
-import numpy as np
 import pytest
-from helpers import rss_mb
+from helpers import growth_beside_steps, rss_mb
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rcl_interfaces.msg import Parameter as ParameterMsg
@@ -153,14 +152,17 @@ def test_overload_keeps_the_node_responsive(ros, start_node, fisheye_frames):
     assert max(stamps) > sent - 60
     assert max(latencies) < 0.2, latencies
     # memory stays bounded: frames it cannot take are dropped, not queued. Its level swings by
-    # a frame buffer from second to second, and while the machine is busy the subscription's
-    # queue (qos.depth 5) fills with frames waiting for the worker (seen in CI: +19 MB for a
-    # few seconds), so the last third's typical level is held within two frames of the first
-    # third's peak, and its peak within the queue and two frames more
+    # a frame buffer from second to second, while the machine is busy the subscription's queue
+    # (qos.depth 5) fills with frames waiting for the worker (seen in CI: +19 MB for a few
+    # seconds), and the allocator grows in single steps of several MB at no fixed second (seen
+    # in CI: one step of 7.7 MB, 2.2 frames, at 20 s, then flat). So after the first third the
+    # growth beside its two largest steps is held within two frames (a queue that kept the
+    # dropped frames would grow by 60 a second), and its peak within the queue and two frames
+    # of the first third's peak
     frame_mb = frames[0].step * frames[0].height / 2**20
     third = len(memory) // 3
     before = max(memory[:third])
-    assert float(np.median(memory[-third:])) <= before + 2 * frame_mb, memory
+    assert growth_beside_steps(dict(enumerate(memory)), after=third) <= 2 * frame_mb, memory
     assert max(memory[-third:]) <= before + (5 + 2) * frame_mb, memory
 
 
