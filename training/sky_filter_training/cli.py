@@ -5,6 +5,7 @@
     sky-filter-train fit --out DIR --model-out M   # steps 2-5 on an existing store
     sky-filter-train run ../shared/data my_camera/ --out work/mine --model-out mine.joblib
     sky-filter-train few-shot --out DIR            # what k labelled frames of a camera buy
+    sky-filter-train learning-curve --out DIR      # what more cameras or more frames would buy
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from sky_filter_ros.evaluation import datasets
 from sky_filter_ros.evaluation import scoring as metrics
 from sky_filter_ros.features import OrbSettings, column_indices  # noqa: E402
 
-from . import extract, few_shot, fit, loso, mask, report, samples  # noqa: E402
+from . import extract, few_shot, fit, learning_curve, loso, mask, report, samples  # noqa: E402
 
 
 def _orb_from_args(args) -> OrbSettings:
@@ -255,9 +256,10 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
             "worst_frames_share": loso.worst_frames_share(store, held)}
 
 
-def cmd_few_shot(args) -> int:
-    import json
-
+def _model_recipe(args):
+    """The model file of ``--model`` and the sample store of ``--out``, refused when their
+    label conventions differ: the studies of the training data (few-shot, the learning curve)
+    fit with the file's features, forest, balancing and threshold on the store's rows."""
     from sky_filter_ros import model
 
     loaded = model.load(args.model)
@@ -266,14 +268,34 @@ def cmd_few_shot(args) -> int:
     if stored != loaded.label_convention:
         raise SettingsError(f"{out} is labelled {stored!r}, {args.model} was trained "
                             f"{loaded.label_convention!r}: extract the store in its convention")
+    return loaded, samples.load_store(out)
+
+
+def _write_study(args, default_name: str, text: str, figures: dict) -> None:
+    """A study's Markdown report (``--report``, else OUT/default_name), its figures as JSON
+    beside it, and the report on stdout."""
+    import json
+
+    path = Path(args.report) if args.report else Path(args.out) / default_name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    path.with_suffix(".json").write_text(json.dumps(figures, indent=1))
+    print(text)
+
+
+def _comma_list(option: str, value: str, parse, words: str) -> tuple:
     try:
-        frames = tuple(few_shot.ALL if v.strip() == "all" else int(v)
-                       for v in args.frames.split(","))
+        return tuple(parse(v.strip()) for v in value.split(","))
     except ValueError as exc:
-        raise SettingsError(f"--frames: comma-separated counts or 'all', got {args.frames!r}"
-                            ) from exc
+        raise SettingsError(f"{option}: {words}, got {value!r}") from exc
+
+
+def cmd_few_shot(args) -> int:
+    loaded, store = _model_recipe(args)
+    frames = _comma_list("--frames", args.frames,
+                         lambda v: few_shot.ALL if v == "all" else int(v),
+                         "comma-separated counts or 'all'")
     meta = loaded.metadata
-    store = samples.load_store(out)
     threshold = float(meta["operating_threshold"])
     trials = few_shot.run(store, column_indices(list(meta["feature_names"])),
                           dict(meta["hyperparameters"]), threshold, frames, seeds=args.seeds,
@@ -284,17 +306,32 @@ def cmd_few_shot(args) -> int:
     small_words = (f" (but a source with fewer than {args.small_source_rows} rows of a class "
                    "does not set the equal count)" if args.small_source_rows else "")
     text = (f"# A few labelled frames of a camera: {loaded.model_id}\n\n"
-            f"Store {out} ({len(store.image_ids)} images); the model file's "
+            f"Store {args.out} ({len(store.image_ids)} images); the model file's "
             f"{len(meta['feature_names'])} features, forest {meta['hyperparameters']} and "
             f"balancing{small_words}, no search per fit.\n\n"
             + few_shot.markdown(trials, threshold))
-    report_path = Path(args.report) if args.report else out / "few_shot.md"
-    report_path.parent.mkdir(parents=True, exist_ok=True)
-    report_path.write_text(text)
-    report_path.with_suffix(".json").write_text(json.dumps(
-        {"model": loaded.model_id, "threshold": threshold,
-         "per_source": few_shot.summary(trials)}, indent=1))
-    print(text)
+    _write_study(args, "few_shot.md", text, {"model": loaded.model_id, "threshold": threshold,
+                                             "per_source": few_shot.summary(trials)})
+    return 0
+
+
+def cmd_learning_curve(args) -> int:
+    loaded, store = _model_recipe(args)
+    shares = _comma_list("--shares", args.shares, float, "comma-separated shares in (0, 1]")
+    meta = loaded.metadata
+    threshold = float(meta["operating_threshold"])
+    points = learning_curve.run(store, column_indices(list(meta["feature_names"])),
+                                dict(meta["hyperparameters"]), threshold, shares,
+                                seeds=args.seeds, balancing=samples.Balancing.from_dict(
+                                    meta["training_data"].get("balancing")), seed=args.seed)
+    text = (f"# What more labelled data would buy on an unseen camera: {loaded.model_id}\n\n"
+            f"Store {args.out} ({len(store.image_ids)} images); leave-one-source-out with the "
+            f"model file's {len(meta['feature_names'])} features, forest "
+            f"{meta['hyperparameters']} and balancing, no search per fit.\n\n"
+            + learning_curve.markdown(points, threshold))
+    _write_study(args, "learning_curve.md", text, {
+        "model": loaded.model_id, "threshold": threshold,
+        "per_axis": learning_curve.summary(points)})
     return 0
 
 
@@ -441,6 +478,17 @@ def build_parser() -> argparse.ArgumentParser:
                    "it, as the training command does)")
     p.add_argument("--report", help="Markdown file to write (and .json beside it); "
                    "default OUT/few_shot.md")
+    p = sub.add_parser("learning-curve", help="what more cameras, or more frames of the same "
+                       "ones, buy on a camera left out of training, with a model file's recipe")
+    p.add_argument("--out", required=True, help="the sample store (the --out of run)")
+    p.add_argument("--model", default="sky_filter_ros/models/sky_filter_default.joblib",
+                   help="the model file whose features, forest, balancing and threshold are used")
+    p.add_argument("--shares", default=",".join(f"{s:g}" for s in learning_curve.SHARES),
+                   help="comma-separated shares of each training source's images")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--report", help="Markdown file to write (and .json beside it); "
+                   "default OUT/learning_curve.md")
     p = sub.add_parser("run", help="extract, then fit, write the model and the report")
     data_args(p)
     common(p)
@@ -473,6 +521,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "few-shot":
             return cmd_few_shot(args)
+        if args.command == "learning-curve":
+            return cmd_learning_curve(args)
         if args.command == "extract":
             cmd_extract(args)
             return 0

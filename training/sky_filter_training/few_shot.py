@@ -76,10 +76,8 @@ def run(store: Samples, columns: np.ndarray, hyperparameters: dict, threshold: f
             for s in range(seed, seed + seeds):
                 rng = np.random.default_rng(s)
                 rows, images = training_rows(store, held, k, validation_groups, rng)
-                balanced = balancing.rows(store, rows, s)
-                estimator = fit.estimator_and_space(kind, s)[0].set_params(**hyperparameters)
-                estimator.fit(store.x[balanced][:, columns], store.label[balanced])
-                p = estimator.predict_proba(store.x[test][:, columns])[:, 1]
+                p = fit.fixed_fit_probability(store, balancing.rows(store, rows, s), test,
+                                              columns, kind, hyperparameters, s)
                 trials.append(Trial(held, k, s, images,
                                     metrics.scores(store.label[test], p, threshold)))
     return trials
@@ -94,14 +92,20 @@ def summary(trials: list[Trial]) -> dict[str, dict[str, dict[str, list[float]]]]
     non-sky kept, and the images trained on."""
     out: dict[str, dict[str, dict[str, list[float]]]] = {}
     for t in trials:
-        row = out.setdefault(t.source, {}).setdefault(_frames_words(t.frames), {
-            "balanced_accuracy": [], "roc_auc": [], "sky_removed": [], "non_sky_kept": [],
-            "images": []})
-        for name, value in (("balanced_accuracy", t.scores.balanced_accuracy),
-                            ("roc_auc", t.scores.roc_auc), ("sky_removed", t.scores.sky_recall),
-                            ("non_sky_kept", t.scores.non_sky_kept), ("images", t.images)):
-            row[name].append(float(value))
+        add_scores(out.setdefault(t.source, {}), _frames_words(t.frames), t.scores,
+                   images=t.images)
     return out
+
+
+def add_scores(table: dict[str, dict[str, list[float]]], key: str, scores: metrics.Scores,
+               **extra: float) -> None:
+    """Append one fit's balanced accuracy, ROC AUC, sky removed, non-sky kept (and ``extra``)
+    to the lists of ``table[key]``: the summary row of every study of the training data."""
+    figures = {"balanced_accuracy": scores.balanced_accuracy, "roc_auc": scores.roc_auc,
+               "sky_removed": scores.sky_recall, "non_sky_kept": scores.non_sky_kept, **extra}
+    row = table.setdefault(key, {name: [] for name in figures})
+    for name, value in figures.items():
+        row[name].append(float(value))
 
 
 def markdown(trials: list[Trial], threshold: float) -> str:

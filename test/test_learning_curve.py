@@ -1,0 +1,114 @@
+"""What more cameras, or more frames of the same ones, buy on a camera left out of training:
+which rows each fit trains on, that it is scored on the left-out source's own keypoints, and
+the command on the sample store with the shipped model's recipe."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+from helpers import ROOT, SAMPLES, console_script
+
+from sky_filter_ros.errors import SettingsError
+from sky_filter_training import learning_curve, samples
+
+SHIPPED = ROOT / "sky_filter_ros" / "models" / "sky_filter_default.joblib"
+#: per source, two images of (sky, non-sky) keypoints each
+COUNTS = {"a": (30, 50), "b": (40, 80), "c": (50, 45), "d": (60, 100)}
+
+
+def _store(inverted: tuple[str, ...] = ()) -> samples.Samples:
+    """Two images per source; the one feature is the label (its opposite in ``inverted``), so
+    a forest fitted on any source is exact on every source but an inverted one."""
+    labels, images, features, ids, sources, groups = [], [], [], [], [], []
+    for source, (sky, ground) in COUNTS.items():
+        for copy in range(2):
+            label = np.r_[np.ones(sky, bool), np.zeros(ground, bool)]
+            labels.append(label)
+            features.append(~label if source in inverted else label)
+            images.append(np.full(len(label), len(ids), np.int32))
+            ids.append(f"{source}/{copy}")
+            sources.append(source)
+            groups.append(f"{source}/{copy}")
+    label = np.concatenate(labels)
+    n = len(label)
+    return samples.Samples(np.concatenate(features).astype(np.float32)[:, None], label,
+                           np.zeros(n, np.float32), np.zeros(n, np.float32),
+                           np.concatenate(images), ids, sources, groups, ["" for _ in ids])
+
+
+def test_a_share_of_images_takes_whole_images_of_each_source():
+    store = _store()
+    rng = np.random.default_rng(0)
+    for share, images_each in ((0.5, 1), (1.0, 2), (0.1, 1)):  # at least one image a source
+        rows = learning_curve.image_share(store, ("a", "c"), share, rng)
+        picked = np.unique(store.image[rows])
+        assert sorted(np.asarray(store.sources)[picked].tolist()) == ["a"] * images_each + \
+            ["c"] * images_each
+        assert np.array_equal(rows, np.flatnonzero(np.isin(store.image, picked)))  # whole images
+    for share in (0.0, 1.5):
+        with pytest.raises(SettingsError, match="share of images"):
+            learning_curve.image_share(store, ("a",), share, rng)
+
+
+def test_every_fit_trains_on_its_subset_and_scores_the_left_out_source():
+    tree = {"n_estimators": 2, "max_depth": 2}
+    # refused before any fit: a fit with these hyperparameters would fail with another error
+    with pytest.raises(SettingsError, match="got 0"):
+        learning_curve.run(_store(), np.arange(1), {"n_estimators": -1}, 0.5, shares=(1.0, 0.0),
+                           seeds=1)
+    points = learning_curve.run(_store(inverted=("d",)), np.arange(1), tree, 0.5,
+                                shares=(0.5, 1.0), seeds=1)
+    # per left-out source: 7 subsets of the other three on two axes, and two shares
+    assert len(points) == 4 * (7 + 7 + 2)
+    for p in points:
+        assert p.held not in p.trained_on
+        assert p.scores.keypoints == 2 * sum(COUNTS[p.held])  # every keypoint of the source
+    # d's feature is its label's opposite: a forest that never saw d gets every keypoint wrong
+    assert {p.scores.balanced_accuracy for p in points if p.held == "d"} == {0.0}
+    # and a forest that never saw d is exact on the others
+    assert {p.scores.balanced_accuracy for p in points
+            if p.held != "d" and "d" not in p.trained_on} == {1.0}
+    rows = {(p.axis, p.trained_on, p.share): p.rows for p in points if p.held == "d"}
+    # more cameras: every source gives the smallest class of the subset (b: 80, c: 90)
+    assert rows[("sources", ("b", "c"), 1.0)] == 2 * 2 * 80
+    assert rows[("sources", ("a", "b", "c"), 1.0)] == 3 * 2 * 60
+    # no more rows: the smallest one-source fit's 60 per class shared out among the sources
+    assert {n for (axis, _, _), n in rows.items() if axis == "sources_fixed_rows"} == {2 * 60}
+    # half the frames: one image of each, whose smallest class is a's 30
+    assert rows[("frames", ("a", "b", "c"), 0.5)] == 3 * 2 * 30
+    table = learning_curve.markdown(points, 0.5)
+    for title in ("## More cameras\n", "## More cameras, no more rows\n",
+                  "## More frames of the same cameras\n"):
+        assert title in table
+    assert "| d | 0.000 (0.000-0.000) | 0.000 (0.000-0.000) | 0.000 (0.000-0.000) |" in table
+
+
+def test_learning_curve_cli_with_the_shipped_recipe(tmp_path):
+    store = tmp_path / "store"
+    run = subprocess.run([console_script("sky-filter-train"), "extract", str(SAMPLES), "--out",
+                          str(store), "--label-convention", "tree", "--quiet", "--jobs", "1"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    report = tmp_path / "curve.md"
+    run = subprocess.run([console_script("sky-filter-train"), "learning-curve", "--out",
+                          str(store), "--model", str(SHIPPED), "--shares", "0.5,1", "--seeds",
+                          "1", "--report", str(report)], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert report.read_text() in run.stdout
+    figures = json.loads(report.with_suffix(".json").read_text())
+    assert figures["threshold"] == 0.5
+    assert set(figures["per_axis"]) == set(learning_curve.AXES)
+    held = {"camvid", "fisheye_gnss_sky", "wsiseg_allsky"}
+    assert set(figures["per_axis"]["sources"]) == held
+    # two other sources: one of them (two subsets) or both (one)
+    assert [len(v["balanced_accuracy"]) for v in
+            figures["per_axis"]["sources"]["camvid"].values()] == [2, 1]
+    assert set(figures["per_axis"]["frames"]["camvid"]) == {"0.5", "1"}
+    run = subprocess.run([console_script("sky-filter-train"), "learning-curve", "--out",
+                          str(store), "--model", str(SHIPPED), "--shares", "half"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 2 and "--shares: comma-separated shares" in run.stderr
