@@ -19,6 +19,16 @@ _SPEC_KEY = "sky_filter_spec"
 T = TypeVar("T")
 
 
+def coerced(kind: type, value: Any) -> Any:
+    """``value`` as a setting of type ``kind`` holds it: an integer given for a float becomes
+    that float (a YAML file or a command line writes ``640`` for a radius of 640.0), so every
+    reader of settings (the node's parameters, a parameter file, the CLI) takes the same
+    values; anything else is returned unchanged, to be checked."""
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
 @dataclass(frozen=True)
 class Spec:
     """A named setting: what a ROS parameter, a YAML key or a CLI option holds."""
@@ -34,10 +44,10 @@ class Spec:
 
     def check(self, value: Any) -> str | None:
         """None when ``value`` is acceptable, else the reason it is not."""
-        if self.type is float and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
+        value = coerced(self.type, value)
         if not isinstance(value, self.type) or (self.type is int and isinstance(value, bool)):
-            return f"{self.name} must be {self.type.__name__}, got {type(value).__name__}"
+            return (f"{self.name} must be {self.type.__name__}, got {type(value).__name__} "
+                    f"{value!r}")
         number: Any = value  # an int or float here: the isinstance check above narrows to object
         if self.low is not None and self.high is not None and not self.low <= number <= self.high:
             return f"{self.name}={value} is outside [{self.low:g}, {self.high:g}]"
@@ -95,9 +105,5 @@ def from_values(cls: type[T], values: Mapping[str, Any], prefix: str = "") -> T:
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]
         key = prefix + f.name
         if key in values:
-            value = values[key]
-            if isinstance(f.default, float) and isinstance(value, int) \
-                    and not isinstance(value, bool):
-                value = float(value)
-            kwargs[f.name] = value
+            kwargs[f.name] = coerced(type(f.default), values[key])
     return cls(**kwargs)

@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2
 
@@ -98,6 +99,29 @@ def _value(v) -> ParameterValue:
     return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(v))
 
 
+def _answer(future, timeout: float, service: str) -> Any:
+    """A service's response (the test's executor spins in its own thread)."""
+    end = time.monotonic() + timeout
+    while not future.done() and time.monotonic() < end:
+        time.sleep(0.002)
+    assert future.done(), f"{service} did not answer"
+    return future.result()
+
+
+def get_parameters(node, names: list[str], timeout: float = 10.0) -> dict[str, tuple[int, Any]]:
+    """The node's ``names`` by its standard GetParameters service: (ParameterType, value), the
+    type as the node holds the parameter."""
+    client = node.create_client(GetParameters, f"{NODE}/get_parameters")
+    try:
+        assert client.wait_for_service(timeout_sec=timeout), "get_parameters not found"
+        values = _answer(client.call_async(GetParameters.Request(names=names)), timeout,
+                         "get_parameters").values
+        return {n: (v.type, parameter_value_to_python(v))
+                for n, v in zip(names, values, strict=True)}
+    finally:
+        node.destroy_client(client)
+
+
 class ParameterClient:
     """A SetParameters client kept for many calls, so a call's time is the node's answer time,
     not the discovery of a new client."""
@@ -110,12 +134,7 @@ class ParameterClient:
     def set(self, values: dict[str, Any], timeout: float = 10.0) -> list[Any]:
         request = SetParameters.Request(parameters=[Parameter(name=k, value=_value(v))
                                                     for k, v in values.items()])
-        future = self.client.call_async(request)
-        end = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < end:
-            time.sleep(0.002)
-        assert future.done(), "set_parameters did not answer"
-        return list(future.result().results)
+        return list(_answer(self.client.call_async(request), timeout, "set_parameters").results)
 
     def close(self) -> None:
         self.node.destroy_client(self.client)

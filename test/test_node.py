@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import signal
+from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from helpers import ROOT, as_learnt, load_sample, sample_rows
-from ros_helpers import NODE, Collector, FrameSender, image_msg, set_parameters
+from rcl_interfaces.msg import ParameterType
+from ros_helpers import NODE, Collector, FrameSender, get_parameters, image_msg, set_parameters
 from sensor_msgs.msg import Image
 
 from sky_filter_ros import image_conversion, keypoint_cloud, parameters
@@ -93,6 +95,17 @@ def test_parameters_change_at_run_time(ros, start_node, fisheye_frames, referenc
     # the refused values left the old configuration running
     same = keypoint_cloud.decode(sender.send(image_msg(image, 2003)))
     assert len(same) == len(fewer)
+    # an integer for a double parameter is set as that double, as a parameter file's is read
+    assert all(r.successful for r in set_parameters(ros, {"sky_threshold": 1, "fov.margin": 20,
+                                                          "orb.n_features": 2000}))
+    assert get_parameters(ros, ["sky_threshold", "fov.margin"]) == {
+        "sky_threshold": (ParameterType.PARAMETER_DOUBLE, 1.0),
+        "fov.margin": (ParameterType.PARAMETER_DOUBLE, 20.0)}
+    every = keypoint_cloud.decode(sender.send(image_msg(image, 2004)))
+    expected = reference.reconfigure(sky_threshold=1.0,
+                                     fov=replace(reference.settings.fov, margin=20.0))
+    assert len(every) == expected.process(image).n_kept > len(before)
+    assert len(every) != reference.reconfigure(sky_threshold=1.0).process(image).n_kept
 
 
 def test_malformed_frames_are_counted_and_survived(ros, start_node, fisheye_frames, reference):
@@ -200,6 +213,32 @@ def test_broken_model_file_refuses_to_start(start_node, tmp_path):
     node = start_node(["-p", f"model_path:={broken}"], ready=False)
     assert node.proc.wait(20) == 1
     assert "cannot start" in node.output() and "broken.joblib" in node.output()
+
+
+def test_start_values_are_read_by_the_rules_of_every_settings_reader(ros, start_node,
+                                                                      tmp_path):
+    """An integer for a double parameter (``fov.margin: 12``) is that double, as the bag tools
+    read the same file; rclpy alone would refuse it with a traceback. A value of the wrong type
+    or out of range refuses the start with its reason."""
+    given = tmp_path / "integers.yaml"
+    given.write_text("/**:\n  ros__parameters:\n    sky_threshold: 1\n    fov:\n"
+                     "      margin: 12\n")
+    node = start_node(["--params-file", str(given)])
+    assert "(threshold 1.00)" in node.output(), node.output()
+    assert get_parameters(ros, ["sky_threshold", "fov.margin"]) == {
+        "sky_threshold": (ParameterType.PARAMETER_DOUBLE, 1.0),
+        "fov.margin": (ParameterType.PARAMETER_DOUBLE, 12.0)}
+    node.stop()
+    assert parameters.filter_settings(parameters.read_yaml(given), 0.5).fov.margin == 12.0
+    for args, reason in ((["-p", "sky_threshold:=1.5"], "sky_threshold=1.5 is outside [0, 1]"),
+                         (["-p", "orb.n_features:=abc"], "orb.n_features must be int, got str "
+                          "'abc'"),
+                         (["-p", "orb.n_features:=2.5"], "orb.n_features must be int, got float"),
+                         (["-p", "qos.reliable:=1"], "qos.reliable must be bool, got int 1")):
+        node = start_node(args, ready=False)
+        assert node.proc.wait(20) == 1, node.output()
+        assert f"cannot start: parameter {reason}" in node.output(), node.output()
+        assert "Traceback" not in node.output()
 
 
 def test_model_path_change_at_run_time(ros, start_node, fisheye_frames, tmp_path):

@@ -26,16 +26,18 @@ from rcl_interfaces.msg import (
     ParameterType,
     SetParametersResult,
 )
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 
 from .. import frame_outputs, image_conversion, parameters
 from ..errors import InputError, ModelError, SettingsError
 from ..pipeline import MONO_MODEL_PATH, SkyFilter
-from ..settings import Spec
+from ..settings import Spec, coerced
 from .node_stats import NodeStats
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
@@ -91,17 +93,15 @@ class SkyFilterNode(Node):
                 self.get_logger().warning(
                     f"parameters file {path}: its section {key!r} is not applied to this node "
                     f"{fqn} (ROS 2 matches the full name): key it '/**' or '{fqn}'")
-        path_spec = parameters.SPEC_BY_NAME["model_path"]
-        model_path = self.declare_parameter("model_path", "", _descriptor(path_spec)).value
+        model_path = self._declare(parameters.SPEC_BY_NAME["model_path"], "")
         loaded = SkyFilter.load(model_path or None)  # raises ModelError: refuse to start
         load_ms = (time.perf_counter() - started) * 1e3
         default_threshold = float(loaded.settings.sky_threshold)
         for spec in parameters.SPECS:
-            if spec.name == "model_path":
-                continue
-            default = default_threshold if spec.default is None else spec.default
-            self.declare_parameter(spec.name, default, _descriptor(spec))
+            if spec.name != "model_path":
+                self._declare(spec, default_threshold if spec.default is None else spec.default)
         self.config = self._config(self._values(), loaded)  # SettingsError: refuse to start
+        self.add_pre_set_parameters_callback(self._coerce_parameters)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.pub_keypoints = self.create_publisher(PointCloud2, "~/keypoints", 10)
@@ -147,6 +147,37 @@ class SkyFilterNode(Node):
             f"{(time.perf_counter() - started) * 1e3:.0f} ms")
 
     # ---- parameters ---------------------------------------------------------------------
+    def _declare(self, spec: Spec, default: Any) -> Any:
+        """Declare one parameter with its value from the command line or a parameter file, by
+        the rules of every other reader of the settings (``settings.coerced``, ``Spec.check``):
+        ``fov.radius: 640`` is taken as 640.0, where rclpy would refuse an integer for a double
+        with a traceback, and a value of the wrong type or out of range refuses the start with
+        its reason (SettingsError). rclpy keeps the values given for undeclared parameters in
+        ``Node._parameter_overrides`` (Foxy to Kilted) and offers no public way to read them;
+        without it, rclpy's own refusal is reported the same way."""
+        override = getattr(self, "_parameter_overrides", {}).get(spec.name)
+        if override is not None and override.value is not None:
+            reason = spec.check(override.value)
+            if reason:
+                raise SettingsError(f"parameter {reason}")
+            value = coerced(spec.type, override.value)
+            return self.declare_parameter(spec.name, value, _descriptor(spec),
+                                          ignore_override=True).value
+        try:
+            return self.declare_parameter(spec.name, default, _descriptor(spec)).value
+        except ParameterException as exc:
+            raise SettingsError(f"parameter {spec.name}: {exc}") from exc
+
+    def _coerce_parameters(self, params: list[Parameter]) -> list[Parameter]:
+        """``ros2 param set /sky_filter fov.radius 640`` as at start: an integer for a double
+        parameter is set as that double, before rclpy checks the type against the descriptor."""
+        out = []
+        for p in params:
+            spec = parameters.SPEC_BY_NAME.get(p.name)
+            value = p.value if spec is None else coerced(spec.type, p.value)
+            out.append(p if value is p.value else Parameter(p.name, value=value))
+        return out
+
     def _values(self) -> dict[str, Any]:
         return {s.name: self.get_parameter(s.name).value for s in parameters.SPECS}
 
@@ -156,7 +187,7 @@ class SkyFilterNode(Node):
                           bool(values["publish_sky_keypoints"]),
                           bool(values["publish_image_masked"]))
 
-    def _on_set_parameters(self, params: list[rclpy.parameter.Parameter]) -> SetParametersResult:
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         values = self._values()
         for p in params:
             if p.name not in parameters.SPEC_BY_NAME:
