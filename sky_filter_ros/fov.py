@@ -8,6 +8,7 @@ flat border whose only corners are the rim itself.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -67,6 +68,9 @@ class FovSettings:
             raise SettingsError("fov mode 'dual' needs a radius2 > 0")
         if self.mode == "file" and not self.mask_file:
             raise SettingsError("fov mode 'file' needs a mask_file")
+        if self.mode == "file" and not Path(self.mask_file).is_file():
+            # refused when set, not on every frame after (its size is checked on the first)
+            raise SettingsError(f"fov mode 'file': no mask file {self.mask_file!r}")
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,8 @@ parameters that exist for the node alone (model path, outputs, QoS) are declared
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+import difflib
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +52,8 @@ def check_all(values: Mapping[str, Any]) -> str | None:
     for name, value in values.items():
         spec = SPEC_BY_NAME.get(name)
         if spec is None:
-            return f"unknown parameter {name!r}"
+            close = closest(name)
+            return f"unknown parameter {name!r}" + (f" (did you mean {close!r}?)" if close else "")
         if value is None and spec.default is None:
             continue
         reason = spec.check(value)
@@ -162,3 +164,32 @@ def sections_not_applied(path: str | Path, fully_qualified_name: str) -> list[st
     return [str(key) for key, section in document.items()
             if isinstance(section, dict) and "ros__parameters" in section
             and _tokens(str(key))[-1:] == node and not applies_to(str(key), fully_qualified_name)]
+
+
+#: parameters every rclpy node has, or that rclpy reads itself
+ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
+_PREFIXES = tuple(sorted({s.name.split(".")[0] + "." for s in SPECS if "." in s.name}))
+
+
+def misspelt(names: Iterable[str]) -> list[tuple[str, str | None]]:
+    """The given parameter names (a file's, the command line's) that look meant for this node
+    but are none of its parameters, each with the closest real name, if one is close.
+
+    ROS 2 keeps a value for a parameter nobody declares without a word, so ``sky_treshold:
+    0.6`` in a parameter file would leave the model's threshold running. A file keyed ``/**``
+    may hold other nodes' parameters too: only names under this node's prefixes (``orb.``,
+    ``fov.`` ...) or close to one of its names are reported."""
+    out = []
+    for name in sorted(names):
+        if name in SPEC_BY_NAME or name in ROS_OWN_PARAMETERS or name.startswith("qos_overrides."):
+            continue
+        close = closest(name)
+        if close or name.startswith(_PREFIXES):
+            out.append((name, close))
+    return out
+
+
+def closest(name: str) -> str | None:
+    """This node's parameter closest to ``name``, if one is close (a typo's likely meaning)."""
+    close = difflib.get_close_matches(name, list(SPEC_BY_NAME), n=1, cutoff=0.75)
+    return close[0] if close else None

@@ -230,6 +230,19 @@ def test_start_values_are_read_by_the_rules_of_every_settings_reader(ros, start_
         "fov.margin": (ParameterType.PARAMETER_DOUBLE, 12.0)}
     node.stop()
     assert parameters.filter_settings(parameters.read_yaml(given), 0.5).fov.margin == 12.0
+    # a misspelt name would leave the default running without a word from ROS 2: named, with
+    # the parameter meant; a parameter of another node in a file for every node is not
+    typos = tmp_path / "typos.yaml"
+    typos.write_text("/**:\n  ros__parameters:\n    sky_treshold: 0.9\n    frame_rate: 30\n"
+                     "    orb:\n      nfeatures: 100\n")
+    node = start_node(["--params-file", str(typos)])
+    for name, meant in (("sky_treshold", "sky_threshold"), ("orb.nfeatures", "orb.n_features")):
+        assert f"parameter {name!r} was given, but this node has no such parameter and ignores " \
+               f"it: did you mean {meant!r}?" in node.output(), node.output()
+    assert "frame_rate" not in node.output() and "(threshold 0.50)" in node.output()
+    node.stop()
+    with pytest.raises(SettingsError, match="'sky_treshold' \\(did you mean 'sky_threshold'"):
+        parameters.read_yaml(typos)
     for args, reason in ((["-p", "sky_threshold:=1.5"], "sky_threshold=1.5 is outside [0, 1]"),
                          (["-p", "orb.n_features:=abc"], "orb.n_features must be int, got str "
                           "'abc'"),
@@ -434,6 +447,19 @@ RCL_MATCHES = [("sky_filter", "/sky_filter", True), ("sky_filter", "/test/sky_fi
 @pytest.mark.parametrize(("key", "name", "applied"), RCL_MATCHES)
 def test_parameter_file_sections_match_as_rcl_matches(key, name, applied):
     assert parameters.applies_to(key, name) is applied
+
+
+@pytest.mark.parametrize(("names", "reported"), [
+    (["sky_treshold", "sky_threshold", "use_sim_time"], [("sky_treshold", "sky_threshold")]),
+    (["fov.radious", "mask.keypoint_vote"], [("fov.radious", "fov.radius"),
+                                             ("mask.keypoint_vote", "mask.keypoint_votes")]),
+    (["orb.foo", "qos.durability"], [("orb.foo", None), ("qos.durability", None)]),
+    # other nodes' parameters in a file keyed /**, and rclpy's own
+    (["frame_rate", "camera_name", "qos_overrides./parameter_events.publisher.depth",
+      "start_type_description_service"], []),
+])
+def test_misspelt_parameter_names_are_found_with_the_one_meant(names, reported):
+    assert parameters.misspelt(names) == reported
 
 
 def test_sections_that_name_the_node_but_do_not_apply_are_found(tmp_path):

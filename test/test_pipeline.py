@@ -134,9 +134,12 @@ def test_fov_modes(sky_filter, fisheye_frames, tmp_path):
     assert not r.fov.is_circle
     with pytest.raises(SettingsError, match="radius"):
         sky_filter.reconfigure(fov=FovSettings(mode="circle"))
+    with pytest.raises(SettingsError, match="no mask file '/nonexistent.png'"):
+        sky_filter.reconfigure(fov=FovSettings(mode="file", mask_file="/nonexistent.png"))
+    (tmp_path / "not_an_image.png").write_bytes(b"not a PNG")
     with pytest.raises(SettingsError, match="cannot read"):
-        sky_filter.reconfigure(fov=FovSettings(mode="file", mask_file="/nonexistent.png")).process(
-            image)
+        sky_filter.reconfigure(fov=FovSettings(
+            mode="file", mask_file=str(tmp_path / "not_an_image.png"))).process(image)
 
 
 def test_invalid_orb_settings_are_refused(sky_filter):

@@ -100,6 +100,10 @@ class SkyFilterNode(Node):
         for spec in parameters.SPECS:
             if spec.name != "model_path":
                 self._declare(spec, default_threshold if spec.default is None else spec.default)
+        for name, close in parameters.misspelt(self._overrides()):
+            self.get_logger().warning(
+                f"parameter {name!r} was given, but this node has no such parameter and ignores "
+                f"it" + (f": did you mean {close!r}?" if close else ""))
         self.config = self._config(self._values(), loaded)  # SettingsError: refuse to start
         self.add_pre_set_parameters_callback(self._coerce_parameters)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -153,9 +157,9 @@ class SkyFilterNode(Node):
         ``fov.radius: 640`` is taken as 640.0, where rclpy would refuse an integer for a double
         with a traceback, and a value of the wrong type or out of range refuses the start with
         its reason (SettingsError). rclpy keeps the values given for undeclared parameters in
-        ``Node._parameter_overrides`` (Foxy to Kilted) and offers no public way to read them;
-        without it, rclpy's own refusal is reported the same way."""
-        override = getattr(self, "_parameter_overrides", {}).get(spec.name)
+        ``Node._parameter_overrides`` (:meth:`_overrides`); without them, rclpy's own
+        refusal is reported the same way."""
+        override = self._overrides().get(spec.name)
         if override is not None and override.value is not None:
             reason = spec.check(override.value)
             if reason:
@@ -167,6 +171,13 @@ class SkyFilterNode(Node):
             return self.declare_parameter(spec.name, default, _descriptor(spec)).value
         except ParameterException as exc:
             raise SettingsError(f"parameter {spec.name}: {exc}") from exc
+
+    def _overrides(self) -> dict[str, Parameter]:
+        """The values given for parameters at start (command line, parameter files), declared
+        or not. rclpy keeps them in ``Node._parameter_overrides`` (Foxy to Kilted) and offers no
+        public way to read them; an rclpy without it gives none, and rclpy's own checks apply."""
+        overrides = getattr(self, "_parameter_overrides", None)
+        return overrides if isinstance(overrides, dict) else {}
 
     def _coerce_parameters(self, params: list[Parameter]) -> list[Parameter]:
         """``ros2 param set /sky_filter fov.radius 640`` as at start: an integer for a double
