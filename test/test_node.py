@@ -141,6 +141,9 @@ def test_malformed_frames_are_counted_and_survived(ros, start_node, fisheye_fram
             for k in ("unknown_encoding", "short_data", "zero_size", "bad_step"))
     report = diagnostics.wait(counted, timeout=5.0)
     assert report is not None, node.output()
+    # one status per camera: named by the node's full name, with the camera topic it reads
+    assert [(s.name, s.hardware_id) for s in report.status] == [
+        (f"{NODE}: sky filter", "/test/image")]
     # nobody subscribed to ~/debug_image here, so no overlay was drawn
     values = {kv.key: kv.value for s in report.status for kv in s.values}
     assert "debug_images" not in values

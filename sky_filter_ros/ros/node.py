@@ -124,9 +124,14 @@ class SkyFilterNode(Node):
             qos = QoSProfile(depth=depth, reliability=qos.reliability, durability=qos.durability,
                              history=qos.history)
         if self.get_parameter("input.compressed").value:
-            self.create_subscription(CompressedImage, "image/compressed", self._on_compressed, qos)
+            images = self.create_subscription(CompressedImage, "image/compressed",
+                                              self._on_compressed, qos)
         else:
-            self.create_subscription(Image, "image", self._on_image, qos)
+            images = self.create_subscription(Image, "image", self._on_image, qos)
+        # one status per camera: with a node per camera in namespaces of their own, a status
+        # named by the node's name alone would be one entry for all of them in a monitor
+        self._status_name = f"{fqn}: sky filter"
+        self._camera = images.topic_name  # resolved: the camera topic after remapping
         # relayed as received (its header is the camera's), so consumers of ~/image_masked find
         # the calibration beside it
         self.create_subscription(CameraInfo, "camera_info", self.pub_info.publish, qos)
@@ -354,7 +359,7 @@ class SkyFilterNode(Node):
     def _publish_diagnostics(self) -> None:
         snap = self.stats.snapshot()
         f = self.config.filter
-        status = DiagnosticStatus(name=f"{self.get_name()}: sky filter", hardware_id="",
+        status = DiagnosticStatus(name=self._status_name, hardware_id=self._camera,
                                   level=DiagnosticStatus.OK, message="ok")
         if snap.counts.get("processed", 0) == 0:
             status.level, status.message = DiagnosticStatus.WARN, "no frame processed yet"
