@@ -34,6 +34,23 @@ def sky_filter():
 
 
 @pytest.fixture(scope="session")
+def tree_sample_store(tmp_path_factory) -> Path:
+    """The committed samples extracted in the shipped models' label convention (tree), once
+    for the session: the store that the studies of the training data (few-shot, the learning
+    curve) read with the shipped model's recipe. Read only."""
+    import subprocess
+
+    from helpers import SAMPLES, console_script
+
+    store = tmp_path_factory.mktemp("tree_store")
+    run = subprocess.run([console_script("sky-filter-train"), "extract", str(SAMPLES), "--out",
+                          str(store), "--label-convention", "tree", "--quiet", "--jobs", "1"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    return store
+
+
+@pytest.fixture(scope="session")
 def shared_data() -> Path:
     if not (SHARED_DATA / "manifest.tsv").exists():
         pytest.skip(f"the full data set is not at {SHARED_DATA} (CI has it; see its README)")

@@ -127,12 +127,8 @@ def test_k_frames_come_from_the_training_groups_only(tmp_path):
     assert "| camvid | all | 1 |" in table and "| camvid | 0 | 0 |" in table
 
 
-def test_few_shot_cli_with_the_shipped_recipe(tmp_path):
-    store = tmp_path / "store"
-    run = subprocess.run([console_script("sky-filter-train"), "extract", str(SAMPLES), "--out",
-                          str(store), "--label-convention", "tree", "--quiet", "--jobs", "1"],
-                         capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr
+def test_few_shot_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):
+    store = tree_sample_store
     report = tmp_path / "few.md"
     run = subprocess.run([console_script("sky-filter-train"), "few-shot", "--out", str(store),
                           "--model", str(SHIPPED), "--frames", "0,all", "--seeds", "1",

@@ -9,7 +9,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from helpers import ROOT, SAMPLES, console_script
+from helpers import ROOT, console_script
 
 from sky_filter_ros.errors import SettingsError
 from sky_filter_training import learning_curve, samples
@@ -86,12 +86,8 @@ def test_every_fit_trains_on_its_subset_and_scores_the_left_out_source():
     assert "| d | 0.000 (0.000-0.000) | 0.000 (0.000-0.000) | 0.000 (0.000-0.000) |" in table
 
 
-def test_learning_curve_cli_with_the_shipped_recipe(tmp_path):
-    store = tmp_path / "store"
-    run = subprocess.run([console_script("sky-filter-train"), "extract", str(SAMPLES), "--out",
-                          str(store), "--label-convention", "tree", "--quiet", "--jobs", "1"],
-                         capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr
+def test_learning_curve_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):
+    store = tree_sample_store
     report = tmp_path / "curve.md"
     run = subprocess.run([console_script("sky-filter-train"), "learning-curve", "--out",
                           str(store), "--model", str(SHIPPED), "--shares", "0.5,1", "--seeds",
