@@ -84,6 +84,7 @@ def test_every_fit_trains_on_its_subset_and_scores_the_left_out_source():
                   "## More frames of the same cameras\n"):
         assert title in table
     assert "| d | 0.000 (0.000-0.000) | 0.000 (0.000-0.000) | 0.000 (0.000-0.000) |" in table
+    assert table.count("A guide beyond the data") == 2  # the two axes of sources
 
 
 def test_learning_curve_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):
@@ -108,3 +109,17 @@ def test_learning_curve_cli_with_the_shipped_recipe(tmp_path, tree_sample_store)
                           str(store), "--model", str(SHIPPED), "--shares", "half"],
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 2 and "--shares: comma-separated shares" in run.stderr
+
+
+def test_the_saturating_fit_recovers_a_curve_it_can_hold():
+    m = np.array([1.0, 2.0, 3.0])
+    a, b = learning_curve.inverse_fit(m, 0.9 - 0.2 / m)
+    assert (round(a, 9), round(b, 9)) == (0.9, 0.2)
+    # a straight line, which it cannot hold: its misses are those of least squares, with no
+    # part left along either term (the normal equations)
+    line = np.array([0.7, 0.8, 0.9])
+    a, b = learning_curve.inverse_fit(m, line)
+    miss = line - (a - b / m)
+    assert np.abs(miss).max() > 0.01
+    assert np.isclose(miss.sum(), 0.0, atol=1e-12) and np.isclose((miss / m).sum(), 0.0,
+                                                                   atol=1e-12)

@@ -160,4 +160,22 @@ def markdown(points: list[Point], threshold: float) -> str:
             cells = [f"{np.mean([np.mean(rows[x][name]) for rows in per_held.values()]):.{digits}f}"
                      for x in xs]
             lines.append(f"| **mean {words_}** | " + " | ".join(cells) + " |")
+        if axis != "frames" and len(xs) >= 3:
+            m = np.array([int(x) for x in xs], float)
+            means = np.array([np.mean([np.mean(rows[x]["balanced_accuracy"])
+                                       for rows in per_held.values()]) for x in xs])
+            a, b = inverse_fit(m, means)
+            lines += ["", f"A guide beyond the data, not a measurement: a - b / m fitted to the "
+                      f"means (a = {a:.3f}, b = {b:.3f}) gives "
+                      + ", ".join(f"{a - b / k:.3f} at {k:.0f}" for k in (m[-1] + 1, m[-1] + 2))
+                      + " training sources."]
     return "\n".join(lines) + "\n"
+
+
+def inverse_fit(m: np.ndarray, score: np.ndarray) -> tuple[float, float]:
+    """Least-squares ``a``, ``b`` of ``score = a - b / m``: a curve that saturates as sources
+    are added, the simplest that the means can be held against (it has one parameter fewer
+    than the points it is fitted to, so it can be wrong on the middle one)."""
+    design = np.column_stack([np.ones_like(m), -1.0 / m])
+    (a, b), *_ = np.linalg.lstsq(design, score, rcond=None)
+    return float(a), float(b)
