@@ -72,12 +72,13 @@ def run(store: Samples, columns: np.ndarray, hyperparameters: dict, threshold: f
     trials = []
     for held in sorted(set(store.sources)):
         test = np.flatnonzero((store.source == held) & in_validation)
+        x_test = store.x[test][:, columns]
         for k in frames:
             for s in range(seed, seed + seeds):
                 rng = np.random.default_rng(s)
                 rows, images = training_rows(store, held, k, validation_groups, rng)
-                p = fit.fixed_fit_probability(store, balancing.rows(store, rows, s), test,
-                                              columns, kind, hyperparameters, s)
+                p = fit.fixed_fit_probability(store, balancing.rows(store, rows, s), columns,
+                                              kind, hyperparameters, s, x_test)
                 trials.append(Trial(held, k, s, images,
                                     metrics.scores(store.label[test], p, threshold)))
     return trials

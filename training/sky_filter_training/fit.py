@@ -111,17 +111,14 @@ class FitResult:
     search_results: list[dict] = field(default_factory=list)
 
 
-def fixed_fit_probability(samples: Samples, rows: np.ndarray, test: np.ndarray | None,
-                          columns: np.ndarray, kind: str, hyperparameters: dict, seed: int,
-                          x_test: np.ndarray | None = None) -> np.ndarray:
-    """P(sky) of the ``test`` rows (or of ``x_test``, their columns already taken) by a forest
-    of fixed ``hyperparameters`` fitted on the balanced ``rows``, with no search: what the
-    studies of the training data (few-shot, the learning curve) fit many times, so that their
-    figures are about the data and not about what a search finds on it."""
+def fixed_fit_probability(samples: Samples, rows: np.ndarray, columns: np.ndarray, kind: str,
+                          hyperparameters: dict, seed: int, x_test: np.ndarray) -> np.ndarray:
+    """P(sky) of the rows of ``x_test`` (their ``columns`` taken) by a forest of fixed
+    ``hyperparameters`` fitted on the balanced ``rows``, with no search: what the studies of the
+    training data (few-shot, the learning curve) fit many times, so that their figures are
+    about the data and not about what a search finds on it."""
     estimator = estimator_and_space(kind, seed)[0].set_params(**hyperparameters)
     estimator.fit(samples.x[rows][:, columns], samples.label[rows])
-    if x_test is None:
-        x_test = samples.x[test][:, columns]
     return estimator.predict_proba(x_test)[:, 1]
 
 

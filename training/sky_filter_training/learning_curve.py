@@ -105,8 +105,8 @@ def run(store: Samples, columns: np.ndarray, hyperparameters: dict, threshold: f
             for axis, subset, share, recipe in fits:
                 rows = image_share(store, subset, share, np.random.default_rng(s))
                 balanced = recipe.rows(store, rows, s)
-                p = fit.fixed_fit_probability(store, balanced, None, columns, kind,
-                                              hyperparameters, s, x_test)
+                p = fit.fixed_fit_probability(store, balanced, columns, kind, hyperparameters,
+                                              s, x_test)
                 points.append(Point(held, axis, subset, share, s, len(balanced),
                                     metrics.scores(label, p, threshold)))
     return points
