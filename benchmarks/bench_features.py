@@ -10,18 +10,25 @@ each variant run in turn on every repeat, after ORB as in the pipeline, so that 
 of the machine and what ORB leaves in the caches fall on all of them alike. ``base`` is what
 every model pays (the half- and quarter-size copies, the centre pixel, the large patch's
 statistics, the keypoint attributes); the whole matrix of the model (the shipped one, or
-``--model``'s) and its classification are timed too. It answers where the filter's cost beside
-ORB goes, and what a feature set would save.
+``--model``'s) and its classification are timed too, and, in a run of its own, the part of
+that matrix spent inside OpenCV's calls (resizes, colour conversions, integral images, Canny,
+connected components): what a compiled glue around them (numba, C) could not save. It answers
+where the filter's cost beside ORB goes, and what a feature set would save.
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
+import re
 import sys
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[var] = "1"
@@ -46,13 +53,50 @@ FAMILIES = {
 }
 
 
+WHOLE = "the model's whole matrix"
+#: the row of the model's matrix spent inside OpenCV's own calls
+IN_OPENCV = "of which inside OpenCV calls"
+
+
+def _opencv_functions() -> list[str]:
+    """The cv2 functions that the feature stage calls, read from its source."""
+    text = inspect.getsource(features) + inspect.getsource(structure)
+    return sorted(set(re.findall(r"\bcv2\.([A-Za-z_]\w*)\(", text)))
+
+
+@contextmanager
+def time_in_opencv(spent: list[float]) -> Iterator[None]:
+    """Add to ``spent[0]`` the seconds spent inside the feature stage's cv2 calls while in the
+    block: what a compiled glue around them could not save. The stage reads ``cv2.<name>`` at
+    each call, so timed wrappers in the module stand in for them (a microsecond a call)."""
+    originals = {name: getattr(cv2, name) for name in _opencv_functions()}
+
+    def timed(function: Callable[..., Any]) -> Callable[..., Any]:
+        def call(*args: Any, **kwargs: Any) -> Any:
+            t = time.perf_counter()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                spent[0] += time.perf_counter() - t
+        return call
+
+    for name, function in originals.items():
+        setattr(cv2, name, timed(function))
+    try:
+        yield
+    finally:
+        for name, function in originals.items():
+            setattr(cv2, name, function)
+
+
 def bench(sky_filter: SkyFilter, frames: list[np.ndarray],
           repeats: int) -> dict[str, list[float]]:
     orb = sky_filter.settings.orb.create()
     variants = {"base": features.column_indices(BASE)}
     variants.update({name: features.column_indices(BASE + cols) for name, cols in FAMILIES.items()})
-    variants["the model's whole matrix"] = features.column_indices(sky_filter.model.feature_names)
-    times: dict[str, list[float]] = {k: [] for k in ("orb alone", *variants, "classification")}
+    variants[WHOLE] = features.column_indices(sky_filter.model.feature_names)
+    times: dict[str, list[float]] = {k: [] for k in ("orb alone", *variants, IN_OPENCV,
+                                                     "classification")}
     for image in frames:
         fov = sky_filter.field_of_view(image)
         grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
@@ -67,6 +111,12 @@ def bench(sky_filter: SkyFilter, frames: list[np.ndarray],
                 t = time.perf_counter()
                 x = features.feature_matrix(image, keypoints, fov, cols)
                 times[name].append((time.perf_counter() - t) * 1e3)
+            # the model's matrix once more, in a run of its own: its OpenCV calls timed
+            orb.detectAndCompute(grey, None)
+            spent = [0.0]
+            with time_in_opencv(spent):
+                features.feature_matrix(image, keypoints, fov, variants[WHOLE])
+            times[IN_OPENCV].append(spent[0] * 1e3)
             t = time.perf_counter()
             sky_filter.model.ensemble.predict_proba(x)  # x: the model's matrix, timed last
             times["classification"].append((time.perf_counter() - t) * 1e3)
@@ -92,7 +142,8 @@ def main() -> int:
         print(f"  {'':48s} {'ms':>6s} {'of ORB alone':>13s}")
         for name, ms in median.items():
             cost = ms - base if name in FAMILIES else ms
-            label = f"+ {name}" if name in FAMILIES else name
+            label = f"+ {name}" if name in FAMILIES else f"  {name}" if name == IN_OPENCV \
+                else name
             print(f"  {label:48s} {cost:6.2f} {cost / orb:12.1%}")
         report[source] = {"median_ms": median,
                           "family_ms": {n: median[n] - base for n in FAMILIES}}
