@@ -53,8 +53,12 @@ def test_a_share_of_images_takes_whole_images_of_each_source():
             learning_curve.image_share(store, ("a",), share, rng)
 
 
-def test_every_fit_trains_on_its_subset_and_scores_the_left_out_source():
+def test_every_fit_trains_on_its_subset_and_scores_the_left_out_source(monkeypatch):
     tree = {"n_estimators": 2, "max_depth": 2}
+    fits = []
+    real_fit = learning_curve.fit.fixed_fit_probability
+    monkeypatch.setattr(learning_curve.fit, "fixed_fit_probability",
+                        lambda *args: fits.append(args[1]) or real_fit(*args))
     # refused before any fit: a fit with these hyperparameters would fail with another error
     with pytest.raises(SettingsError, match="got 0"):
         learning_curve.run(_store(), np.arange(1), {"n_estimators": -1}, 0.5, shares=(1.0, 0.0),
@@ -63,6 +67,8 @@ def test_every_fit_trains_on_its_subset_and_scores_the_left_out_source():
                                 shares=(0.5, 1.0), seeds=1)
     # per left-out source: 7 subsets of the other three on two axes, and two shares
     assert len(points) == 4 * (7 + 7 + 2)
+    # all three others at all their frames is one fit for two axes
+    assert len(fits) == 4 * (7 + 7 + 2 - 1)
     for p in points:
         assert p.held not in p.trained_on
         assert p.scores.keypoints == 2 * sum(COUNTS[p.held])  # every keypoint of the source

@@ -102,13 +102,18 @@ def run(store: Samples, columns: np.ndarray, hyperparameters: dict, threshold: f
                              replace(balancing, per_class=budget // m)))
         fits += [("frames", tuple(others), share, balancing) for share in shares]
         for s in range(seed, seed + seeds):
+            # a fit two axes share (all other sources, all their frames) is made once
+            done: dict[tuple[tuple[str, ...], float, samples.Balancing],
+                       tuple[int, metrics.Scores]] = {}
             for axis, subset, share, recipe in fits:
-                rows = image_share(store, subset, share, np.random.default_rng(s))
-                balanced = recipe.rows(store, rows, s)
-                p = fit.fixed_fit_probability(store, balanced, columns, kind, hyperparameters,
-                                              s, x_test)
-                points.append(Point(held, axis, subset, share, s, len(balanced),
-                                    metrics.scores(label, p, threshold)))
+                if (subset, share, recipe) not in done:
+                    rows = image_share(store, subset, share, np.random.default_rng(s))
+                    balanced = recipe.rows(store, rows, s)
+                    p = fit.fixed_fit_probability(store, balanced, columns, kind,
+                                                  hyperparameters, s, x_test)
+                    done[subset, share, recipe] = (len(balanced),
+                                                   metrics.scores(label, p, threshold))
+                points.append(Point(held, axis, subset, share, s, *done[subset, share, recipe]))
     return points
 
 
