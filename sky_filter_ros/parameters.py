@@ -118,7 +118,7 @@ def read_yaml(path: str | Path, node_name: str = NODE_NAME) -> dict[str, Any]:
 
     sections = {str(k): v for k, v in (yaml.safe_load(Path(path).read_text()) or {}).items()}
     applying = [k for k in sections if applies_to(k, f"/{node_name}")] or \
-        [k for k in sections if _tokens(k)[-1:] == [node_name]]
+        [k for k in sections if _names_node(k, node_name)]
     section = sections[applying[0]] if applying else None
     if section is None or "ros__parameters" not in section:
         raise SettingsError(f"{path} has no ros__parameters for node {node_name!r}")
@@ -142,6 +142,12 @@ def _tokens_match(pattern: list[str], name: list[str]) -> bool:
     return bool(name) and pattern[0] in ("*", name[0]) and _tokens_match(pattern[1:], name[1:])
 
 
+def _names_node(key: str, node_name: str) -> bool:
+    """Whether a parameter file's section ``key`` is written for a node of this name, in any
+    namespace (its last token is the name)."""
+    return _tokens(key)[-1:] == [node_name]
+
+
 def applies_to(key: str, fully_qualified_name: str) -> bool:
     """Whether ROS 2 applies a parameter file's section ``key`` to the node of that name: rcl
     reads a key without a leading slash from the root, ``*`` as one name token and ``**`` as
@@ -160,10 +166,10 @@ def sections_not_applied(path: str | Path, fully_qualified_name: str) -> list[st
         document = yaml.safe_load(Path(path).read_text()) or {}
     except (OSError, yaml.YAMLError):
         return []
-    node = _tokens(fully_qualified_name)[-1:]
+    node = _tokens(fully_qualified_name)[-1]
     return [str(key) for key, section in document.items()
             if isinstance(section, dict) and "ros__parameters" in section
-            and _tokens(str(key))[-1:] == node and not applies_to(str(key), fully_qualified_name)]
+            and _names_node(str(key), node) and not applies_to(str(key), fully_qualified_name)]
 
 
 #: parameters every rclpy node has, or that rclpy reads itself
