@@ -60,9 +60,9 @@ def mask_images(types: MessageTypes, header: Any, usable: Any, want_usable: bool
 def image_masked(types: MessageTypes, header: Any, pixels: Any, encoding: str,
                  pipeline_image: Any, usable: Any) -> Any:
     """``~/image_masked``: the input with sky and out-of-view pixels smoothly filled, in the
-    input's encoding; Bayer and compressed input come out as the bgr8 / mono8 the filter saw
-    (filling a mosaic would mix colour channels)."""
-    if encoding in image_conversion.ENCODINGS and not image_conversion.is_bayer(encoding):
+    input's encoding; Bayer, YUV and compressed input come out as the bgr8 / mono8 the filter
+    saw (filling a mosaic or shared chroma samples would mix colour channels)."""
+    if image_conversion.keeps_own_encoding(encoding):
         source, out_encoding = pixels, encoding
     else:
         source = pipeline_image

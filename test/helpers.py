@@ -124,3 +124,34 @@ def growth_beside_steps(trace: dict[int, float], after: int, steps: int = 2) -> 
     if len(rises) <= 2 * steps:
         raise ValueError(f"too few samples after frame {after} to tell a trend: {trace}")
     return trace[frames[-1]] - trace[frames[0]] - sum(max(r, 0.0) for r in rises[-steps:])
+
+
+def bt601(bgr: np.ndarray) -> np.ndarray:
+    """Y, U, V planes (float, HxWx3) of a BGR image in BT.601 limited range, as cameras send it
+    (Y 16-235, chroma 16-240 around 128)."""
+    b, g, r = (bgr[..., i].astype(np.float64) for i in range(3))
+    y = 16.0 + 0.257 * r + 0.504 * g + 0.098 * b
+    u = 128.0 - 0.148 * r - 0.291 * g + 0.439 * b
+    v = 128.0 + 0.439 * r - 0.368 * g - 0.071 * b
+    return np.stack([y, u, v], axis=-1)
+
+
+def yuv_layout(bgr: np.ndarray, encoding: str) -> np.ndarray:
+    """``bgr`` in the pixel layout of a YUV encoding (uyvy / yuyv and their old names, nv21),
+    chroma averaged over the pixels that share it, as ``array_to_image_fields`` takes it."""
+    yuv = bt601(bgr)
+    height, width = bgr.shape[:2]
+    luma = np.rint(yuv[..., 0]).astype(np.uint8)
+    if encoding == "nv21":
+        chroma = yuv[..., 1:].reshape(height // 2, 2, width // 2, 2, 2).mean(axis=(1, 3))
+        vu = np.rint(chroma[..., ::-1]).astype(np.uint8).reshape(height // 2, width)
+        return np.vstack([luma, vu])
+    chroma = np.rint(yuv[..., 1:].reshape(height, width // 2, 2, 2).mean(axis=2))
+    u, v = chroma[..., 0].astype(np.uint8), chroma[..., 1].astype(np.uint8)
+    packed = np.empty((height, width // 2, 4), np.uint8)
+    pairs = luma.reshape(height, width // 2, 2)
+    order = (u, pairs[..., 0], v, pairs[..., 1]) if encoding in ("uyvy", "yuv422") else \
+        (pairs[..., 0], u, pairs[..., 1], v)
+    for i, plane in enumerate(order):
+        packed[..., i] = plane
+    return packed.reshape(height, width, 2)

@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 import pytest
+from helpers import yuv_layout
 
 from sky_filter_ros.image_conversion import (
     ENCODINGS,
@@ -14,6 +15,7 @@ from sky_filter_ros.image_conversion import (
     array_to_image_fields,
     compressed_to_array,
     image_to_array,
+    keeps_own_encoding,
 )
 
 RNG = np.random.default_rng(3)
@@ -25,16 +27,26 @@ def msg(**fields) -> SimpleNamespace:
     return SimpleNamespace(**fields)
 
 
+YUV = ("uyvy", "yuv422", "yuyv", "yuv422_yuy2", "nv21")
+#: a scene whose colour is constant over 2x2 blocks, so 4:2:2 and 4:2:0 chroma lose nothing
+BLOCKS = np.repeat(np.repeat(BGR[::2, ::2], 2, axis=0), 2, axis=1)
+
+
 def as_encoding(encoding: str) -> np.ndarray:
-    """BGR expressed in ``encoding``'s own layout."""
+    """BGR expressed in ``encoding``'s own layout (16-bit ones with each byte the 8-bit value,
+    so that their top byte gives it back)."""
     grey = cv2.cvtColor(BGR, cv2.COLOR_BGR2GRAY)
-    return {
-        "mono8": grey, "8UC1": grey, "mono16": grey.astype(np.uint16) * 257,
-        "16UC1": grey.astype(np.uint16) * 257, "bgr8": BGR, "8UC3": BGR,
-        "rgb8": BGR[:, :, ::-1], "bgra8": cv2.cvtColor(BGR, cv2.COLOR_BGR2BGRA),
+    eight = {
+        "mono8": grey, "8UC1": grey, "bgr8": BGR, "8UC3": BGR, "rgb8": BGR[:, :, ::-1],
+        "bgra8": cv2.cvtColor(BGR, cv2.COLOR_BGR2BGRA),
         "8UC4": cv2.cvtColor(BGR, cv2.COLOR_BGR2BGRA),
         "rgba8": cv2.cvtColor(BGR, cv2.COLOR_BGR2RGBA),
-    }[encoding]
+    }
+    sixteen = {"mono16": "mono8", "16UC1": "8UC1", "bgr16": "bgr8", "rgb16": "rgb8",
+               "16UC3": "8UC3", "bgra16": "bgra8", "rgba16": "rgba8", "16UC4": "8UC4"}
+    if encoding in sixteen:
+        return eight[sixteen[encoding]].astype(np.uint16) * 257
+    return eight[encoding]
 
 
 def bayer(pattern: str, sixteen: bool) -> np.ndarray:
@@ -46,7 +58,8 @@ def bayer(pattern: str, sixteen: bool) -> np.ndarray:
     return mosaic.astype(np.uint16) * 257 if sixteen else mosaic
 
 
-@pytest.mark.parametrize("encoding", [e for e in ENCODINGS if not e.startswith("bayer")])
+@pytest.mark.parametrize("encoding", [e for e in ENCODINGS
+                                      if not e.startswith("bayer") and e not in YUV])
 @pytest.mark.parametrize("padding", [0, 7])
 def test_round_trip_every_encoding(encoding, padding):
     fields = array_to_image_fields(as_encoding(encoding), encoding)
@@ -71,6 +84,64 @@ def test_bayer_patterns_demosaic_to_the_scene(pattern, sixteen):
     error = np.abs(out[inner].astype(int) - BGR[inner].astype(int)).mean()
     swapped = np.abs(out[inner][:, :, ::-1].astype(int) - BGR[inner].astype(int)).mean()
     assert error < 12 and error < swapped  # colours land in the right channels
+
+
+@pytest.mark.parametrize("encoding", YUV)
+@pytest.mark.parametrize("padding", [0, 6])
+def test_yuv_encodings_decode_to_the_scene(encoding, padding):
+    fields = array_to_image_fields(yuv_layout(BLOCKS, encoding), encoding)
+    assert (fields["height"], fields["width"]) == BLOCKS.shape[:2]
+    if padding:  # every row of either plane has step bytes
+        rows = np.frombuffer(fields["data"], np.uint8).reshape(-1, fields["step"])
+        padded = np.hstack([rows, np.full((rows.shape[0], padding), 99, np.uint8)])
+        fields.update(step=fields["step"] + padding, data=padded.tobytes())
+    out = image_to_array(msg(**fields))
+    assert out.shape == BLOCKS.shape and out.dtype == np.uint8
+    error = np.abs(out.astype(int) - BLOCKS.astype(int))
+    assert error.max() <= 2  # the 8-bit rounding of Y, U and V
+    swapped = np.abs(out[:, :, ::-1].astype(int) - BLOCKS.astype(int)).mean()
+    assert swapped > 10 * error.mean()  # U and V where they belong
+    # the old names are the new ones, byte for byte
+    alias = {"yuv422": "uyvy", "yuv422_yuy2": "yuyv"}.get(encoding)
+    if alias:
+        np.testing.assert_array_equal(
+            out, image_to_array(msg(**array_to_image_fields(yuv_layout(BLOCKS, alias), alias))))
+
+
+@pytest.mark.parametrize("encoding", YUV)
+def test_yuv_is_read_as_limited_range(encoding):
+    """Y 16 is black and Y 235 white (full-range decoding would give 16 and 235): exactly."""
+    neutral = np.full((2, 4), 128, np.uint8)  # U = V = 128: no colour
+    for luma, value in ((16, 0), (235, 255), (126, 128)):
+        y = np.full((2, 4), luma, np.uint8)
+        if encoding == "nv21":
+            layout = np.vstack([y, neutral[:1]])
+        else:
+            layout = np.stack((neutral, y) if encoding in ("uyvy", "yuv422") else (y, neutral),
+                              axis=-1)
+        out = image_to_array(msg(**array_to_image_fields(layout, encoding)))
+        np.testing.assert_array_equal(out, np.full((2, 4, 3), value, np.uint8))
+
+
+@pytest.mark.parametrize("encoding,height,width,kind", [
+    ("yuyv", 4, 5, "odd_size"), ("uyvy", 4, 5, "odd_size"), ("nv21", 5, 4, "odd_size"),
+    ("nv21", 4, 3, "odd_size"), ("nv21", 4, 4, "short_data"),
+])
+def test_yuv_sizes_its_chroma_layout_cannot_have(encoding, height, width, kind):
+    m = msg(height=height, width=width, encoding=encoding, is_bigendian=0,
+            step=width * (1 if encoding == "nv21" else 2), data=bytes(2 * height * width))
+    if kind == "short_data":  # a luma plane alone, without its chroma
+        m.data = bytes(height * width)
+    with pytest.raises(InputError) as info:
+        image_to_array(m)
+    assert info.value.kind == kind and encoding in str(info.value)
+
+
+def test_which_encodings_the_masked_image_keeps():
+    kept = {e for e in ENCODINGS if keeps_own_encoding(e)}
+    assert {"mono8", "mono16", "bgr8", "rgb8", "rgba8", "rgb16", "bgra16", "16UC3"} <= kept
+    assert not kept & {*YUV, "bayer_rggb8", "bayer_grbg16"}
+    assert not keeps_own_encoding("compressed")
 
 
 def test_big_endian_mono16():

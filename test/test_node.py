@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from helpers import ROOT, as_learnt, load_sample, sample_rows
+from helpers import ROOT, as_learnt, load_sample, sample_rows, yuv_layout
 from rcl_interfaces.msg import ParameterType
 from ros_helpers import NODE, Collector, FrameSender, get_parameters, image_msg, set_parameters
 from sensor_msgs.msg import Image
@@ -348,16 +348,23 @@ def test_masks_masked_image_and_camera_info_over_dds(ros, start_node, fisheye_fr
     assert set_parameters(ros, {"mask.dilate_px": 0})[0].successful
     assert set_parameters(ros, {"publish_image_masked": True})[0].successful
     grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    # in the input's own encoding, or as the bgr8 the filter saw where pixels share colour
+    # samples (a USB camera's yuyv)
     for sec, frame, encoding in ((4001, image, "bgr8"), (4002, grey, "mono8"),
                                  (4003, image[:, :, ::-1].copy(), "rgb8"),
-                                 (4004, grey.astype(np.uint16) * 257, "mono16")):
+                                 (4004, grey.astype(np.uint16) * 257, "mono16"),
+                                 (4006, image[:, :, ::-1].astype(np.uint16) * 257, "rgb16"),
+                                 (4007, yuv_layout(image, "yuyv"), "yuyv")):
         msg = image_msg(frame, sec, encoding)
         sender.send(msg, collectors=(filled,))
         out = filled.find(lambda m, s=sec: m.header.stamp.sec == s)
-        assert out.encoding == encoding and (out.height, out.width) == frame.shape[:2]
-        usable = reference.process(image_conversion.image_to_array(msg), with_mask=True).usable
+        seen = image_conversion.image_to_array(msg)
+        own = image_conversion.keeps_own_encoding(encoding)
+        assert out.encoding == (encoding if own else "bgr8")
+        assert (out.height, out.width) == frame.shape[:2]
+        usable = reference.process(seen, with_mask=True).usable
         pixels, _ = image_conversion.native_pixels(out)
-        np.testing.assert_array_equal(pixels, masked_image.apply(frame, usable))
+        np.testing.assert_array_equal(pixels, masked_image.apply(frame if own else seen, usable))
     # camera_info is relayed unchanged, header included
     info = CameraInfo(width=image.shape[1], height=image.shape[0], distortion_model="equidistant")
     info.header.frame_id, info.header.stamp.sec = "fisheye_optical", 4100

@@ -29,7 +29,7 @@ from sky_filter_ros.features import OrbSettings
 from sky_filter_ros.pipeline import SkyFilter
 from sky_filter_ros.ros.node import SkyFilterNode
 
-ENCODINGS = list(image_conversion.ENCODINGS) + ["yuv422", "32FC1", "", "rgb16", "bgr8 "]
+ENCODINGS = list(image_conversion.ENCODINGS) + ["nv24", "32FC1", "", "rgb32", "bgr8 "]
 
 
 @pytest.fixture(scope="module")
