@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_pipeline.py [--frames 6] [--repeats 10] [--runs 1]
         [--json out.json] [--features 2000] [--sources fisheye_gnss_sky wsiseg_allsky camvid ade20k]
-        [--model my_model.joblib]
+        [--model my_model.joblib] [--opencv-threads 1]
 
 Frames: evenly spaced images of each source folder of ../shared/data (the committed samples
 when it is absent), resized to 1280x966 (WoodScape's frame size), and with --own-size also at
@@ -29,7 +29,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from sensor_msgs.msg import Image, PointCloud2, PointField  # noqa: E402
 
-from sky_filter_ros import frame_outputs, image_conversion  # noqa: E402
+from sky_filter_ros import frame_outputs, image_conversion, parameters  # noqa: E402
 from sky_filter_ros.features import OrbSettings  # noqa: E402
 from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
 
@@ -58,12 +58,18 @@ def add_frame_options(parser: argparse.ArgumentParser, frames: int) -> None:
     parser.add_argument("--json", help="also write the figures to this file")
     parser.add_argument("--model", help="a model file other than the shipped one (a model you "
                                         "trained: what its feature set costs)")
+    parser.add_argument("--opencv-threads", type=int, default=1,
+                        help="OpenCV threads for ORB and the filter alike, as the node's "
+                             "opencv_threads parameter (default 1, as the README's figures; "
+                             "0 = OpenCV's default, one per core)")
 
 
 def one_thread(args: argparse.Namespace, conditions: str) -> None:
-    """Pin OpenCV to one thread, as the figures are defined, and say what they were made on."""
-    cv2.setNumThreads(1)
-    print(f"one thread; OpenCV {cv2.__version__}, numpy {np.__version__}; {conditions}; "
+    """Pin OpenCV to one thread, as the figures are defined (or to ``--opencv-threads``, as the
+    node's parameter sets it), and say what they were made on."""
+    threads = parameters.apply_opencv_threads({"opencv_threads": args.opencv_threads})
+    print(f"{'one thread' if threads == 1 else f'{threads} OpenCV threads'}; OpenCV "
+          f"{cv2.__version__}, numpy {np.__version__}; {conditions}; "
           f"model {SkyFilter.load(args.model).model.model_id}")
 
 

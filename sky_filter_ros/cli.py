@@ -64,7 +64,9 @@ def filter_from_args(args: argparse.Namespace) -> SkyFilter:
     for key, value in vars(args).items():
         if key.startswith("p:") and value is not None:
             values[key[2:]] = value
-    return parameters.build_filter(values)
+    sky_filter = parameters.build_filter(values)
+    parameters.apply_opencv_threads(values)
+    return sky_filter
 
 
 def cmd_bag_process(args: argparse.Namespace) -> int:

@@ -14,6 +14,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+import cv2
+
 from . import model
 from .dense_mask import MaskSettings
 from .errors import SettingsError
@@ -38,6 +40,8 @@ SPECS: tuple[Spec, ...] = (
     Spec("publish_image_masked", False, bool, "publish ~/image_masked (the input with sky and "
          "out-of-view pixels smoothly filled) while it has subscribers"),
     _filter_specs["max_image_pixels"],
+    Spec("opencv_threads", 0, int, "most threads OpenCV may use in this process (ORB, resizes, "
+         "colour conversions); 0 = OpenCV's default, one per core", 0, 256),
     Spec("qos.reliable", False, bool, "subscribe with reliable QoS instead of sensor data "
          "(best effort); read at start", read_only=True),
     Spec("qos.depth", 5, int, "subscription queue depth; read at start", 1, 100, read_only=True),
@@ -99,6 +103,18 @@ def build_filter(values: Mapping[str, Any], current: SkyFilter | None = None) ->
     if current is not None:
         return current.reconfigure(settings, model_file=model_file, model_path=path)
     return SkyFilter(model_file, settings, path)
+
+
+def apply_opencv_threads(values: Mapping[str, Any]) -> int:
+    """Set the process's OpenCV thread pool from ``opencv_threads``; the count now in effect.
+
+    Why a parameter: OpenCV runs ORB and its image passes on a pool of one thread per core,
+    which on a robot competes with the vSLAM stack beside the node for the same cores (the
+    README's Speed figures are for one thread). A process-wide setting, so the node and the
+    bag tools apply it themselves, not the SkyFilter they build."""
+    count = int(values.get("opencv_threads", SPEC_BY_NAME["opencv_threads"].default))
+    cv2.setNumThreads(count if count > 0 else -1)  # OpenCV: below 0 is its default
+    return cv2.getNumThreads()
 
 
 def _flatten(prefix: str, tree: Mapping[str, Any], out: dict[str, Any]) -> None:

@@ -108,6 +108,30 @@ def test_parameters_change_at_run_time(ros, start_node, fisheye_frames, referenc
     assert len(every) != reference.reconfigure(sky_threshold=1.0).process(image).n_kept
 
 
+def test_opencv_threads_are_set_at_start_and_at_run_time(ros, start_node, fisheye_frames,
+                                                          reference):
+    """One OpenCV thread leaves the other cores to a vSLAM stack, and changes no output."""
+    node = start_node(["-p", "opencv_threads:=1"])
+    sender = FrameSender(ros)
+    diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
+    assert sender.wait_connected(), node.output()
+
+    def in_effect(count: int):
+        return diagnostics.wait(lambda m: {kv.key: kv.value for s in m.status
+                                           for kv in s.values}.get("opencv_threads") == str(count),
+                                timeout=5.0)
+
+    assert in_effect(1) is not None, node.output()
+    image, _ = fisheye_frames[0]
+    one = keypoint_cloud.decode(sender.send(image_msg(image, 2500)))
+    expected = reference.process(image)  # this process: OpenCV's default pool
+    np.testing.assert_array_equal(one["x"], expected.points[~expected.is_sky, 0])
+    assert set_parameters(ros, {"opencv_threads": 0})[0].successful
+    assert in_effect(cv2.getNumberOfCPUs()) is not None, node.output()
+    assert not set_parameters(ros, {"opencv_threads": 257})[0].successful
+    assert in_effect(cv2.getNumberOfCPUs()) is not None
+
+
 def test_malformed_frames_are_counted_and_survived(ros, start_node, fisheye_frames, reference):
     node = start_node()
     sender = FrameSender(ros)

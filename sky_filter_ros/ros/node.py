@@ -105,6 +105,7 @@ class SkyFilterNode(Node):
                 f"parameter {name!r} was given, but this node has no such parameter and ignores "
                 f"it" + (f": did you mean {close!r}?" if close else ""))
         self.config = self._config(self._values(), loaded)  # SettingsError: refuse to start
+        self._opencv_threads = parameters.apply_opencv_threads(self._values())
         self.add_pre_set_parameters_callback(self._coerce_parameters)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -215,6 +216,8 @@ class SkyFilterNode(Node):
             self.get_logger().warning(f"parameter change refused: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
         self.config = config  # one assignment: the next frame sees all of it
+        if any(p.name == "opencv_threads" for p in params):
+            self._opencv_threads = parameters.apply_opencv_threads(values)
         return SetParametersResult(successful=True)
 
     # ---- input --------------------------------------------------------------------------
@@ -375,6 +378,7 @@ class SkyFilterNode(Node):
             "keypoints_kept_last": str(snap.last_kept),
             "keypoints_removed_last": str(snap.last_removed),
             "sky_threshold": f"{f.settings.sky_threshold:.3f}",
+            "opencv_threads": str(self._opencv_threads),
             "model_id": f.model.model_id,
             "field_of_view": snap.last_fov or "none yet",
             "field_of_view_uncertain": self._fov_doubt or "no",
