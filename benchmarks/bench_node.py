@@ -1,14 +1,15 @@
 """Images/s through the live node over DDS, its start-up time and its memory.
 
     .venv/bin/python benchmarks/bench_node.py [--seconds 20] [--rate 30] [--size 1280x966]
-        [--with-mask]
+        [--with-mask] [--profile both|node|camera|none]
 
 Starts ``sky_filter_node`` as its own process on a private domain with the Fast DDS profile of
 config/, publishes real fisheye frames (the committed samples, resized) from this process at
 ``--rate`` Hz with the sensor-data QoS, and counts the keypoint clouds that come back. Prints the
 node's ready time (from its log), output rate, the drops it counted, and its resident memory.
 ``--with-mask`` also subscribes to ``~/mask`` (so the node computes and publishes it) and counts
-the masks that come back.
+the masks that come back. ``--profile`` says which side has the profile: on a robot the camera
+driver is the publisher, in a shell of its own.
 """
 
 from __future__ import annotations
@@ -50,15 +51,21 @@ def main() -> int:
     parser.add_argument("--rate", type=float, default=30.0)
     parser.add_argument("--size", default="1280x966")
     parser.add_argument("--no-profile", action="store_true",
-                        help="run without the Fast DDS profile, to compare")
+                        help="run without the Fast DDS profile, to compare (--profile none)")
+    parser.add_argument("--profile", choices=("both", "node", "camera", "none"), default="both",
+                        help="which side has the Fast DDS profile: the node, the publisher of "
+                             "the frames (the camera driver's place), both or none")
     parser.add_argument("--with-mask", action="store_true",
                         help="also subscribe to ~/mask, as a SLAM taking the mask does")
     args = parser.parse_args()
     width, height = map(int, args.size.split("x"))
+    profile = "none" if args.no_profile else args.profile
     env = local_dds.environment(DOMAIN)
-    if args.no_profile:
+    if profile in ("camera", "none"):
         env.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)
+    if profile in ("node", "none"):  # this process publishes the frames, as a camera driver
         os.environ.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)
+    print(f"Fast DDS profile: {profile}")
     node_bin = str(Path(sys.executable).parent / "sky_filter_node")
     started = time.monotonic()
     proc = subprocess.Popen([node_bin], env=env, stdout=subprocess.PIPE,
