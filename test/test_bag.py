@@ -8,7 +8,7 @@ import time
 import cv2
 import numpy as np
 import pytest
-from helpers import DOMAIN_ID, console_script
+from helpers import DOMAIN_ID, console_script, yuv_layout
 from rclpy.serialization import deserialize_message, serialize_message
 from ros_helpers import Collector
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
@@ -231,6 +231,29 @@ def test_process_writes_masks_masked_image_and_camera_info(tmp_path, sky_filter)
     plain = tmp_path / "plain"
     bag.process(bag_in, plain, sky_filter, bag.ProcessOptions(progress=False))
     assert not {"/sky_filter/mask", "/sky_filter/image_masked"} & set(topic_counts(plain))
+
+
+def test_yuv_bag_of_a_usb_camera(tmp_path, sky_filter):
+    """yuyv frames (usb_cam's pixel_format yuyv): read as the filter reads them, and the masked
+    image comes out as the bgr8 it saw (filling shared chroma samples would mix colours)."""
+    from sky_filter_ros import masked_image
+
+    frames = [yuv_layout(im, "yuyv") for _, im, _ in sample_bag.sample_images()[:2]]
+    bag_in = sample_bag.write(tmp_path / "in", images=frames, encoding="yuyv")
+    out = tmp_path / "out"
+    summary = bag.process(bag_in, out, sky_filter, bag.ProcessOptions(progress=False,
+                                                                      image_masked=True))
+    assert summary.frames == 2 and summary.bad == 0
+    inputs = read_topic(out, sample_bag.TOPIC, Image)
+    clouds = read_topic(out, "/sky_filter/keypoints", PointCloud2)
+    filled = read_topic(out, "/sky_filter/image_masked", Image)
+    for (_, msg_in), (_, cloud), (_, image_out) in zip(inputs, clouds, filled, strict=True):
+        assert msg_in.encoding == "yuyv" and image_out.encoding == "bgr8"
+        seen = image_conversion.image_to_array(msg_in)
+        expected = sky_filter.process(seen, with_mask=True)
+        assert cloud.width == expected.n_kept
+        np.testing.assert_array_equal(image_conversion.image_to_array(image_out),
+                                      masked_image.apply(seen, expected.usable))
 
 
 class _Jittery(SkyFilter):

@@ -39,10 +39,12 @@ def sample_images(sources: tuple[str, ...] = ("fisheye_gnss_sky", "wsiseg_allsky
 
 def write(path: Path, storage: str = "mcap", rate_hz: float = 5.0, repeat: int = 1,
           compressed: bool = False, topic: str = TOPIC,
-          images: list[np.ndarray] | None = None, camera_info: bool = False) -> Path:
-    """Write the sample frames (or ``images``) as sensor_msgs/Image (or CompressedImage JPEG)
-    at ``rate_hz``; ``camera_info``: with a CameraInfo of the same stamp beside each frame (an
-    equidistant model with a 180-degree field over the frame's shorter side)."""
+          images: list[np.ndarray] | None = None, camera_info: bool = False,
+          encoding: str = "bgr8") -> Path:
+    """Write the sample frames (or ``images``, in ``encoding``'s own layout) as
+    sensor_msgs/Image (or CompressedImage JPEG) at ``rate_hz``; ``camera_info``: with a
+    CameraInfo of the same stamp beside each frame (an equidistant model with a 180-degree field
+    over the frame's shorter side)."""
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
@@ -66,12 +68,12 @@ def write(path: Path, storage: str = "mcap", rate_hz: float = 5.0, repeat: int =
                     msg = CompressedImage(format="jpeg",
                                           data=cv2.imencode(".jpg", image)[1].tobytes())
                 else:
-                    msg = image_conversion.fill_image(Image(), image, "bgr8")
+                    msg = image_conversion.fill_image(Image(), image, encoding)
                 msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10**9)
                 msg.header.frame_id = FRAME_ID
                 writer.write(conn, stamp, serialize_message(msg))
                 if info_conn is not None:
-                    info = _camera_info(image.shape[1], image.shape[0], CameraInfo())
+                    info = _camera_info(msg.width, msg.height, CameraInfo())
                     info.header = msg.header
                     writer.write(info_conn, stamp, serialize_message(info))
                 i += 1
