@@ -1,12 +1,13 @@
 """Images/s through the live node over DDS, its start-up time and its memory.
 
     .venv/bin/python benchmarks/bench_node.py [--seconds 20] [--rate 30] [--size 1280x966]
-        [--with-mask] [--profile both|node|camera|none]
+        [--with-mask] [--profile both|node|camera|none] [--opencv-threads N]
 
 Starts ``sky_filter_node`` as its own process on a private domain with the Fast DDS profile of
 config/, publishes real fisheye frames (the committed samples, resized) from this process at
 ``--rate`` Hz with the sensor-data QoS, and counts the keypoint clouds that come back. Prints the
-node's ready time (from its log), output rate, the drops it counted, and its resident memory.
+node's ready time (from its log), output rate, the drops it counted, its resident memory and the
+CPU it used (cores: its CPU time over the publishing time).
 ``--with-mask`` also subscribes to ``~/mask`` (so the node computes and publishes it) and counts
 the masks that come back. ``--profile`` says which side has the profile: on a robot the camera
 driver is the publisher, in a shell of its own.
@@ -37,6 +38,12 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (every thread), from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -55,6 +62,8 @@ def main() -> int:
     parser.add_argument("--profile", choices=("both", "node", "camera", "none"), default="both",
                         help="which side has the Fast DDS profile: the node, the publisher of "
                              "the frames (the camera driver's place), both or none")
+    parser.add_argument("--opencv-threads", type=int,
+                        help="the node's opencv_threads parameter (default: the node's, 0)")
     parser.add_argument("--with-mask", action="store_true",
                         help="also subscribe to ~/mask, as a SLAM taking the mask does")
     args = parser.parse_args()
@@ -68,7 +77,9 @@ def main() -> int:
     print(f"Fast DDS profile: {profile}")
     node_bin = str(Path(sys.executable).parent / "sky_filter_node")
     started = time.monotonic()
-    proc = subprocess.Popen([node_bin], env=env, stdout=subprocess.PIPE,
+    node_args = [] if args.opencv_threads is None else [
+        "--ros-args", "-p", f"opencv_threads:={args.opencv_threads}"]
+    proc = subprocess.Popen([node_bin, *node_args], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     lines: list[str] = []
     threading.Thread(target=lambda: [lines.append(x.rstrip()) for x in proc.stdout],
@@ -101,7 +112,7 @@ def main() -> int:
         time.sleep(0.05)
     time.sleep(1.0)
     sent, t0 = 0, time.monotonic()
-    rss_start = rss_mb(proc.pid)
+    rss_start, cpu_start = rss_mb(proc.pid), cpu_seconds(proc.pid)
     while time.monotonic() - t0 < args.seconds:
         msg = frames[sent % len(frames)]
         msg.header.stamp = node.get_clock().now().to_msg()
@@ -110,6 +121,7 @@ def main() -> int:
         next_due = t0 + sent / args.rate
         time.sleep(max(0.0, next_due - time.monotonic()))
     elapsed = time.monotonic() - t0
+    cores = (cpu_seconds(proc.pid) - cpu_start) / elapsed
     time.sleep(1.5)
     in_window = [t for t in received if t0 <= t <= t0 + elapsed + 0.5]
     rss_end = rss_mb(proc.pid)
@@ -126,6 +138,9 @@ def main() -> int:
           f"{values.get('processing_ms_p95', '?')} ms")
     print(f"node resident memory: {rss_start:.0f} MB at the start of publishing, "
           f"{rss_end:.0f} MB at the end")
+    print(f"node CPU while publishing: {cores:.2f} cores (user + system time of all its "
+          f"threads over {elapsed:.0f} s; opencv_threads "
+          f"{values.get('opencv_threads', '?')}, of {os.cpu_count()} cores here)")
     proc.terminate()
     proc.wait(10)
     executor.shutdown()  # ends the spin; then the thread, the node and rclpy can go
