@@ -33,8 +33,8 @@
     publish_sky_keypoints: false
     publish_image_masked: false   # ~/image_masked, computed only while subscribed
     max_image_pixels: 16000000
-    opencv_threads: 1         # one OpenCV thread, leaving the other cores to vSLAM; 0 = OpenCV's
-                              # default (a thread per core)
+    opencv_threads: 0         # 0 = OpenCV's default (a thread per core); 1 = one thread: a little
+                              # less CPU, a few ms more per frame (README: Speed)
     qos:
       reliable: false         # false = sensor-data QoS (best effort)
       depth: 5

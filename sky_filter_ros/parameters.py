@@ -40,7 +40,7 @@ SPECS: tuple[Spec, ...] = (
     Spec("publish_image_masked", False, bool, "publish ~/image_masked (the input with sky and "
          "out-of-view pixels smoothly filled) while it has subscribers"),
     _filter_specs["max_image_pixels"],
-    Spec("opencv_threads", 1, int, "most threads OpenCV may use in this process (ORB, resizes, "
+    Spec("opencv_threads", 0, int, "most threads OpenCV may use in this process (ORB, resizes, "
          "colour conversions); 0 = OpenCV's default, one per core", 0, 256),
     Spec("qos.reliable", False, bool, "subscribe with reliable QoS instead of sensor data "
          "(best effort); read at start", read_only=True),
@@ -108,11 +108,11 @@ def build_filter(values: Mapping[str, Any], current: SkyFilter | None = None) ->
 def apply_opencv_threads(values: Mapping[str, Any]) -> int:
     """Set the process's OpenCV thread pool from ``opencv_threads``; the count now in effect.
 
-    Why a parameter, and one thread by default: OpenCV runs ORB and its image passes on a pool
-    of one thread per core, which on a robot competes with the vSLAM stack beside the node for
-    the same cores; measured through the live node, the pool cost CPU and bought no frame rate
-    or latency (``benchmarks/bench_node.py --opencv-threads``, README Speed). A process-wide
-    setting, so the node and the bag tools apply it themselves, not the SkyFilter they build."""
+    Why a parameter: OpenCV runs ORB and its image passes on a pool of one thread per core,
+    which shortens a frame but on a robot competes with the vSLAM stack beside the node for the
+    same cores; which matters more is the robot's call (the trade-off measured through the live
+    node: ``benchmarks/bench_node.py --opencv-threads``, README Speed). A process-wide setting,
+    so the node and the bag tools apply it themselves, not the SkyFilter they build."""
     count = int(values.get("opencv_threads", SPEC_BY_NAME["opencv_threads"].default))
     cv2.setNumThreads(count if count > 0 else -1)  # OpenCV: below 0 is its default
     return cv2.getNumThreads()

@@ -110,9 +110,8 @@ def test_parameters_change_at_run_time(ros, start_node, fisheye_frames, referenc
 
 def test_opencv_threads_are_set_at_start_and_at_run_time(ros, start_node, fisheye_frames,
                                                           reference):
-    """One OpenCV thread by default leaves the other cores to a vSLAM stack, and changes no
-    output."""
-    node = start_node()
+    """One OpenCV thread leaves the other cores to a vSLAM stack, and changes no output."""
+    node = start_node(["-p", "opencv_threads:=1"])
     sender = FrameSender(ros)
     diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
     assert sender.wait_connected(), node.output()

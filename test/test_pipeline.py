@@ -340,14 +340,14 @@ def test_build_filter_reuses_the_model_and_refuses_bad_values(sky_filter):
 
 
 def test_opencv_threads_parameter_sets_the_process_pool():
-    """The bag tools' ``--opencv_threads`` as the node's parameter: at most that many threads
-    (one by default), 0 for OpenCV's own default (one per core)."""
+    """The bag tools' ``--opencv_threads`` as the node's parameter: at most that many threads,
+    0 (the default) for OpenCV's own default (one per core)."""
     from sky_filter_ros import cli, parameters
 
     try:
-        assert parameters.apply_opencv_threads({"opencv_threads": 0}) == cv2.getNumberOfCPUs()
-        assert parameters.apply_opencv_threads({}) == 1 == cv2.getNumThreads()
-        for given, count in ((["--opencv_threads", "0"], cv2.getNumberOfCPUs()), ([], 1)):
+        assert parameters.apply_opencv_threads({"opencv_threads": 1}) == 1 == cv2.getNumThreads()
+        assert parameters.apply_opencv_threads({}) == cv2.getNumberOfCPUs()
+        for given, count in ((["--opencv_threads", "1"], 1), ([], cv2.getNumberOfCPUs())):
             args = cli.build_parser().parse_args(["bag", "process", "a", "b", "--fov.mode",
                                                   "none", *given])
             cli.filter_from_args(args)
