@@ -57,8 +57,6 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--rate", type=float, default=30.0)
     parser.add_argument("--size", default="1280x966")
-    parser.add_argument("--no-profile", action="store_true",
-                        help="run without the Fast DDS profile, to compare (--profile none)")
     parser.add_argument("--profile", choices=("both", "node", "camera", "none"), default="both",
                         help="which side has the Fast DDS profile: the node, the publisher of "
                              "the frames (the camera driver's place), both or none")
@@ -68,7 +66,7 @@ def main() -> int:
                         help="also subscribe to ~/mask, as a SLAM taking the mask does")
     args = parser.parse_args()
     width, height = map(int, args.size.split("x"))
-    profile = "none" if args.no_profile else args.profile
+    profile = args.profile
     env = local_dds.environment(DOMAIN)
     if profile in ("camera", "none"):
         env.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)
