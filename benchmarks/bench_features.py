@@ -35,7 +35,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_pipeline import add_frame_options, load_frames, one_thread  # noqa: E402
+from bench_pipeline import add_frame_options, load_frames, pin_opencv_threads  # noqa: E402
 
 from sky_filter_ros import features, structure  # noqa: E402
 from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
@@ -128,7 +128,7 @@ def main() -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_frame_options(parser, frames=4)
     args = parser.parse_args()
-    one_thread(args, f"1280x966, ORB 2000; {args.repeats} repeats per frame")
+    pin_opencv_threads(args, f"1280x966, ORB 2000; {args.repeats} repeats per frame")
     sky_filter = SkyFilter.load(args.model)
     report = {}
     for source in args.sources:

@@ -66,13 +66,12 @@ def main() -> int:
                         help="also subscribe to ~/mask, as a SLAM taking the mask does")
     args = parser.parse_args()
     width, height = map(int, args.size.split("x"))
-    profile = args.profile
     env = local_dds.environment(DOMAIN)
-    if profile in ("camera", "none"):
+    if args.profile in ("camera", "none"):
         env.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)
-    if profile in ("node", "none"):  # this process publishes the frames, as a camera driver
+    if args.profile in ("node", "none"):  # this process publishes the frames, as a camera driver
         os.environ.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)
-    print(f"Fast DDS profile: {profile}")
+    print(f"Fast DDS profile: {args.profile}")
     node_bin = str(Path(sys.executable).parent / "sky_filter_node")
     started = time.monotonic()
     node_args = [] if args.opencv_threads is None else [

@@ -64,7 +64,7 @@ def add_frame_options(parser: argparse.ArgumentParser, frames: int) -> None:
                              "0 = OpenCV's default, one per core)")
 
 
-def one_thread(args: argparse.Namespace, conditions: str) -> None:
+def pin_opencv_threads(args: argparse.Namespace, conditions: str) -> None:
     """Pin OpenCV to one thread, as the figures are defined (or to ``--opencv-threads``, as the
     node's parameter sets it), and say what they were made on."""
     threads = parameters.apply_opencv_threads({"opencv_threads": args.opencv_threads})
@@ -131,7 +131,7 @@ def main() -> int:
     parser.add_argument("--features", type=int, nargs="*", default=[2000])
     parser.add_argument("--own-size", action="store_true", help="also at the frames' own size")
     args = parser.parse_args()
-    one_thread(args, f"{args.repeats} repeats per frame, {args.runs} run(s)")
+    pin_opencv_threads(args, f"{args.repeats} repeats per frame, {args.runs} run(s)")
     cases = []  # (label, source, size, n_features, images)
     for source in args.sources:
         frames, folder = load_frames(source, args.frames)
