@@ -130,7 +130,9 @@ def main() -> int:
         got = [t for t in masks if t0 <= t <= t0 + elapsed + 0.5]
         print(f"received {len(got)} masks: {len(got) / elapsed:.1f} masks/s")
     print(f"node counted: received {values.get('received', '?')}, processed "
-          f"{values.get('processed', '?')}, dropped_backlog {values.get('dropped_backlog', 0)}; "
+          f"{values.get('processed', '?')}, dropped_backlog {values.get('dropped_backlog', 0)}, "
+          f"missed upstream by their stamps {values.get('missed_upstream', '?')} (recent share "
+          f"{values.get('missed_upstream_recent_share', '?')}); "
           f"processing median {values.get('processing_ms_median', '?')} ms, p95 "
           f"{values.get('processing_ms_p95', '?')} ms")
     print(f"node resident memory: {rss_start:.0f} MB at the start of publishing, "

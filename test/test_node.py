@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import signal
+import time
 from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from helpers import ROOT, as_learnt, load_sample, sample_rows, yuv_layout
 from rcl_interfaces.msg import ParameterType
 from ros_helpers import NODE, Collector, FrameSender, get_parameters, image_msg, set_parameters
@@ -130,6 +131,33 @@ def test_opencv_threads_are_set_at_start_and_at_run_time(ros, start_node, fishey
     assert in_effect(cv2.getNumberOfCPUs()) is not None, node.output()
     assert not set_parameters(ros, {"opencv_threads": 257})[0].successful
     assert in_effect(cv2.getNumberOfCPUs()) is not None
+
+
+def test_frames_lost_before_the_node_are_told_by_their_stamps(ros, start_node, fisheye_frames):
+    """A frame lost on the way (a camera driver without the Fast DDS profile) reaches no
+    callback; the stamps of those that arrive tell it, and /diagnostics warns."""
+    node = start_node()
+    sender = FrameSender(ros)
+    diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
+    assert sender.wait_connected(), node.output()
+    small = cv2.resize(fisheye_frames[0][0], (160, 120))
+    # a 30 Hz camera: frames 0-14 arrive, then one in three (two lost before each)
+    for k in [*range(15), *range(15, 61, 3)]:
+        msg = image_msg(small, 8000 + k // 30)
+        msg.header.stamp.nanosec = (k % 30) * 33_333_333
+        for _ in range(3):  # best effort: sent again (a repeated stamp counts as one frame)
+            sender.pub.publish(msg)
+            time.sleep(0.01)
+
+    def warned(m) -> bool:
+        values = {kv.key: kv.value for s in m.status for kv in s.values}
+        return values.get("missed_upstream") == "30" and "did not arrive" in m.status[0].message
+    report = diagnostics.wait(warned, timeout=10.0)
+    assert report is not None, (diagnostics.messages[-1:], node.output())
+    values = {kv.key: kv.value for s in report.status for kv in s.values}
+    # 31 frames (each message sent three times), 30 steps between them, 30 frames missing
+    assert int(values["received"]) >= 31 and values["missed_upstream_recent_share"] == "0.50"
+    assert report.status[0].level == DiagnosticStatus.WARN
 
 
 def test_malformed_frames_are_counted_and_survived(ros, start_node, fisheye_frames, reference):

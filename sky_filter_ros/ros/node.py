@@ -38,12 +38,14 @@ from .. import frame_outputs, image_conversion, parameters
 from ..errors import InputError, ModelError, SettingsError
 from ..pipeline import MONO_MODEL_PATH, SkyFilter
 from ..settings import Spec, coerced
-from .node_stats import NodeStats
+from .node_stats import MISSED, NodeStats
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
 MESSAGE_TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
 WARN_EVERY_S = 5.0
+#: /diagnostics warns when more of the camera's recent frames than this never arrived
+MISSED_WARN_SHARE = 0.2
 
 
 def _descriptor(spec: Spec) -> ParameterDescriptor:
@@ -222,8 +224,9 @@ class SkyFilterNode(Node):
 
     # ---- input --------------------------------------------------------------------------
     def _offer(self, msg: Any, compressed: bool) -> None:
+        stamp = msg.header.stamp
         with self._cv:
-            self.stats.add("received")
+            self.stats.arrived(int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec))
             if self._pending is not None:
                 self.stats.dropped("backlog")
             self._pending = (msg, compressed)
@@ -357,7 +360,13 @@ class SkyFilterNode(Node):
         self.get_logger().info(
             f"{snap.counts.get('processed', 0)} frames, {snap.rate_hz:.1f} Hz, "
             f"{snap.time_percentile(50):.1f} ms median; last frame kept {snap.last_kept}, "
-            f"removed {snap.last_removed}; dropped {snap.dropped_total}")
+            f"removed {snap.last_removed}; dropped {snap.dropped_total}; missed upstream "
+            f"{snap.counts.get(MISSED, 0)}")
+        if snap.missed_share > MISSED_WARN_SHARE:
+            self.get_logger().warning(
+                f"{snap.missed_share:.0%} of the camera's recent frames never reached this node "
+                "(gaps in their stamps): frames are lost on the way, most often to a camera "
+                "driver without the Fast DDS profile for large images (README: On a robot)")
 
     def _publish_diagnostics(self) -> None:
         snap = self.stats.snapshot()
@@ -368,6 +377,11 @@ class SkyFilterNode(Node):
             status.level, status.message = DiagnosticStatus.WARN, "no frame processed yet"
         elif snap.bad_frames:
             status.level, status.message = DiagnosticStatus.WARN, "bad frames dropped"
+        elif snap.missed_share > MISSED_WARN_SHARE:
+            status.level = DiagnosticStatus.WARN
+            status.message = (f"{snap.missed_share:.0%} of the camera's recent frames did not "
+                              "arrive (by their stamps): is the Fast DDS profile set for the "
+                              "camera driver?")
         elif self._fov_doubt:
             status.level = DiagnosticStatus.WARN
             status.message = "auto field of view uncertain: set fov.mode"
@@ -383,6 +397,7 @@ class SkyFilterNode(Node):
             "field_of_view": snap.last_fov or "none yet",
             "field_of_view_uncertain": self._fov_doubt or "no",
             "frames_dropped": str(snap.dropped_total),
+            "missed_upstream_recent_share": f"{snap.missed_share:.2f}",
             **{k: str(v) for k, v in sorted(snap.counts.items())},
         }
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
