@@ -256,6 +256,29 @@ def test_yuv_bag_of_a_usb_camera(tmp_path, sky_filter):
                                       masked_image.apply(seen, expected.usable))
 
 
+def test_frames_missing_from_a_recording_are_told(tmp_path, sky_filter):
+    """A recorder that lost frames (one without the Fast DDS profile gets a fifth of them): the
+    gaps in the bag's timestamps say how many."""
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    small = cv2.resize(sample_bag.sample_images()[0][1], (160, 120))
+    bag_in = tmp_path / "lossy"
+    period = 100_000_000  # a 10 Hz camera
+    with Writer(bag_in, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection("/cam/image", "sensor_msgs/msg/Image", typestore=typestore)
+        for k in (k for k in range(24) if k not in (12, 15, 16, 20)):
+            msg = image_conversion.fill_image(Image(), small, "bgr8")
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * period, 10**9)
+            writer.write(conn, 10**12 + k * period, serialize_message(msg))
+    summary = bag.process(bag_in, tmp_path / "out", sky_filter,
+                          bag.ProcessOptions(progress=False))
+    assert summary.frames == 20 and summary.missing == 4
+    assert "about 4 of the camera's frames are not in the bag" in summary.text()
+    whole = tmp_path / "whole"
+    sample_bag.write(whole, images=[small] * 24)
+    assert bag.process(whole, tmp_path / "out2", sky_filter,
+                       bag.ProcessOptions(progress=False)).missing == 0
+
+
 class _Jittery(SkyFilter):
     """Starts each frame after a random pause, as a busy machine does: two threads then reach
     the field of view out of order unless frames are held in order."""

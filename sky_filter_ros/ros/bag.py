@@ -27,6 +27,7 @@ import numpy as np
 from .. import frame_outputs, image_conversion
 from ..errors import BagError, InputError, SettingsError
 from ..pipeline import FilterResult, SkyFilter
+from .stamp_gaps import StampGaps
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 OUTPUT_TOPICS = {"keypoints": "sensor_msgs/msg/PointCloud2",
@@ -71,6 +72,9 @@ def choose_topic(connections: Iterable[Any], topic: str | None) -> Any:
 class Summary:
     frames: int = 0
     bad: int = 0
+    #: frames the recording lacks, told by gaps in its timestamps (a recorder that frames
+    #: reached through DDS without the Fast DDS profile would be short of most of them)
+    missing: int = 0
     kept: int = 0
     removed: int = 0
     ms: list[float] = field(default_factory=list)
@@ -79,9 +83,11 @@ class Summary:
     def text(self) -> str:
         times = np.asarray(self.ms) if self.ms else np.zeros(1)
         fps = self.frames / self.wall_s if self.wall_s else 0.0
+        lacking = (f"; about {self.missing} of the camera's frames are not in the bag (gaps in "
+                   "its timestamps)") if self.missing else ""
         return (f"{self.frames} frames ({self.bad} bad), keypoints kept {self.kept}, removed "
                 f"{self.removed}; {np.mean(times):.1f} ms mean, {np.percentile(times, 95):.1f} "
-                f"ms p95 per frame; {fps:.1f} frames/s")
+                f"ms p95 per frame; {fps:.1f} frames/s{lacking}")
 
 
 @dataclass(frozen=True)
@@ -276,8 +282,10 @@ def process(bag_in: str | Path, bag_out: str | Path, sky_filter: SkyFilter,
                 copies.setdefault(info.id, []).append(outs["camera_info"])
             frames_in = _read_frames(reader, source, copies, writer, options.progress)
             processor = _FrameProcessor(sky_filter, compressed, options)
+            gaps = StampGaps()
             for stamp, future in _process_in_order(frames_in, processor, compressed,
                                                     options.jobs):
+                summary.missing += gaps.add(stamp)
                 try:
                     frame = future.result()
                 except (InputError, SettingsError) as exc:

@@ -1,11 +1,13 @@
-"""The node's statistics without DDS: frames lost before the node, told by their stamps."""
+"""Frames lost before the node or missing from a recording, told by the stamps of the others
+(without DDS; over DDS in test_node.py, in a bag in test_bag.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from sky_filter_ros.ros.node_stats import NodeStats, StampGaps
+from sky_filter_ros.ros.node_stats import NodeStats
+from sky_filter_ros.ros.stamp_gaps import StampGaps
 
 PERIOD_NS = 33_333_333  # a 30 Hz camera
 
