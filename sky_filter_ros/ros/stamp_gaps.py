@@ -13,15 +13,16 @@ class StampGaps:
     """Frames the camera sent that never arrived (at the node, or in a recording), estimated
     from the stamps of those that did.
 
-    Why: a frame lost between the camera driver and the node (a camera driver without the Fast
-    DDS profile delivers a fifth of 1280x966 frames, README "On a robot") never reaches a
-    callback, so no counter of the node's can see it; the stamps of the frames that do arrive
-    can. The camera's period is read off the shortest recent steps between stamps (a step of
-    one period is the commonest unless most frames are lost: :meth:`_period`), and a step of k
-    periods stands for k - 1 frames missing. Not counted: a repeated stamp (a frame sent
-    again), a stamp that goes back (a bag replayed in a loop, a restarted driver: the stream
-    starts over) and a step longer than PAUSE_S (a paused stream, not a loss); nor a loss in a
-    fixed pattern (every other frame, always), which looks like a slower camera.
+    Why: a frame lost between the camera driver and the node (from a camera driver without the
+    Fast DDS profile, 5-20% of 1280x966 frames at 30 Hz arrived here: README "On a robot")
+    never reaches a callback, so no counter of the node's can see it; the stamps of the frames
+    that do arrive can. The camera's period is read off the shortest recent steps between
+    stamps (a step of one period is the commonest unless most frames are lost:
+    :meth:`_period`), and a step of k periods stands for k - 1 frames missing. Not counted: a
+    repeated stamp (a frame sent again), a stamp that goes back (a bag replayed in a loop, a
+    restarted driver: the stream starts over) and a step longer than PAUSE_S (a paused
+    stream, not a loss); nor a loss in a fixed pattern (every other frame, always), which
+    looks like a slower camera.
     """
 
     PAUSE_S = 1.0
