@@ -135,6 +135,9 @@ def main() -> int:
           f"{values.get('missed_upstream_recent_share', '?')}); "
           f"processing median {values.get('processing_ms_median', '?')} ms, p95 "
           f"{values.get('processing_ms_p95', '?')} ms")
+    levels = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}  # a byte in rclpy's message
+    print("node status: " + "; ".join(f"{levels[ord(s.level)]} {s.message}"
+                                      for m in diag[-1:] for s in m.status))
     print(f"node resident memory: {rss_start:.0f} MB at the start of publishing, "
           f"{rss_end:.0f} MB at the end")
     print(f"node CPU while publishing: {cores:.2f} cores (user + system time of all its "
