@@ -59,3 +59,15 @@ def test_node_stats_report_the_missed_frames():
     snap = stats.snapshot()
     assert snap.counts["missed_upstream"] == 1 and snap.counts["received"] == 39
     assert snap.missed_share == pytest.approx(1 / 39)
+
+
+def test_a_camera_slowing_down_reads_as_loss_only_until_the_window_knows_its_rate():
+    """A USB camera halving its rate in the dark: each long step counts as a frame missing
+    until the window has seen the new period, and none after."""
+    fast = stamps(range(100))
+    slow = [fast[-1] + 2 * PERIOD_NS * (k + 1) for k in range(300)]
+    gaps = StampGaps()
+    during = [gaps.add(s) for s in fast + slow]
+    assert sum(during[:100]) == 0
+    assert 0 < sum(during[100:]) <= 100  # the window's length
+    assert sum(during[-150:]) == 0 and gaps.recent_share() == 0.0

@@ -366,7 +366,8 @@ class SkyFilterNode(Node):
             self.get_logger().warning(
                 f"{snap.missed_share:.0%} of the camera's recent frames never reached this node "
                 "(gaps in their stamps): frames are lost on the way, most often to a camera "
-                "driver without the Fast DDS profile for large images (README: On a robot)")
+                "driver without the Fast DDS profile for large images (README: On a robot), "
+                "unless the camera's frame rate just dropped (a dark scene's exposure)")
 
     def _publish_diagnostics(self) -> None:
         snap = self.stats.snapshot()
@@ -381,7 +382,7 @@ class SkyFilterNode(Node):
             status.level = DiagnosticStatus.WARN
             status.message = (f"{snap.missed_share:.0%} of the camera's recent frames did not "
                               "arrive (by their stamps): is the Fast DDS profile set for the "
-                              "camera driver?")
+                              "camera driver? (or did its frame rate just drop?)")
         elif self._fov_doubt:
             status.level = DiagnosticStatus.WARN
             status.message = "auto field of view uncertain: set fov.mode"

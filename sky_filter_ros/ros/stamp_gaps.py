@@ -22,7 +22,9 @@ class StampGaps:
     repeated stamp (a frame sent again), a stamp that goes back (a bag replayed in a loop, a
     restarted driver: the stream starts over) and a step longer than PAUSE_S (a paused
     stream, not a loss); nor a loss in a fixed pattern (every other frame, always), which
-    looks like a slower camera.
+    looks like a slower camera. The other way round, a camera whose frame rate drops (a USB
+    camera lengthening its exposure in the dark) reads as losing frames until the window has
+    seen its new period (up to ``window`` steps).
     """
 
     PAUSE_S = 1.0
