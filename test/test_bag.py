@@ -32,9 +32,14 @@ def topic_counts(path) -> dict[str, int]:
         return {c.topic: c.msgcount for c in reader.connections}
 
 
-@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
-def test_process_matches_the_pipeline_frame_by_frame(tmp_path, sky_filter, storage):
-    bag_in = sample_bag.write(tmp_path / "in", storage=storage)
+@pytest.mark.parametrize(("storage", "compression"), [
+    ("mcap", "none"), ("sqlite3", "none"),
+    # as `ros2 bag record --compression-mode file|message --compression-format zstd` writes them
+    ("mcap", "file"), ("mcap", "message"), ("sqlite3", "message")])
+def test_process_matches_the_pipeline_frame_by_frame(tmp_path, sky_filter, storage, compression):
+    bag_in = sample_bag.write(tmp_path / "in", storage=storage, compression=compression)
+    with Reader(bag_in) as reader:  # the recording is compressed as asked
+        assert (reader.compression_mode or "none") == compression
     out = tmp_path / "out"
     summary = bag.process(bag_in, out, sky_filter,
                           bag.ProcessOptions(storage=storage, progress=False))

@@ -40,20 +40,24 @@ def sample_images(sources: tuple[str, ...] = ("fisheye_gnss_sky", "wsiseg_allsky
 def write(path: Path, storage: str = "mcap", rate_hz: float = 5.0, repeat: int = 1,
           compressed: bool = False, topic: str = TOPIC,
           images: list[np.ndarray] | None = None, camera_info: bool = False,
-          encoding: str = "bgr8") -> Path:
+          encoding: str = "bgr8", compression: str = "none") -> Path:
     """Write the sample frames (or ``images``, in ``encoding``'s own layout) as
     sensor_msgs/Image (or CompressedImage JPEG) at ``rate_hz``; ``camera_info``: with a
     CameraInfo of the same stamp beside each frame (an equidistant model with a 180-degree field
-    over the frame's shorter side)."""
+    over the frame's shorter side); ``compression``: rosbag2's zstd compression, "file" or
+    "message" (``ros2 bag record --compression-mode``)."""
     from rclpy.serialization import serialize_message
-    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     msgtype = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
-    with Writer(path, version=9, storage_plugin=plugin) as writer:
+    writer = Writer(path, version=9, storage_plugin=plugin)
+    if compression != "none":
+        writer.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
+    with writer:
         conn = writer.add_connection(topic + ("/compressed" if compressed else ""), msgtype,
                                      typestore=typestore)
         info_conn = None
