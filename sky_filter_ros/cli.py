@@ -7,6 +7,7 @@ from the same declarations as the node's parameters.
 
     sky-filter bag process IN OUT [--topic T] [--params config/sky_filter.yaml] [--skip-bad]
     sky-filter bag play IN [--topic T] [--remap /image] [--rate 1.0] [--loop] [--delay 1.0]
+    sky-filter bag export-frames IN OUT [--count 10] [--topic T]   frames to label, as PNG
     sky-filter evaluate DATA [--out DIR]     (DATA like shared/data; or --bag B --masks DIR)
     sky-filter make-sample-bag OUT                a small bag of the committed fisheye samples
     sky-filter demo [--out out/demo]              the live node on the samples, over DDS
@@ -91,6 +92,19 @@ def cmd_bag_play(args: argparse.Namespace) -> int:
                     delay=args.delay,
                     loop=args.loop)
     print(f"published {sent} frames")
+    return 0
+
+
+def cmd_bag_export_frames(args: argparse.Namespace) -> int:
+    from .ros import bag
+
+    summary = bag.export_frames(args.input, args.output, count=args.count, topic=args.topic,
+                                name=args.name)
+    print(f"{args.output}/images: {summary.text()}")
+    if summary.written or summary.already_there:
+        print(f"next: a sky mask of each as {args.output}/sky_masks/<the image's name>.png "
+              f"(255 = sky), then `sky-filter-train run <DATA> {args.output} ...` (README, "
+              f"\"Your own camera\") or `sky-filter evaluate {args.output}`")
     return 0
 
 
@@ -238,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sky-filter", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    bag_p = sub.add_parser("bag", help="process or play rosbag2 files")
+    bag_p = sub.add_parser("bag", help="process, play or export frames of rosbag2 files")
     bag_sub = bag_p.add_subparsers(dest="bag_command", required=True)
 
     p = bag_sub.add_parser("process", help="IN bag -> OUT bag with the filter's outputs")
@@ -272,6 +286,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds between seeing a subscriber and the first frame, so that "
                    "a best-effort subscriber has matched the player (default 1.0)")
     p.set_defaults(func=cmd_bag_play)
+
+    p = bag_sub.add_parser("export-frames", help="frames spread over a bag, as PNG to label")
+    p.add_argument("input")
+    p.add_argument("output", help="folder: frames go to OUTPUT/images/ (a training source)")
+    p.add_argument("--count", type=int, default=10, help="frames, evenly spaced (default 10)")
+    p.add_argument("--topic", help="image topic (default: the first Image/CompressedImage one)")
+    p.add_argument("--name", help="file name prefix, the recording's group in training "
+                   "(default: the bag's folder name)")
+    p.set_defaults(func=cmd_bag_export_frames)
 
     p = sub.add_parser("evaluate", help="score the filter and baselines on labelled images")
     p.add_argument("data", nargs="?", help="manifest.tsv, a folder with one, or a mask folder")

@@ -15,7 +15,9 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Image, PointCloud2
 
-from sky_filter_ros import image_conversion, keypoint_cloud
+from sky_filter_ros import cli, image_conversion, keypoint_cloud
+from sky_filter_ros.errors import BagError
+from sky_filter_ros.evaluation import datasets
 from sky_filter_ros.pipeline import SkyFilter
 from sky_filter_ros.ros import bag, local_dds, sample_bag
 
@@ -342,3 +344,69 @@ def test_field_of_view_vote_is_the_same_with_threads(tmp_path):
         points = keypoint_cloud.decode(cloud)
         np.testing.assert_array_equal(points["x"], result.points[~result.is_sky, 0],
                                       err_msg=f"frame {i}")
+
+
+def test_export_frames_spreads_them_and_decodes_them_as_the_node_does(tmp_path):
+    """Frames of a robot's bag to label: evenly spread, named for training's layout (the
+    recording is the group), and decoded by the node's conversion (here yuyv), so the pixels
+    labelled are the ones the filter sees."""
+    samples = sample_bag.sample_images()
+    bag_in = sample_bag.write(tmp_path / "run1", encoding="yuyv",
+                              images=[yuv_layout(im, "yuyv") for _, im, _ in samples])
+    out = tmp_path / "my_camera"
+    summary = bag.export_frames(bag_in, out, count=3)
+    assert len(samples) == 6 and summary.frames_in_bag == 6 and not summary.bad
+    assert [p.name for p in summary.written] == ["run1_000000.png", "run1_000002.png",
+                                                "run1_000005.png"]
+    recorded = read_topic(bag_in, sample_bag.TOPIC, Image)
+    for path, index in zip(summary.written, (0, 2, 5), strict=True):
+        seen = image_conversion.image_to_array(recorded[index][1])
+        np.testing.assert_array_equal(cv2.imread(str(path)), seen)
+    listing = (out / "frames.tsv").read_text().splitlines()
+    assert listing[0] == "file\tindex\tbag_stamp_ns"
+    assert listing[2] == f"run1_000002.png\t2\t{recorded[2][0]}"
+
+    # a frame someone has started to label is kept; the others are added
+    marker = np.full((4, 4, 3), 7, np.uint8)
+    cv2.imwrite(str(summary.written[1]), marker)
+    again = bag.export_frames(bag_in, out, count=10)
+    assert [p.name for p in again.already_there] == ["run1_000000.png", "run1_000002.png",
+                                                    "run1_000005.png"]
+    assert len(again.written) == 3 and again.text().startswith("3 of the bag's 6 frames written")
+    np.testing.assert_array_equal(cv2.imread(str(summary.written[1])), marker)
+    assert len((out / "frames.tsv").read_text().splitlines()) == 1 + 6
+
+    # labelled, the folder is a training source named by the folder, grouped by recording
+    # (ros2 bag record's default names end in digits too: the whole name is the group)
+    ros2_name = "rosbag2_2024_05_01-12_00_00"
+    assert len(bag.export_frames(bag_in, out, count=1, name=ros2_name).written) == 1
+    (out / "sky_masks").mkdir()
+    for path in sorted((out / "images").glob("*.png")):
+        cv2.imwrite(str(out / "sky_masks" / path.name), np.zeros((4, 4), np.uint8))
+    items = datasets.mask_folder(out).items
+    assert len(items) == 7
+    assert {(i.source, i.group) for i in items} == {("my_camera", "run1"), ("my_camera", ros2_name)}
+
+
+def test_export_frames_counts_a_frame_it_cannot_decode(tmp_path, capsys):
+    images = [im for _, im, _ in sample_bag.sample_images()[:3]]
+    write_bag_with_broken_message(tmp_path / "broken", images)
+    summary = bag.export_frames(tmp_path / "broken", tmp_path / "out", count=3, name="b")
+    assert [p.name for p in summary.written] == ["b_000000.png", "b_000002.png"]
+    [(index, why)] = summary.bad
+    assert index == 1 and why.startswith("unknown_encoding: unknown encoding 'weird16'")
+    assert "frame 1 not written (unknown_encoding" in summary.text()
+    with pytest.raises(BagError, match="at least 1"):
+        bag.export_frames(tmp_path / "broken", tmp_path / "out", count=0)
+    assert cli.main(["bag", "export-frames", str(tmp_path / "broken"), str(tmp_path / "c"),
+                     "--count", "2", "--topic", "/cam/image"]) == 0
+    printed = capsys.readouterr().out
+    assert "2 of the bag's 3 frames written" in printed and "sky_masks" in printed
+    assert cli.main(["bag", "export-frames", str(tmp_path / "broken"), str(tmp_path / "c"),
+                     "--topic", "/nope"]) == 1
+    assert "topic /nope is not in the bag" in capsys.readouterr().err
+
+
+def test_make_sample_bag_refuses_an_existing_folder(tmp_path, capsys):
+    assert cli.main(["make-sample-bag", str(tmp_path)]) == 1
+    assert "exists already" in capsys.readouterr().err

@@ -38,7 +38,8 @@ OUTPUT_TOPICS = {"keypoints": "sensor_msgs/msg/PointCloud2",
                  "image_masked": "sensor_msgs/msg/Image",
                  "camera_info": "sensor_msgs/msg/CameraInfo"}
 
-__all__ = ["BagError", "ProcessOptions", "Summary", "choose_topic", "frames", "play", "process"]
+__all__ = ["BagError", "ExportSummary", "ProcessOptions", "Summary", "choose_topic",
+           "export_frames", "frames", "play", "process"]
 
 
 def _rclpy_types() -> tuple[Any, Any, dict[str, type], frame_outputs.MessageTypes]:
@@ -360,6 +361,78 @@ def frames(bag: str | Path, topic: str | None = None) -> Iterator[tuple[int, Any
         for _, stamp, raw in reader.messages(connections=[source]):
             yield stamp, deserialize(bytes(raw), in_types[source.msgtype]), \
                 source.msgtype.endswith("CompressedImage")
+
+
+@dataclass
+class ExportSummary:
+    written: list[Path] = field(default_factory=list)
+    already_there: list[Path] = field(default_factory=list)
+    #: (index, reason) of the chosen frames that could not be decoded
+    bad: list[tuple[int, str]] = field(default_factory=list)
+    frames_in_bag: int = 0
+
+    def text(self) -> str:
+        bad = "".join(f"; frame {i} not written ({why})" for i, why in self.bad)
+        there = f", {len(self.already_there)} already there (kept)" if self.already_there else ""
+        return (f"{len(self.written)} of the bag's {self.frames_in_bag} frames written{there}"
+                f"{bad}")
+
+
+def export_frames(bag: str | Path, out: str | Path, count: int = 10, topic: str | None = None,
+                  name: str | None = None, max_pixels: int = 100_000_000) -> ExportSummary:
+    """``count`` frames spread evenly over a bag's image topic, as PNG files to label.
+
+    Why: a camera unlike the training data is best served by labelling a few of its own frames
+    (README, "Your own camera"), and a robot's frames are in bags. They go to
+    ``out/images/<name>_<index>.png`` (``name``: the bag's folder name; index: the frame's place
+    in the topic, six digits), the layout training and ``sky-filter evaluate`` read, with the
+    recording as the group. Each is decoded by the node's own conversion (Bayer, YUV, 16-bit,
+    JPEG), so the pixels labelled are the ones the filter sees. A file already there is kept:
+    it may be a frame someone has started to label. ``frames.tsv`` beside ``images/`` gives
+    each file's index and stamp.
+    """
+    import cv2
+    from rosbags.rosbag2 import Reader
+
+    if count < 1:
+        raise BagError("--count must be at least 1")
+    bag, out = Path(bag), Path(out)
+    name = name or bag.resolve().name
+    deserialize, _, in_types, _ = _rclpy_types()
+    summary = ExportSummary()
+    images = out / "images"
+    images.mkdir(parents=True, exist_ok=True)
+    rows = []
+    with Reader(bag) as reader:
+        source = choose_topic(reader.connections, topic)
+        total = summary.frames_in_bag = source.msgcount
+        chosen = set(np.unique(np.linspace(0, total - 1, min(count, total)).round().astype(int))
+                     .tolist()) if total else set()
+        for index, (_, stamp, raw) in enumerate(reader.messages(connections=[source])):
+            if index not in chosen:
+                continue
+            path = images / f"{name}_{index:06d}.png"
+            if path.exists():
+                summary.already_there.append(path)
+                continue
+            msg = deserialize(bytes(raw), in_types[source.msgtype])
+            try:
+                image = image_conversion.message_to_array(
+                    msg, source.msgtype.endswith("CompressedImage"), max_pixels)
+            except InputError as exc:
+                summary.bad.append((index, f"{exc.kind}: {exc}"))
+                continue
+            if not cv2.imwrite(str(path), image):
+                raise BagError(f"could not write {path}")
+            summary.written.append(path)
+            rows.append(f"{path.name}\t{index}\t{stamp}\n")
+    if rows:
+        listing = out / "frames.tsv"
+        new = not listing.exists()
+        with listing.open("a") as f:
+            f.write("file\tindex\tbag_stamp_ns\n" if new else "")
+            f.writelines(rows)
+    return summary
 
 
 def play(bag: str | Path, topic: str | None = None, remap: str | None = None, rate: float = 1.0,

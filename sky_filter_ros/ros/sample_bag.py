@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from .. import image_conversion, package_files
+from ..errors import BagError
 
 TOPIC = "/camera/fisheye/image_raw"
 FRAME_ID = "fisheye_optical"
@@ -54,6 +55,8 @@ def write(path: Path, storage: str = "mcap", rate_hz: float = 5.0, repeat: int =
     typestore = get_typestore(Stores.ROS2_JAZZY)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     msgtype = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
+    if path.exists():
+        raise BagError(f"{path} exists already: give a new folder")
     writer = Writer(path, version=9, storage_plugin=plugin)
     if compression != "none":
         writer.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
