@@ -410,3 +410,24 @@ def test_export_frames_counts_a_frame_it_cannot_decode(tmp_path, capsys):
 def test_make_sample_bag_refuses_an_existing_folder(tmp_path, capsys):
     assert cli.main(["make-sample-bag", str(tmp_path)]) == 1
     assert "exists already" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("what", ["a file", "broken metadata", "a damaged recording"])
+def test_what_rosbags_cannot_read_is_one_line_from_every_bag_command(tmp_path, capsys, what):
+    if what == "a file":
+        target = tmp_path / "notes.txt"
+        target.write_text("not a bag")
+    elif what == "broken metadata":
+        target = tmp_path / "bag"
+        target.mkdir()
+        (target / "metadata.yaml").write_text("rosbag2_bagfile_information: [\n")
+    else:  # the recording's file cut short, as a robot losing power leaves it
+        target = sample_bag.write(tmp_path / "bag")
+        (recording,) = target.glob("*.mcap")
+        recording.write_bytes(recording.read_bytes()[:len(recording.read_bytes()) // 2])
+    for command in (["bag", "process", str(target), str(tmp_path / "out")],
+                    ["bag", "export-frames", str(target), str(tmp_path / "frames")]):
+        assert cli.main(command) == 1, command
+        err = capsys.readouterr().err
+        assert err.startswith(f"sky-filter: error: cannot read the bag {target}"), err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "frames").exists()

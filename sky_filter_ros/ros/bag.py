@@ -51,6 +51,19 @@ def _rclpy_types() -> tuple[Any, Any, dict[str, type], frame_outputs.MessageType
             frame_outputs.MessageTypes(Image, PointCloud2, PointField))
 
 
+@contextmanager
+def _reader(bag: str | Path) -> Iterator[Any]:
+    """A rosbags Reader of ``bag``; what rosbags cannot read (no rosbag2 folder, an unknown
+    storage, a damaged file, also midway) is a BagError naming the bag."""
+    from rosbags.rosbag2 import Reader, ReaderError
+
+    try:
+        with Reader(bag) as reader:
+            yield reader
+    except ReaderError as exc:
+        raise BagError(f"cannot read the bag {bag}: {exc}") from exc
+
+
 def choose_topic(connections: Iterable[Any], topic: str | None) -> Any:
     """The connection of ``topic``, or of the first image topic; BagError naming what exists."""
     connections = list(connections)
@@ -252,7 +265,7 @@ def process(bag_in: str | Path, bag_out: str | Path, sky_filter: SkyFilter,
             options: ProcessOptions | None = None) -> Summary:
     """Run every frame of the image topic through ``sky_filter`` and write the outputs to
     ``bag_out``, in input order; BagError for a bad message unless ``options.skip_bad``."""
-    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+    from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     options = options or ProcessOptions()
@@ -260,14 +273,14 @@ def process(bag_in: str | Path, bag_out: str | Path, sky_filter: SkyFilter,
     typestore = get_typestore(Stores.ROS2_JAZZY)
     summary = Summary()
     start = time.perf_counter()
-    with _atomic_output(Path(bag_out), options.overwrite) as partial, Reader(bag_in) as reader:
+    with _atomic_output(Path(bag_out), options.overwrite) as partial, _reader(bag_in) as reader:
         source = choose_topic(reader.connections, options.topic)
         compressed = source.msgtype.endswith("CompressedImage")
         with Writer(partial, version=9, storage_plugin=plugin) as writer:
             copies = {c.id: [writer.add_connection(
                 c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest,
-                serialization_format=c.ext.serialization_format,  # type: ignore[union-attr]
-                offered_qos_profiles=c.ext.offered_qos_profiles)]  # type: ignore[union-attr]
+                serialization_format=c.ext.serialization_format,
+                offered_qos_profiles=c.ext.offered_qos_profiles)]
                 for c in (reader.connections if options.copy else [])}
             ns = "/" + options.namespace.strip("/") if options.namespace.strip("/") else ""
             wanted = {"keypoints", "sky_keypoints", "debug_image"}
@@ -353,10 +366,8 @@ def _rename_storage(bag: Path, final_name: str) -> None:
 
 def frames(bag: str | Path, topic: str | None = None) -> Iterator[tuple[int, Any, bool]]:
     """(timestamp ns, deserialised rclpy message, compressed) for each frame of a bag's topic."""
-    from rosbags.rosbag2 import Reader
-
     deserialize, _, in_types, _ = _rclpy_types()
-    with Reader(bag) as reader:
+    with _reader(bag) as reader:
         source = choose_topic(reader.connections, topic)
         for _, stamp, raw in reader.messages(connections=[source]):
             yield stamp, deserialize(bytes(raw), in_types[source.msgtype]), \
@@ -392,7 +403,6 @@ def export_frames(bag: str | Path, out: str | Path, count: int = 10, topic: str 
     each file's index and stamp.
     """
     import cv2
-    from rosbags.rosbag2 import Reader
 
     if count < 1:
         raise BagError("--count must be at least 1")
@@ -401,10 +411,10 @@ def export_frames(bag: str | Path, out: str | Path, count: int = 10, topic: str 
     deserialize, _, in_types, _ = _rclpy_types()
     summary = ExportSummary()
     images = out / "images"
-    images.mkdir(parents=True, exist_ok=True)
     rows = []
-    with Reader(bag) as reader:
+    with _reader(bag) as reader:
         source = choose_topic(reader.connections, topic)
+        images.mkdir(parents=True, exist_ok=True)
         total = summary.frames_in_bag = source.msgcount
         chosen = set(np.unique(np.linspace(0, total - 1, min(count, total)).round().astype(int))
                      .tolist()) if total else set()
@@ -447,7 +457,6 @@ def play(bag: str | Path, topic: str | None = None, remap: str | None = None, ra
     """
     import rclpy
     from rclpy.qos import QoSProfile
-    from rosbags.rosbag2 import Reader
 
     _, _, in_types, _ = _rclpy_types()
     if rate <= 0:
@@ -458,7 +467,7 @@ def play(bag: str | Path, topic: str | None = None, remap: str | None = None, ra
     rclpy.init()
     node = rclpy.create_node("sky_filter_bag_player")
     try:
-        with Reader(bag) as reader:
+        with _reader(bag) as reader:
             source = choose_topic(reader.connections, topic)
             out_topic = remap or source.topic
             pub = node.create_publisher(in_types[source.msgtype], out_topic, QoSProfile(depth=10))
