@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -386,3 +387,19 @@ def test_features_option_takes_a_named_set_or_names():
     cheaper = fit.feature_names("without-small-patch")
     assert len(cheaper) == 39 and cheaper == [n for n in fit.DEFAULT_FEATURES
                                                if not n.startswith("small_")]
+
+
+@pytest.mark.parametrize("command", [["few-shot", "--out", "store"],
+                                     ["learning-curve", "--out", "store"],
+                                     ["card", "report.json"], ["mask", "data"]])
+def test_the_model_read_by_default_is_the_shipped_one_from_any_folder(command, tmp_path,
+                                                                      monkeypatch):
+    """A path relative to the repository's root failed from any other folder ('cannot read
+    model file sky_filter_ros/models/...') and after colcon install."""
+    from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
+    from sky_filter_training.cli import build_parser
+
+    monkeypatch.chdir(tmp_path)
+    args = build_parser().parse_args(command)
+    model = getattr(args, "model", None) or args.model_in
+    assert Path(model) == DEFAULT_MODEL_PATH and Path(model).is_file()

@@ -25,6 +25,7 @@ from sky_filter_ros.errors import SettingsError, SkyFilterError
 from sky_filter_ros.evaluation import datasets
 from sky_filter_ros.evaluation import scoring as metrics
 from sky_filter_ros.features import OrbSettings, column_indices  # noqa: E402
+from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
 
 from . import extract, few_shot, fit, learning_curve, loso, mask, report, samples  # noqa: E402
 
@@ -436,14 +437,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(data=None)
     p = sub.add_parser("card", help="the model card from a training report's report.json")
     p.add_argument("report", help="report.json of the training run")
-    p.add_argument("--model", default="sky_filter_ros/models/sky_filter_default.joblib",
+    p.add_argument("--model", default=str(DEFAULT_MODEL_PATH),
                    help="the model file the report describes")
     p.add_argument("--out", default="sky_filter_ros/models/MODEL_CARD.md")
     p.add_argument("--mask-report", default="docs/mask_report/mask_report.md",
                    help="the mask forest's report (sky-filter-train mask --report-dir)")
     p = sub.add_parser("mask", help="train the dense-mask forest and add it to a model file")
     data_args(p)
-    p.add_argument("--model-in", default="sky_filter_ros/models/sky_filter_default.joblib",
+    p.add_argument("--model-in", default=str(DEFAULT_MODEL_PATH),
                    help="the keypoint model file the mask forest is added to")
     p.add_argument("--model-out", help="file to write (default: --model-in, replaced)")
     p.add_argument("--report-dir", default="docs/mask_report")
@@ -465,7 +466,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("few-shot", help="what k labelled frames of a camera buy over "
                        "leaving it out, per source, with a model file's recipe")
     p.add_argument("--out", required=True, help="the sample store (the --out of run)")
-    p.add_argument("--model", default="sky_filter_ros/models/sky_filter_default.joblib",
+    p.add_argument("--model", default=str(DEFAULT_MODEL_PATH),
                    help="the model file whose features, forest, balancing and threshold are used")
     p.add_argument("--frames", default=",".join(
         "all" if k == few_shot.ALL else str(k) for k in few_shot.FRAMES),
@@ -481,7 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("learning-curve", help="what more cameras, or more frames of the same "
                        "ones, buy on a camera left out of training, with a model file's recipe")
     p.add_argument("--out", required=True, help="the sample store (the --out of run)")
-    p.add_argument("--model", default="sky_filter_ros/models/sky_filter_default.joblib",
+    p.add_argument("--model", default=str(DEFAULT_MODEL_PATH),
                    help="the model file whose features, forest, balancing and threshold are used")
     p.add_argument("--shares", default=",".join(f"{s:g}" for s in learning_curve.SHARES),
                    help="comma-separated shares of each training source's images")
