@@ -403,3 +403,11 @@ def test_the_model_read_by_default_is_the_shipped_one_from_any_folder(command, t
     args = build_parser().parse_args(command)
     model = getattr(args, "model", None) or args.model_in
     assert Path(model) == DEFAULT_MODEL_PATH and Path(model).is_file()
+
+
+@pytest.mark.parametrize("study", ["few-shot", "learning-curve"])
+def test_a_study_of_a_folder_without_a_store_says_to_extract_first(study, tmp_path, capsys):
+    from sky_filter_training.cli import main
+
+    assert main([study, "--out", str(tmp_path)]) == 2
+    assert "no sample files" in capsys.readouterr().err  # not a label convention mismatch

@@ -265,11 +265,12 @@ def _model_recipe(args):
 
     loaded = model.load(args.model)
     out = Path(args.out)
+    store = samples.load_store(out)  # first: an empty folder is no store, whatever its labels
     stored = _store_field(out, "label_convention", "as-labelled")
     if stored != loaded.label_convention:
         raise SettingsError(f"{out} is labelled {stored!r}, {args.model} was trained "
                             f"{loaded.label_convention!r}: extract the store in its convention")
-    return loaded, samples.load_store(out)
+    return loaded, store
 
 
 def _write_study(args, default_name: str, text: str, figures: dict) -> None:
