@@ -411,3 +411,21 @@ def test_a_study_of_a_folder_without_a_store_says_to_extract_first(study, tmp_pa
 
     assert main([study, "--out", str(tmp_path)]) == 2
     assert "no sample files" in capsys.readouterr().err  # not a label convention mismatch
+
+
+def test_the_mask_panel_draws_sky_orange_as_the_captions_say(tmp_path):
+    """OpenCV draws (B, G, R): the panel's sky was (255, 160, 60), a light blue beside keypoints
+    drawn sky blue, under captions that said orange."""
+    from sky_filter_training import report
+
+    (tmp_path / "images").mkdir()
+    (tmp_path / "sky_masks").mkdir()
+    image = np.full((20, 30, 3), 90, np.uint8)
+    mask = np.zeros((20, 30), np.uint8)
+    mask[:8] = 255
+    cv2.imwrite(str(tmp_path / "images" / "a.png"), image)
+    cv2.imwrite(str(tmp_path / "sky_masks" / "a.png"), mask)
+    panel = report._mask_panel(image, str(tmp_path / "images" / "a.png"))
+    blue, green, red = (int(c) for c in panel[0, 0])
+    assert red > green > blue and red == 255  # orange
+    np.testing.assert_array_equal(panel[10:], image[10:] // 3)

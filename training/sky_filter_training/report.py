@@ -107,7 +107,13 @@ def overlay_figures(out_dir: Path, store_dir: Path, samples, probability_by_row,
     return names
 
 
+#: the sky of the mask panels, as OpenCV draws (B, G, R): orange, as the captions say, and
+#: apart from the keypoint colours beside it (the overlay's sky blue, the gallery's cyan)
+MASK_PANEL_SKY = (60, 160, 255)
+
+
 def _mask_panel(image: np.ndarray, image_path: str) -> np.ndarray:
+    """The image darkened, its sky mask's sky in orange: the labels the figure is scored by."""
     p = Path(image_path)
     for suffix in (".png", ".jpg"):
         m = p.parent.parent / "sky_masks" / (p.stem + suffix)
@@ -115,7 +121,7 @@ def _mask_panel(image: np.ndarray, image_path: str) -> np.ndarray:
             mask = cv2.imread(str(m), cv2.IMREAD_GRAYSCALE)
             if mask is not None and mask.shape == image.shape[:2]:
                 panel = image.copy() // 3
-                panel[mask > 127] = (255, 160, 60)
+                panel[mask > 127] = MASK_PANEL_SKY
                 return panel
     return np.zeros_like(image)
 
