@@ -37,7 +37,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from bench_pipeline import add_frame_options, load_frames, pin_opencv_threads  # noqa: E402
 
-from sky_filter_ros import features, structure  # noqa: E402
+from sky_filter_ros import features, sharpness, structure  # noqa: E402
 from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
 
 #: the columns every model in this package reads, whatever else it asks for
@@ -45,11 +45,15 @@ BASE = tuple(n for n in features.CONTEXT_FEATURES
              if n.startswith(("centre_", "large_", "kp_")) and n not in structure.NAMES)
 FAMILIES = {
     "small patch (3x3 at half size)": features.SMALL_PATCH,
-    "texture, 8 and 24 px boxes": structure.TEXTURE_NEAR,
+    "texture, 8 and 24 px boxes (gradient, smooth share)": tuple(
+        n for n in structure.TEXTURE_NEAR if not n.startswith("edge_density_")),
+    "Canny edge density, 8 and 24 px boxes": tuple(
+        n for n in structure.TEXTURE_NEAR if n.startswith("edge_density_")),
     "texture, 48 and 96 px boxes": tuple(n for n in structure.TEXTURE
                                          if n not in structure.TEXTURE_NEAR),
     "keypoint density": structure.DENSITY,
     "regions and colour relative to the frame's sky": structure.REGIONS,
+    "sharpness at full resolution (9x9 patches)": sharpness.NAMES,
 }
 
 
@@ -60,7 +64,7 @@ IN_OPENCV = "of which inside OpenCV calls"
 
 def _opencv_functions() -> list[str]:
     """The cv2 functions that the feature stage calls, read from its source."""
-    text = inspect.getsource(features) + inspect.getsource(structure)
+    text = "".join(inspect.getsource(m) for m in (features, structure, sharpness))
     return sorted(set(re.findall(r"\bcv2\.([A-Za-z_]\w*)\(", text)))
 
 
@@ -109,13 +113,13 @@ def bench(sky_filter: SkyFilter, frames: list[np.ndarray],
                 orb.detectAndCompute(grey, None)
                 times["orb alone"].append((time.perf_counter() - t) * 1e3)
                 t = time.perf_counter()
-                x = features.feature_matrix(image, keypoints, fov, cols)
+                x = features.feature_matrix(image, keypoints, fov, cols, grey=grey)
                 times[name].append((time.perf_counter() - t) * 1e3)
             # the model's matrix once more, in a run of its own: its OpenCV calls timed
             orb.detectAndCompute(grey, None)
             spent = [0.0]
             with time_in_opencv(spent):
-                features.feature_matrix(image, keypoints, fov, variants[WHOLE])
+                features.feature_matrix(image, keypoints, fov, variants[WHOLE], grey=grey)
             times[IN_OPENCV].append(spent[0] * 1e3)
             t = time.perf_counter()
             sky_filter.model.ensemble.predict_proba(x)  # x: the model's matrix, timed last

@@ -23,15 +23,15 @@ from typing import Any
 import cv2
 import numpy as np
 
-from . import structure
+from . import sharpness, structure
 from .errors import InputError, SettingsError
 from .fov import FieldOfView, detect_fov
 from .settings import check_fields, setting
 
-FEATURE_SCHEMA = "sky-features-2"
-#: Schemas whose models this code serves: schema 2 only added columns (the structure ones), so
-#: every column of a schema-1 model is still computed exactly as it was.
-READABLE_SCHEMAS = ("sky-features-1", FEATURE_SCHEMA)
+FEATURE_SCHEMA = "sky-features-3"
+#: Schemas whose models this code serves: schema 2 only added columns (the structure ones), and
+#: schema 3 the sharpness ones, so every column of an older model is computed exactly as it was.
+READABLE_SCHEMAS = ("sky-features-1", "sky-features-2", FEATURE_SCHEMA)
 
 #: the colour channels every colour statistic has, in order
 CHANNELS = ("b", "g", "r", "h", "s", "v")
@@ -49,6 +49,7 @@ FEATURE_NAMES: tuple[str, ...] = (
     "kp_octave",
     "radius_norm",
     *structure.NAMES,  # texture, keypoint density, regions, colour relative to the frame's sky
+    *sharpness.NAMES,  # edge sharpness at full resolution
     *(f"bit_{i:03d}" for i in range(256)),
 )
 FEATURE_INDEX = {name: i for i, name in enumerate(FEATURE_NAMES)}
@@ -269,12 +270,15 @@ def _named(prefix: str, block: np.ndarray) -> dict[str, np.ndarray]:
 
 def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
                    columns: np.ndarray | None = None,
-                   keep: dict[str, np.ndarray] | None = None) -> np.ndarray:
+                   keep: dict[str, np.ndarray] | None = None,
+                   grey: np.ndarray | None = None) -> np.ndarray:
     """The (N, len(columns)) float32 feature matrix of ``keypoints`` in ``bgr``.
 
     ``columns`` are indices into FEATURE_NAMES (all of them when None). Descriptor bits are
     only unpacked when a requested column needs them. ``keep``: receives the ``quarter``-size
     copy made on the way, so the dense mask of the same frame need not make it again.
+    ``grey``: the grey plane ORB read (``BGR2GRAY`` of ``bgr``), which the sharpness columns
+    read; made here when not given.
     """
     n = len(keypoints)
     wanted = np.arange(len(FEATURE_NAMES)) if columns is None else np.asarray(columns, np.intp)
@@ -313,8 +317,16 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
             small_mean, small_std = _gathered_stats(half, pts, 2.0, SMALL_PATCH_RADIUS)
             columns_by_name.update(_named("small_mean", small_mean))
             columns_by_name.update(_named("small_std", small_std))
-        if asked & set(structure.NAMES):  # maps that cost: only the families asked for
-            columns_by_name.update(structure.columns(quarter, pts, large_mean, asked))
+        sharp = asked & set(sharpness.NAMES)
+        # the sharpness ratio is taken against a texture column, asked for or not
+        for_structure = asked | ({sharpness.COARSE} if "sharp_over_coarse_7" in sharp else set())
+        if for_structure & set(structure.NAMES):  # maps that cost: only the families asked for
+            columns_by_name.update(structure.columns(quarter, pts, large_mean, for_structure))
+        if sharp:
+            if grey is None:
+                grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+            columns_by_name.update(sharpness.columns(grey, pts,
+                                                     columns_by_name.get(sharpness.COARSE)))
         for name, values in columns_by_name.items():
             out[:, FEATURE_INDEX[name]] = values
         if with_bits:
@@ -335,8 +347,9 @@ def extract(image: np.ndarray, orb: OrbSettings | cv2.ORB, fov: FieldOfView | No
     if fov is None:
         fov = detect_fov(bgr)
     detector = orb.create() if isinstance(orb, OrbSettings) else orb
-    keypoints = detect(detector, bgr, fov)
-    return keypoints, feature_matrix(bgr, keypoints, fov, columns), fov
+    grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+    keypoints = detect(detector, bgr, fov, grey)
+    return keypoints, feature_matrix(bgr, keypoints, fov, columns, grey=grey), fov
 
 
 def column_indices(names: list[str] | tuple[str, ...]) -> np.ndarray:

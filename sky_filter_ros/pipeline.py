@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from . import dense_mask, features, model
@@ -248,9 +249,10 @@ class SkyFilter:
 
     def classify(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
                  timings: dict[str, float] | None = None,
-                 keep: dict[str, np.ndarray] | None = None) -> np.ndarray:
+                 keep: dict[str, np.ndarray] | None = None,
+                 grey: np.ndarray | None = None) -> np.ndarray:
         t0 = time.perf_counter()
-        x = features.feature_matrix(bgr, keypoints, fov, self._columns, keep)
+        x = features.feature_matrix(bgr, keypoints, fov, self._columns, keep, grey)
         t1 = time.perf_counter()
         p = self.model.ensemble.predict_proba(x)
         if timings is not None:
@@ -285,10 +287,12 @@ class SkyFilter:
             grey, bgr = features.mono_planes(bgr)  # what a model of mono cameras was trained on
         fov = fov or self.field_of_view(bgr)
         t1 = time.perf_counter()
+        if grey is None:
+            grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)  # ORB's input; the features read it too
         keypoints = features.detect(self._orb, bgr, fov, grey)
         t2 = time.perf_counter()
         kept: dict[str, np.ndarray] = {}
-        p = self.classify(bgr, keypoints, fov, timings, kept)
+        p = self.classify(bgr, keypoints, fov, timings, kept, grey)
         is_sky = p >= self.settings.sky_threshold
         usable = None
         if with_mask:

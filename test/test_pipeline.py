@@ -199,12 +199,14 @@ def test_structure_columns_alone_equal_their_columns_of_the_whole_matrix(fisheye
     """The texture maps, box sums and small-patch statistics are made only for the columns a
     model reads: each asked for alone, or a family at a time, gives exactly its columns of the
     whole matrix."""
-    from sky_filter_ros import structure
+    from sky_filter_ros import sharpness, structure
     from sky_filter_training.fit import DEFAULT_FEATURES
 
     image = fisheye_frames[1][0]
     keypoints, x_all, fov = features.extract(image, OrbSettings(n_features=600))
-    subsets = [[n] for n in structure.TEXTURE] + [list(structure.TEXTURE_NEAR),
+    subsets = [[n] for n in structure.TEXTURE + sharpness.NAMES] + [
+                                                  list(structure.TEXTURE_NEAR),
+                                                  list(sharpness.NAMES),
                                                   list(structure.REGIONS),
                                                   list(structure.DENSITY),
                                                   list(features.SMALL_PATCH),

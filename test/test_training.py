@@ -383,9 +383,9 @@ def test_features_option_takes_a_named_set_or_names():
     assert fit.feature_names("colour+density") == list(fit.COLOUR_FEATURES) + [
         "kp_density_24", "kp_density_96"]
     assert fit.feature_names("centre_b, kp_size") == ["centre_b", "kp_size"]
-    assert len(fit.DEFAULT_FEATURES) == 51 and "radius_norm" not in fit.DEFAULT_FEATURES
+    assert len(fit.DEFAULT_FEATURES) == 53 and "radius_norm" not in fit.DEFAULT_FEATURES
     cheaper = fit.feature_names("without-small-patch")
-    assert len(cheaper) == 39 and cheaper == [n for n in fit.DEFAULT_FEATURES
+    assert len(cheaper) == 41 and cheaper == [n for n in fit.DEFAULT_FEATURES
                                                if not n.startswith("small_")]
 
 

@@ -25,7 +25,7 @@ from sklearn.ensemble import (
 from sklearn.model_selection import GroupKFold, RandomizedSearchCV
 
 import sky_filter_ros
-from sky_filter_ros import features, model, structure
+from sky_filter_ros import features, model, sharpness, structure
 from sky_filter_ros.errors import SettingsError
 from sky_filter_ros.evaluation import scoring as metrics
 from sky_filter_ros.features import OrbSettings
@@ -39,18 +39,27 @@ PREDICT_BUDGET_MS = 10.0  # per 2000 keypoints, one core
 
 #: The colour and keypoint statistics of the first schema: no raw position (it means something
 #: else on every camera), no descriptor bits (alone they score about 0.6).
-COLOUR_FEATURES: tuple[str, ...] = tuple(n for n in features.CONTEXT_FEATURES
-                                         if n != "radius_norm" and n not in structure.NAMES)
-#: What the shipped model reads: those, the density of the frame's keypoints around each one,
-#: where it sits among the frame's smooth bright regions and its colour relative to the largest
-#: one (the frame's own sky), and the texture of the two smallest boxes: the set that did best
-#: on sources left out of training (the training report's feature-set table).
-DEFAULT_FEATURES: tuple[str, ...] = (COLOUR_FEATURES + structure.DENSITY + structure.REGIONS
-                                     + structure.TEXTURE_NEAR)
+COLOUR_FEATURES: tuple[str, ...] = tuple(
+    n for n in features.CONTEXT_FEATURES
+    if n != "radius_norm" and n not in structure.NAMES and n not in sharpness.NAMES)
+#: The shipped set of feature schema 2: those, the density of the frame's keypoints around each
+#: one, where it sits among the frame's smooth bright regions and its colour relative to the
+#: largest one (the frame's own sky), and the texture of the two smallest boxes.
+SCHEMA_2_FEATURES: tuple[str, ...] = (COLOUR_FEATURES + structure.DENSITY + structure.REGIONS
+                                      + structure.TEXTURE_NEAR)
+#: What the shipped model reads: the schema-2 set with the edge sharpness at full resolution,
+#: less the Canny edge densities (they bought nothing beside the sharpness and cost a Canny
+#: pass): the set that did best on sources left out of training (the training report's
+#: feature-set table).
+DEFAULT_FEATURES: tuple[str, ...] = (
+    tuple(n for n in SCHEMA_2_FEATURES if not n.startswith("edge_density_"))
+    + sharpness.NAMES)
 #: Feature sets the training report compares on seen (grouped) and unseen (LOSO) cameras.
 #: ``without-small-patch``: the shipped set less the small patch's twelve statistics, the one
-#: colour family with a gather of its own, for a robot that would rather save its cost.
+#: colour family with a gather of its own, for a robot that would rather save its cost;
+#: ``without-sharpness``: the shipped set of schema 2, to show what the sharpness bought.
 FEATURE_SETS: dict[str, tuple[str, ...]] = {
+    "without-sharpness": SCHEMA_2_FEATURES,
     "colour": COLOUR_FEATURES,
     "colour+density": COLOUR_FEATURES + structure.DENSITY,
     "colour+texture": COLOUR_FEATURES + structure.TEXTURE,

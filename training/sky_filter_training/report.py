@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sky_filter_ros import overlay, structure
+from sky_filter_ros import overlay, sharpness, structure
 from sky_filter_ros.evaluation import scoring as metrics
 
 from . import loso
@@ -400,7 +400,9 @@ def _feature_families(names: list[str]) -> str:
                 ("the texture around it (" + ", ".join(sorted(
                     {n.rsplit("_", 1)[1] + " px" for n in names if n in structure.TEXTURE},
                     key=lambda r: int(r.split()[0]))) + " boxes)",
-                 any(n in structure.TEXTURE for n in names))]
+                 any(n in structure.TEXTURE for n in names)),
+                ("the sharpness of the edges at full resolution around it (cloud edges and "
+                 "haze are soft)", any(n in sharpness.NAMES for n in names))]
     chosen = [text for text, used in families if used]
     return ", ".join(chosen[:-1]) + (" and " if len(chosen) > 1 else "") + chosen[-1]
 
