@@ -319,7 +319,7 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
             columns_by_name.update(_named("small_std", small_std))
         sharp = asked & set(sharpness.NAMES)
         # the sharpness ratio is taken against a texture column, asked for or not
-        for_structure = asked | ({sharpness.COARSE} if "sharp_over_coarse_7" in sharp else set())
+        for_structure = asked | ({sharpness.COARSE} if sharpness.RATIO in sharp else set())
         if for_structure & set(structure.NAMES):  # maps that cost: only the families asked for
             columns_by_name.update(structure.columns(quarter, pts, large_mean, for_structure))
         if sharp:

@@ -32,7 +32,8 @@ NAMES: tuple[str, ...] = (
     "sharp_lap_mean_3",  # mean |Laplacian| (4-neighbour) in the 3x3 pixels around it
     "sharp_over_coarse_7",  # sharp_grad_mean_7 / (grad_mean_8 + 1): sharp against the quarter size
 )
-#: the texture column the ratio is taken against (:mod:`sky_filter_ros.structure`)
+#: the ratio column, and the texture column it is taken against (:mod:`sky_filter_ros.structure`)
+RATIO = NAMES[3]
 COARSE = "grad_mean_8"
 
 
@@ -48,8 +49,8 @@ def columns(grey: np.ndarray, points: np.ndarray,
     """
     n = len(points)
     if n == 0:
-        return {name: np.zeros(0) for name in NAMES if coarse_gradient is not None
-                or name != "sharp_over_coarse_7"}
+        return {name: np.zeros(0) for name in NAMES
+                if name != RATIO or coarse_gradient is not None}
     if grey.shape[0] < _SIDE or grey.shape[1] < _SIDE:  # patches must fit: repeat the border
         grey = cv2.copyMakeBorder(grey, 0, max(_SIDE - grey.shape[0], 0), 0,
                                   max(_SIDE - grey.shape[1], 0), cv2.BORDER_REPLICATE)
@@ -75,5 +76,5 @@ def columns(grey: np.ndarray, points: np.ndarray,
     out = {"sharp_grad_mean_7": mean7, "sharp_grad_max_7": largest.astype(np.float64),
            "sharp_lap_mean_3": lap_sums / 9.0}
     if coarse_gradient is not None:
-        out["sharp_over_coarse_7"] = mean7 / (coarse_gradient + 1.0)
+        out[RATIO] = mean7 / (coarse_gradient + 1.0)
     return out
