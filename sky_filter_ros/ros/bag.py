@@ -64,6 +64,11 @@ def _reader(bag: str | Path) -> Iterator[Any]:
         raise BagError(f"cannot read the bag {bag}: {exc}") from exc
 
 
+def _is_compressed(connection: Any) -> bool:
+    """Whether an image connection of ``IMAGE_TYPES`` carries CompressedImage (JPEG / PNG)."""
+    return bool(connection.msgtype == IMAGE_TYPES[1])
+
+
 def choose_topic(connections: Iterable[Any], topic: str | None) -> Any:
     """The connection of ``topic``, or of the first image topic; BagError naming what exists."""
     connections = list(connections)
@@ -275,7 +280,7 @@ def process(bag_in: str | Path, bag_out: str | Path, sky_filter: SkyFilter,
     start = time.perf_counter()
     with _atomic_output(Path(bag_out), options.overwrite) as partial, _reader(bag_in) as reader:
         source = choose_topic(reader.connections, options.topic)
-        compressed = source.msgtype.endswith("CompressedImage")
+        compressed = _is_compressed(source)
         with Writer(partial, version=9, storage_plugin=plugin) as writer:
             copies = {c.id: [writer.add_connection(
                 c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest,
@@ -371,7 +376,7 @@ def frames(bag: str | Path, topic: str | None = None) -> Iterator[tuple[int, Any
         source = choose_topic(reader.connections, topic)
         for _, stamp, raw in reader.messages(connections=[source]):
             yield stamp, deserialize(bytes(raw), in_types[source.msgtype]), \
-                source.msgtype.endswith("CompressedImage")
+                _is_compressed(source)
 
 
 @dataclass
@@ -427,8 +432,8 @@ def export_frames(bag: str | Path, out: str | Path, count: int = 10, topic: str 
                 continue
             msg = deserialize(bytes(raw), in_types[source.msgtype])
             try:
-                image = image_conversion.message_to_array(
-                    msg, source.msgtype.endswith("CompressedImage"), max_pixels)
+                image = image_conversion.message_to_array(msg, _is_compressed(source),
+                                                          max_pixels)
             except InputError as exc:
                 summary.bad.append((index, f"{exc.kind}: {exc}"))
                 continue
