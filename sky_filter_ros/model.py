@@ -41,7 +41,7 @@ KINDS = ("mean_probability", "logit_sum")
 
 
 #: the most slots the complete layout of one ensemble may take (16 MB); the largest forest the
-#: training search proposes (24 trees of depth 10) takes 49152; deeper ensembles walk the pointers
+#: training search proposes (32 trees of depth 10) takes 65536; deeper ensembles walk the pointers
 MAX_LAYOUT_SLOTS = 2**20
 
 

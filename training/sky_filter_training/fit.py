@@ -2,7 +2,9 @@
 
 The search space is capped so that the forest classifies 2000 keypoints well inside a frame
 budget: at most MAX_TREES trees of depth at most MAX_DEPTH (the node's numpy traversal costs about
-trees x depth x keypoints; 20 trees of depth 10 take about 5 ms for 2000 keypoints here).
+trees x depth x keypoints; 24 trees of depth 6 take about 1.1 ms for 2000 keypoints here), and
+floored at MIN_TREES trees, below which a forest scores as well on the search folds but worse,
+and more by chance, on a camera left out of training.
 """
 
 from __future__ import annotations
@@ -33,7 +35,13 @@ from sky_filter_ros.features import OrbSettings
 from .convert import to_ensemble
 from .samples import Samples
 
-MAX_TREES = 24
+#: Fewer trees score within the search's tolerance on its folds, so the cheapest-within rule chose
+#: 9; but on the sources left out of training, with the shipped forest's other settings fixed,
+#: 9 trees gave 0.851 (0.845-0.862 over three seeds) where 16 gave 0.857 and 24 gave 0.860
+#: (0.855-0.864), on every source: an average over few trees varies with the seed, and the
+#: fold score cannot see it. 24 trees of depth 6 cost 0.6 ms a frame more than 9 (README, Speed).
+MIN_TREES = 24
+MAX_TREES = 32
 MAX_DEPTH = 10
 PREDICT_BUDGET_MS = 10.0  # per 2000 keypoints, one core
 
@@ -81,8 +89,9 @@ def feature_names(spec: str | None) -> list[str]:
 def estimator_and_space(kind: str, seed: int):
     if kind in ("rf", "extratrees"):
         cls = RandomForestClassifier if kind == "rf" else ExtraTreesClassifier
-        space = {"n_estimators": randint(8, MAX_TREES + 1), "max_depth": randint(6, MAX_DEPTH + 1),
-                 "min_samples_leaf": randint(1, 40), "max_features": ["sqrt", 0.3, 0.5]}
+        space = {"n_estimators": randint(MIN_TREES, MAX_TREES + 1),
+                 "max_depth": randint(6, MAX_DEPTH + 1), "min_samples_leaf": randint(1, 40),
+                 "max_features": ["sqrt", 0.3, 0.5]}
         return cls(random_state=seed, n_jobs=1), space
     if kind == "hgb":
         space = {"max_iter": randint(20, 61), "max_depth": randint(3, 7),
