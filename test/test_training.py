@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from helpers import SAMPLES, as_learnt, console_script, load_sample, sample_rows
 
+from sky_filter_ros import model
 from sky_filter_ros.errors import DatasetError, IncompatibleModel, SettingsError
 from sky_filter_ros.evaluation import datasets, scoring
 from sky_filter_ros.evaluation.labels import label_keypoints, tree_convention
@@ -197,6 +198,17 @@ def test_readers_name_what_they_skip(tmp_path):
     cv2.imwrite(str(labels / "a_1.png"), np.full((10, 10), 23, np.uint8))
     sem = datasets.semantic_labels(root / "images", labels, sky_class=23)
     assert sem.items[0].load()[1].all() and len(sem.skipped) == 1
+
+
+def test_every_forest_the_search_proposes_is_at_least_the_floor_and_walks_the_fast_layout():
+    _, space = fit.estimator_and_space("rf", 0)
+    assert space["n_estimators"].support() == (fit.MIN_TREES, fit.MAX_TREES)
+    deepest = space["max_depth"].support()[1]
+    assert deepest == fit.MAX_DEPTH
+    # the largest proposal still gets the complete-tree layout, not the slower pointer walk
+    assert fit.MAX_TREES * 2 ** (deepest + 1) <= model.MAX_LAYOUT_SLOTS
+    drawn = space["n_estimators"].rvs(size=200, random_state=0)
+    assert drawn.min() >= fit.MIN_TREES and drawn.max() <= fit.MAX_TREES
 
 
 def test_tiny_end_to_end_run(tmp_path):

@@ -35,11 +35,11 @@ from sky_filter_ros.features import OrbSettings
 from .convert import to_ensemble
 from .samples import Samples
 
-#: Fewer trees score within the search's tolerance on its folds, so the cheapest-within rule chose
-#: 9; but on the sources left out of training, with the shipped forest's other settings fixed,
-#: 9 trees gave 0.851 (0.845-0.862 over three seeds) where 16 gave 0.857 and 24 gave 0.860
-#: (0.855-0.864), on every source: an average over few trees varies with the seed, and the
-#: fold score cannot see it. 24 trees of depth 6 cost 0.6 ms a frame more than 9 (README, Speed).
+#: A forest of fewer trees scores within the search's tolerance of larger ones on its folds, so
+#: the cheapest-within rule kept 9; but an average of so few trees varies with the seed and, on
+#: the sources left out of training, carried over less: from 24 trees the shipped features went
+#: from 0.844-0.860 to 0.857-0.865 left out (three seeds) and the lowest source from 0.749-0.764
+#: to 0.769-0.774 (the training report before and after; README "Accuracy": forest size).
 MIN_TREES = 24
 MAX_TREES = 32
 MAX_DEPTH = 10

@@ -85,8 +85,8 @@ def balance(samples: Samples, rows: np.ndarray, per_class: int | None = None,
     ``small_source_rows`` (it gives all it has), unless every source is that small. The default
     0 lets every source set the count: a few labelled frames of a user's own camera then weigh
     as much as each other source, which is what makes them count (``sky-filter-train few-shot
-    --small-source-rows``: with 2,000, five upward fisheye frames bought 0.023 where they buy
-    0.083; README "Your own camera").
+    --small-source-rows``: with 2,000, five upward fisheye frames bought 0.004 where they buy
+    0.036; README "Your own camera").
     """
     rng = np.random.default_rng(seed)
     rows = np.asarray(rows)
