@@ -2,7 +2,8 @@
 
 The search space is capped so that the forest classifies 2000 keypoints well inside a frame
 budget: at most MAX_TREES trees of depth at most MAX_DEPTH (the node's numpy traversal costs about
-trees x depth x keypoints; 24 trees of depth 6 take about 1.1 ms for 2000 keypoints here), and
+trees x depth x keypoints; the shipped 27 trees of depth 7 take about 1.5 ms for 2000 keypoints
+here, the training report's predict time), and
 floored at MIN_TREES trees, below which a forest scores as well on the search folds but worse,
 and more by chance, on a camera left out of training.
 """
