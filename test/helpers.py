@@ -155,3 +155,31 @@ def yuv_layout(bgr: np.ndarray, encoding: str) -> np.ndarray:
     for i, plane in enumerate(order):
         packed[..., i] = plane
     return packed.reshape(height, width, 2)
+
+
+#: per source of :func:`study_store`, two images of (sky, non-sky) keypoints each
+STUDY_COUNTS = {"a": (30, 50), "b": (40, 80), "c": (50, 45), "d": (60, 100)}
+
+
+def study_store(inverted: tuple[str, ...] = ()):
+    """A sample store for the studies of the training data (learning curve, forest size): two
+    images per source of STUDY_COUNTS, each its own group; the one feature is the label (its
+    opposite in ``inverted``), so a forest fitted on any source is exact on every source but an
+    inverted one."""
+    from sky_filter_training import samples
+
+    labels, images, features, ids, sources, groups = [], [], [], [], [], []
+    for source, (sky, ground) in STUDY_COUNTS.items():
+        for copy in range(2):
+            label = np.r_[np.ones(sky, bool), np.zeros(ground, bool)]
+            labels.append(label)
+            features.append(~label if source in inverted else label)
+            images.append(np.full(len(label), len(ids), np.int32))
+            ids.append(f"{source}/{copy}")
+            sources.append(source)
+            groups.append(f"{source}/{copy}")
+    label = np.concatenate(labels)
+    n = len(label)
+    return samples.Samples(np.concatenate(features).astype(np.float32)[:, None], label,
+                           np.zeros(n, np.float32), np.zeros(n, np.float32),
+                           np.concatenate(images), ids, sources, groups, ["" for _ in ids])

@@ -9,38 +9,14 @@ import subprocess
 
 import numpy as np
 import pytest
-from helpers import ROOT, console_script
+from helpers import ROOT, STUDY_COUNTS, console_script, study_store
 
 from sky_filter_ros.errors import SettingsError
-from sky_filter_training import learning_curve, samples
+from sky_filter_training import learning_curve
 
 SHIPPED = ROOT / "sky_filter_ros" / "models" / "sky_filter_default.joblib"
-#: per source, two images of (sky, non-sky) keypoints each
-COUNTS = {"a": (30, 50), "b": (40, 80), "c": (50, 45), "d": (60, 100)}
-
-
-def _store(inverted: tuple[str, ...] = ()) -> samples.Samples:
-    """Two images per source; the one feature is the label (its opposite in ``inverted``), so
-    a forest fitted on any source is exact on every source but an inverted one."""
-    labels, images, features, ids, sources, groups = [], [], [], [], [], []
-    for source, (sky, ground) in COUNTS.items():
-        for copy in range(2):
-            label = np.r_[np.ones(sky, bool), np.zeros(ground, bool)]
-            labels.append(label)
-            features.append(~label if source in inverted else label)
-            images.append(np.full(len(label), len(ids), np.int32))
-            ids.append(f"{source}/{copy}")
-            sources.append(source)
-            groups.append(f"{source}/{copy}")
-    label = np.concatenate(labels)
-    n = len(label)
-    return samples.Samples(np.concatenate(features).astype(np.float32)[:, None], label,
-                           np.zeros(n, np.float32), np.zeros(n, np.float32),
-                           np.concatenate(images), ids, sources, groups, ["" for _ in ids])
-
-
 def test_a_share_of_images_takes_whole_images_of_each_source():
-    store = _store()
+    store = study_store()
     rng = np.random.default_rng(0)
     for share, images_each in ((0.5, 1), (1.0, 2), (0.1, 1)):  # at least one image a source
         rows = learning_curve.image_share(store, ("a", "c"), share, rng)
@@ -61,9 +37,9 @@ def test_every_fit_trains_on_its_subset_and_scores_the_left_out_source(monkeypat
                         lambda *args: fits.append(args[1]) or real_fit(*args))
     # refused before any fit: a fit with these hyperparameters would fail with another error
     with pytest.raises(SettingsError, match="got 0"):
-        learning_curve.run(_store(), np.arange(1), {"n_estimators": -1}, 0.5, shares=(1.0, 0.0),
-                           seeds=1)
-    points = learning_curve.run(_store(inverted=("d",)), np.arange(1), tree, 0.5,
+        learning_curve.run(study_store(), np.arange(1), {"n_estimators": -1}, 0.5,
+                           shares=(1.0, 0.0), seeds=1)
+    points = learning_curve.run(study_store(inverted=("d",)), np.arange(1), tree, 0.5,
                                 shares=(0.5, 1.0), seeds=1)
     # per left-out source: 7 subsets of the other three on two axes, and two shares
     assert len(points) == 4 * (7 + 7 + 2)
@@ -71,7 +47,7 @@ def test_every_fit_trains_on_its_subset_and_scores_the_left_out_source(monkeypat
     assert len(fits) == 4 * (7 + 7 + 2 - 1)
     for p in points:
         assert p.held not in p.trained_on
-        assert p.scores.keypoints == 2 * sum(COUNTS[p.held])  # every keypoint of the source
+        assert p.scores.keypoints == 2 * sum(STUDY_COUNTS[p.held])  # every keypoint of it
     # d's feature is its label's opposite: a forest that never saw d gets every keypoint wrong
     assert {p.scores.balanced_accuracy for p in points if p.held == "d"} == {0.0}
     # and a forest that never saw d is exact on the others

@@ -403,6 +403,7 @@ def test_features_option_takes_a_named_set_or_names():
 
 @pytest.mark.parametrize("command", [["few-shot", "--out", "store"],
                                      ["learning-curve", "--out", "store"],
+                                     ["forest-size", "--out", "store"],
                                      ["card", "report.json"], ["mask", "data"]])
 def test_the_model_read_by_default_is_the_shipped_one_from_any_folder(command, tmp_path,
                                                                       monkeypatch):
@@ -417,7 +418,7 @@ def test_the_model_read_by_default_is_the_shipped_one_from_any_folder(command, t
     assert Path(model) == DEFAULT_MODEL_PATH and Path(model).is_file()
 
 
-@pytest.mark.parametrize("study", ["few-shot", "learning-curve"])
+@pytest.mark.parametrize("study", ["few-shot", "learning-curve", "forest-size"])
 def test_a_study_of_a_folder_without_a_store_says_to_extract_first(study, tmp_path, capsys):
     from sky_filter_training.cli import main
 

@@ -6,6 +6,7 @@
     sky-filter-train run ../shared/data my_camera/ --out work/mine --model-out mine.joblib
     sky-filter-train few-shot --out DIR            # what k labelled frames of a camera buy
     sky-filter-train learning-curve --out DIR      # what more cameras or more frames would buy
+    sky-filter-train forest-size --out DIR         # what bigger forests buy, seen and unseen
 """
 
 from __future__ import annotations
@@ -27,7 +28,17 @@ from sky_filter_ros.evaluation import scoring as metrics
 from sky_filter_ros.features import OrbSettings, column_indices  # noqa: E402
 from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
 
-from . import extract, few_shot, fit, learning_curve, loso, mask, report, samples  # noqa: E402
+from . import (  # noqa: E402
+    extract,
+    few_shot,
+    fit,
+    forest_size,
+    learning_curve,
+    loso,
+    mask,
+    report,
+    samples,
+)
 
 
 def _orb_from_args(args) -> OrbSettings:
@@ -337,6 +348,30 @@ def cmd_learning_curve(args) -> int:
     return 0
 
 
+def cmd_forest_size(args) -> int:
+    loaded, store = _model_recipe(args)
+    forests = _comma_list("--forests", args.forests, forest_size.Forest.parse,
+                          "comma-separated trees:depth:leaf, each at least 1 (depth none: "
+                          "unlimited)")
+    meta = loaded.metadata
+    threshold = float(meta["operating_threshold"])
+    max_features = meta["hyperparameters"].get("max_features", "sqrt")
+    points, costs = forest_size.run(
+        store, column_indices(list(meta["feature_names"])), forests, max_features, threshold,
+        seeds=args.seeds, balancing=samples.Balancing.from_dict(
+            meta["training_data"].get("balancing")), seed=args.seed,
+        split_seed=int(meta["training_data"].get("seed", 0)))
+    text = (f"# What the forest's size buys on seen and unseen cameras: {loaded.model_id}\n\n"
+            f"Store {args.out} ({len(store.image_ids)} images); the model file's "
+            f"{len(meta['feature_names'])} features, max_features {max_features!r} and "
+            f"balancing (the shipped forest: {meta['hyperparameters']}), no search per fit.\n\n"
+            + forest_size.markdown(points, costs, threshold))
+    _write_study(args, "forest_size.md", text, {
+        "model": loaded.model_id, "threshold": threshold,
+        "per_forest": forest_size.summary(points, costs)})
+    return 0
+
+
 def cmd_mask(args) -> int:
     items = _collection(args).items
     if args.limit_per_source:
@@ -364,6 +399,20 @@ def _balancing(args) -> samples.Balancing:
 
 def _orb_args(args) -> dict:
     return {"n_features": args.n_features, "fast_threshold": args.fast_threshold}
+
+
+def _study_parser(sub, name: str, words: str, report_name: str) -> argparse.ArgumentParser:
+    """A study of the training data: a sample store read with a model file's recipe, over
+    seeds, into a Markdown report; the options every study has."""
+    p = sub.add_parser(name, help=words)
+    p.add_argument("--out", required=True, help="the sample store (the --out of run)")
+    p.add_argument("--model", default=str(DEFAULT_MODEL_PATH),
+                   help="the model file whose features, forest, balancing and threshold are used")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--report", help="Markdown file to write (and .json beside it); "
+                   f"default OUT/{report_name}")
+    return p
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -464,33 +513,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-features", type=int, default=OrbSettings().n_features)
     p.add_argument("--fast-threshold", type=int, default=OrbSettings().fast_threshold)
     p.add_argument("--quiet", action="store_true")
-    p = sub.add_parser("few-shot", help="what k labelled frames of a camera buy over "
-                       "leaving it out, per source, with a model file's recipe")
-    p.add_argument("--out", required=True, help="the sample store (the --out of run)")
-    p.add_argument("--model", default=str(DEFAULT_MODEL_PATH),
-                   help="the model file whose features, forest, balancing and threshold are used")
+    p = _study_parser(sub, "few-shot", "what k labelled frames of a camera buy over leaving it "
+                      "out, per source, with a model file's recipe", "few_shot.md")
     p.add_argument("--frames", default=",".join(
         "all" if k == few_shot.ALL else str(k) for k in few_shot.FRAMES),
         help="comma-separated frame counts; all = every frame of the training groups")
-    p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--small-source-rows", type=int, default=0,
                    help="with equal sources, a source with fewer rows of a class gives all "
                    "it has and does not set the others' count (default 0: every source sets "
                    "it, as the training command does)")
-    p.add_argument("--report", help="Markdown file to write (and .json beside it); "
-                   "default OUT/few_shot.md")
-    p = sub.add_parser("learning-curve", help="what more cameras, or more frames of the same "
-                       "ones, buy on a camera left out of training, with a model file's recipe")
-    p.add_argument("--out", required=True, help="the sample store (the --out of run)")
-    p.add_argument("--model", default=str(DEFAULT_MODEL_PATH),
-                   help="the model file whose features, forest, balancing and threshold are used")
+    p = _study_parser(sub, "learning-curve", "what more cameras, or more frames of the same "
+                      "ones, buy on a camera left out of training, with a model file's recipe",
+                      "learning_curve.md")
     p.add_argument("--shares", default=",".join(f"{s:g}" for s in learning_curve.SHARES),
                    help="comma-separated shares of each training source's images")
-    p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--report", help="Markdown file to write (and .json beside it); "
-                   "default OUT/learning_curve.md")
+    p = _study_parser(sub, "forest-size", "what more or deeper trees buy on the cameras "
+                      "trained on (grouped) and on one left out, with a model file's recipe "
+                      "(its forest's size aside)", "forest_size.md")
+    p.add_argument("--forests", default=",".join(
+        f"{t}:{'none' if d is None else d}:{leaf}" for t, d, leaf in forest_size.FORESTS),
+        help="comma-separated trees:depth:min_samples_leaf (depth none: unlimited)")
     p = sub.add_parser("run", help="extract, then fit, write the model and the report")
     data_args(p)
     common(p)
@@ -525,6 +567,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_few_shot(args)
         if args.command == "learning-curve":
             return cmd_learning_curve(args)
+        if args.command == "forest-size":
+            return cmd_forest_size(args)
         if args.command == "extract":
             cmd_extract(args)
             return 0

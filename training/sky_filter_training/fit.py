@@ -43,6 +43,9 @@ from .samples import Samples
 #: to 0.769-0.774 (the training report before and after; README "Accuracy": forest size).
 MIN_TREES = 24
 MAX_TREES = 32
+#: Deeper forests learn the training cameras: from depth 7 to 10, 14 and unlimited the grouped
+#: mean rises (0.917 -> 0.942) and the left-out one falls (0.861 -> 0.810; the forest-size study,
+#: README "Accuracy": seen cameras against unseen ones).
 MAX_DEPTH = 10
 PREDICT_BUDGET_MS = 10.0  # per 2000 keypoints, one core
 
@@ -130,14 +133,20 @@ class FitResult:
     search_results: list[dict] = field(default_factory=list)
 
 
+def fixed_fit(samples: Samples, rows: np.ndarray, columns: np.ndarray, kind: str,
+              hyperparameters: dict, seed: int) -> Any:
+    """A forest of fixed ``hyperparameters`` fitted on the balanced ``rows`` (their ``columns``
+    taken), with no search: what the studies of the training data (few-shot, the learning
+    curve, the forest size) fit many times, so that their figures are about the data and not
+    about what a search finds on it."""
+    estimator = estimator_and_space(kind, seed)[0].set_params(**hyperparameters)
+    return estimator.fit(samples.x[rows][:, columns], samples.label[rows])
+
+
 def fixed_fit_probability(samples: Samples, rows: np.ndarray, columns: np.ndarray, kind: str,
                           hyperparameters: dict, seed: int, x_test: np.ndarray) -> np.ndarray:
-    """P(sky) of the rows of ``x_test`` (their ``columns`` taken) by a forest of fixed
-    ``hyperparameters`` fitted on the balanced ``rows``, with no search: what the studies of the
-    training data (few-shot, the learning curve) fit many times, so that their figures are
-    about the data and not about what a search finds on it."""
-    estimator = estimator_and_space(kind, seed)[0].set_params(**hyperparameters)
-    estimator.fit(samples.x[rows][:, columns], samples.label[rows])
+    """P(sky) of the rows of ``x_test`` by :func:`fixed_fit`'s forest."""
+    estimator = fixed_fit(samples, rows, columns, kind, hyperparameters, seed)
     return estimator.predict_proba(x_test)[:, 1]
 
 

@@ -1,0 +1,82 @@
+"""What more or deeper trees buy on seen cameras (grouped) and on a camera left out: which rows
+each fit trains on and is scored on, what it costs, and the command on the sample store with
+the shipped model's recipe."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+from helpers import ROOT, STUDY_COUNTS, console_script, study_store
+
+from sky_filter_ros.errors import SettingsError
+from sky_filter_training import forest_size, samples
+
+SHIPPED = ROOT / "sky_filter_ros" / "models" / "sky_filter_default.joblib"
+
+
+def test_a_forest_is_read_as_trees_depth_and_leaf():
+    assert forest_size.Forest.parse("27:7:17") == forest_size.Forest(27, 7, 17)
+    assert forest_size.Forest.parse(" 100:None:1") == forest_size.Forest(100, None, 1)
+    assert forest_size.Forest(100, None, 1).label == "100 trees, depth unlimited, leaf 1"
+    for bad in ("27:7", "27:seven:17", "0:7:17", "27:0:17", "27:7:0", ""):
+        with pytest.raises(SettingsError, match="forest"):
+            forest_size.Forest.parse(bad)
+    # the defaults parse as the CLI gives them
+    assert all(forest_size.Forest.parse(f"{t}:{'none' if d is None else d}:{leaf}")
+               == forest_size.Forest(t, d, leaf) for t, d, leaf in forest_size.FORESTS)
+
+
+def test_each_forest_is_scored_on_the_validation_groups_and_on_every_left_out_source():
+    store = study_store(inverted=("d",))
+    small = forest_size.Forest(2, 2, 1)
+    points, costs = forest_size.run(store, np.arange(1), (small,), "sqrt", 0.5, seeds=2)
+    validation = samples.held_out_groups(store.sources, store.groups)
+    assert len(validation) == 4  # one of each source's two images
+    grouped = {p.source: p for p in points if p.setting == "grouped"}
+    left_out = [p for p in points if p.setting == "left_out"]
+    assert sorted(grouped) == sorted(STUDY_COUNTS) and len(left_out) == 4 * 2
+    for source, p in grouped.items():
+        # every keypoint of the source's validation image, none of its training one
+        assert p.scores.keypoints == sum(STUDY_COUNTS[source])
+    for p in left_out:
+        assert p.scores.keypoints == 2 * sum(STUDY_COUNTS[p.source])  # every keypoint of the source
+    # the one feature is the label, but d's is its opposite: three sources of four outvote d
+    # in every fit, so d is always wrong and the others always right
+    for p in points:
+        assert p.scores.balanced_accuracy == (0.0 if p.source == "d" else 1.0)
+    # one split on the one feature: a root and two leaves per tree
+    assert costs[small].nodes == 2 * 3 and costs[small].classify_ms > 0
+    table = forest_size.markdown(points, costs, 0.5)
+    assert "| 2 trees, depth 2, leaf 1 | 6 |" in table
+    assert "| 0.750 (0.000) | 0.750 (0.750-0.750; 0.000) | " in table
+    assert "| 2 trees, depth 2, leaf 1 | 1.000 / 1.000 (AUC 1.000) | 1.000 / 1.000 (AUC 1.000) " \
+           "| 1.000 / 1.000 (AUC 1.000) | 0.000 / 0.000 (AUC 0.000) |" in table
+
+
+def test_forest_size_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):
+    report = tmp_path / "forests.md"
+    run = subprocess.run([console_script("sky-filter-train"), "forest-size", "--out",
+                          str(tree_sample_store), "--model", str(SHIPPED), "--forests",
+                          "3:4:17,3:none:1", "--seeds", "1", "--report", str(report)],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert report.read_text() in run.stdout
+    figures = json.loads(report.with_suffix(".json").read_text())
+    assert figures["threshold"] == 0.5
+    forests = figures["per_forest"]
+    assert list(forests) == ["3 trees, depth 4, leaf 17", "3 trees, depth unlimited, leaf 1"]
+    sources = {"camvid", "fisheye_gnss_sky", "wsiseg_allsky"}
+    for figures_of_one in forests.values():
+        assert set(figures_of_one["grouped"]) == set(figures_of_one["left_out"]) == sources
+        assert figures_of_one["cost"]["nodes"] >= 3
+    # a tree of unlimited depth grows at least as many nodes as one cut at depth 4
+    assert forests["3 trees, depth unlimited, leaf 1"]["cost"]["nodes"] > \
+        forests["3 trees, depth 4, leaf 17"]["cost"]["nodes"]
+    run = subprocess.run([console_script("sky-filter-train"), "forest-size", "--out",
+                          str(tree_sample_store), "--forests", "27:deep:1"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 2 and "--forests: comma-separated trees:depth:leaf, each at " \
+        "least 1 (depth none: unlimited), got '27:deep:1'" in run.stderr

@@ -1,0 +1,184 @@
+"""What the forest's size buys on the cameras it was trained on, and on a camera it never saw.
+
+Two of the targets pull apart, and this study measures how: the grouped validation (other
+frames of the training cameras) rewards deeper forests, while a source left out of training
+does best with the shallow ones the search keeps. Each forest of ``FORESTS`` (or ``--forests``)
+is fitted with the model file's features, balancing, ``max_features`` and threshold, with no
+search per fit (as :mod:`few_shot` and :mod:`learning_curve`):
+
+- ``grouped``: on the grouped split's training part (:func:`samples.held_out_groups` with the
+  model file's split seed), scored on every keypoint of its validation groups;
+- ``left_out``: without each source in turn, scored on every keypoint of it, for ``seeds``
+  seeds (the undersampling and the forest).
+
+Its node count (the model file grows with it: about 50 bytes a node) and the node's
+classification time for 2000 keypoints are given beside the scores: what the forest would cost
+on a robot, the other half of the choice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sky_filter_ros.errors import SettingsError
+from sky_filter_ros.evaluation import scoring as metrics
+
+from . import fit, samples
+from .convert import to_ensemble
+from .few_shot import add_scores
+from .samples import Samples
+
+#: trees, depth (None: grown until leaves are pure or ``min_samples_leaf``), min_samples_leaf:
+#: the shipped forest's size, more of its trees, deeper ones, and scikit-learn's default forest
+FORESTS: tuple[tuple[int, int | None, int], ...] = (
+    (27, 7, 17), (64, 7, 17), (27, 10, 17), (32, 14, 2), (100, None, 1))
+SETTINGS = ("grouped", "left_out")
+
+
+@dataclass(frozen=True)
+class Forest:
+    """The size of one forest of the study."""
+
+    trees: int
+    depth: int | None
+    min_leaf: int
+
+    def hyperparameters(self, max_features: object) -> dict:
+        return {"n_estimators": self.trees, "max_depth": self.depth,
+                "min_samples_leaf": self.min_leaf, "max_features": max_features}
+
+    @property
+    def label(self) -> str:
+        depth = "unlimited" if self.depth is None else str(self.depth)
+        return f"{self.trees} trees, depth {depth}, leaf {self.min_leaf}"
+
+    @classmethod
+    def parse(cls, spec: str) -> Forest:
+        """``trees:depth:leaf`` (depth ``none`` for unlimited): SettingsError when malformed."""
+        parts = spec.strip().split(":")
+        try:
+            if len(parts) != 3:
+                raise ValueError
+            trees, leaf = int(parts[0]), int(parts[2])
+            depth = None if parts[1].lower() == "none" else int(parts[1])
+        except ValueError as exc:
+            raise SettingsError(f"a forest is trees:depth:leaf (depth 'none' for unlimited), "
+                                f"got {spec!r}") from exc
+        if trees < 1 or leaf < 1 or (depth is not None and depth < 1):
+            raise SettingsError(f"a forest needs at least one tree, depth and leaf, got {spec!r}")
+        return cls(trees, depth, leaf)
+
+
+@dataclass(frozen=True)
+class Point:
+    """One source scored by one forest, on the grouped split or left out of training."""
+
+    forest: Forest
+    setting: str  # one of SETTINGS
+    source: str
+    seed: int
+    scores: metrics.Scores
+
+
+@dataclass(frozen=True)
+class Cost:
+    """What one forest, fitted on the grouped training part, costs the node."""
+
+    nodes: int
+    classify_ms: float  # the node's traversal, 2000 keypoints, median
+
+
+def run(store: Samples, columns: np.ndarray, forests: tuple[Forest, ...], max_features: object,
+        threshold: float, seeds: int = 3, kind: str = "rf",
+        balancing: samples.Balancing = samples.Balancing(), seed: int = 0,
+        split_seed: int = 0) -> tuple[list[Point], dict[Forest, Cost]]:
+    """Every forest on the grouped split (seed ``seed``) and with each source left out
+    (``seeds`` seeds from ``seed``); its cost from the grouped fit."""
+    validation_groups = samples.held_out_groups(store.sources, store.groups, seed=split_seed)
+    in_validation = np.isin(store.group, sorted(validation_groups))
+    train, test = np.flatnonzero(~in_validation), np.flatnonzero(in_validation)
+    points: list[Point] = []
+    costs: dict[Forest, Cost] = {}
+    for forest in forests:
+        hyperparameters = forest.hyperparameters(max_features)
+        estimator = fit.fixed_fit(store, balancing.rows(store, train, seed), columns, kind,
+                                  hyperparameters, seed)
+        x_test = store.x[test][:, columns]
+        p = estimator.predict_proba(x_test)[:, 1]
+        for source in sorted(set(store.sources)):
+            mine = store.source[test] == source
+            points.append(Point(forest, "grouped", source, seed,
+                                metrics.scores(store.label[test][mine], p[mine], threshold)))
+        ensemble = to_ensemble(estimator)
+        costs[forest] = Cost(ensemble.n_nodes, fit.predict_ms_per_2000(ensemble, x_test))
+        for held in sorted(set(store.sources)):
+            rows = np.flatnonzero(store.source != held)
+            held_rows = np.flatnonzero(store.source == held)
+            for s in range(seed, seed + seeds):
+                p = fit.fixed_fit_probability(store, balancing.rows(store, rows, s), columns,
+                                              kind, hyperparameters, s,
+                                              store.x[held_rows][:, columns])
+                points.append(Point(forest, "left_out", held, s,
+                                    metrics.scores(store.label[held_rows], p, threshold)))
+    return points, costs
+
+
+def summary(points: list[Point], costs: dict[Forest, Cost]
+            ) -> dict[str, dict[str, dict[str, dict[str, list[float]]]]]:
+    """Per forest, per setting, per source: each fit's balanced accuracy, ROC AUC, sky removed
+    and non-sky kept; and per forest its ``cost`` (nodes, classification ms)."""
+    out: dict[str, dict] = {}
+    for p in points:
+        add_scores(out.setdefault(p.forest.label, {}).setdefault(p.setting, {}), p.source,
+                   p.scores)
+    for forest, cost in costs.items():
+        out.setdefault(forest.label, {})["cost"] = {"nodes": cost.nodes,
+                                                    "classify_ms_per_2000": cost.classify_ms}
+    return out
+
+
+def _means_per_seed(points: list[Point], forest: Forest, setting: str) -> list[float]:
+    """The mean of per-source balanced accuracy of each seed's fits."""
+    seeds = sorted({p.seed for p in points if p.forest == forest and p.setting == setting})
+    return [float(np.mean([p.scores.balanced_accuracy for p in points
+                           if p.forest == forest and p.setting == setting and p.seed == s]))
+            for s in seeds]
+
+
+def markdown(points: list[Point], costs: dict[Forest, Cost], threshold: float) -> str:
+    """A row per forest: its cost, the grouped mean (lowest source) and the left-out mean
+    (range over the seeds; lowest source); then per source, both settings."""
+    table = summary(points, costs)
+    forests = list(dict.fromkeys(p.forest for p in points))
+    sources = sorted({p.source for p in points})
+    seeds = len({p.seed for p in points if p.setting == "left_out"})
+    lines = [f"Every keypoint scored at threshold {threshold:.2f}. Grouped: the grouped split's "
+             "validation groups, one fit on its training part. Left out: each source scored by "
+             f"forests fitted without it, {seeds} seed(s). Mean of per-source balanced "
+             "accuracy; nodes and the node's classification time (2000 keypoints, this machine) "
+             "of the grouped fit.", "",
+             "| forest | nodes | classify ms / 2000 | grouped: mean (lowest source) | "
+             "left out: mean (range over seeds; lowest source) | left out: mean ROC AUC |",
+             "|---|---|---|---|---|---|"]
+    for forest in forests:
+        rows = table[forest.label]
+        grouped = [np.mean(rows["grouped"][s]["balanced_accuracy"]) for s in sources]
+        left = [np.mean(rows["left_out"][s]["balanced_accuracy"]) for s in sources]
+        per_seed = _means_per_seed(points, forest, "left_out")
+        auc = np.mean([np.mean(rows["left_out"][s]["roc_auc"]) for s in sources])
+        cost = costs[forest]
+        lines.append(f"| {forest.label} | {cost.nodes} | {cost.classify_ms:.2f} | "
+                     f"{np.mean(grouped):.3f} ({min(grouped):.3f}) | {np.mean(left):.3f} "
+                     f"({min(per_seed):.3f}-{max(per_seed):.3f}; {min(left):.3f}) | {auc:.3f} |")
+    lines += ["", "Per source: balanced accuracy grouped / left out (mean over the seeds), and "
+              "ROC AUC left out.", "",
+              "| forest | " + " | ".join(sources) + " |", "|---|" + "---|" * len(sources)]
+    for forest in forests:
+        rows = table[forest.label]
+        cells = [f"{np.mean(rows['grouped'][s]['balanced_accuracy']):.3f} / "
+                 f"{np.mean(rows['left_out'][s]['balanced_accuracy']):.3f} "
+                 f"(AUC {np.mean(rows['left_out'][s]['roc_auc']):.3f})" for s in sources]
+        lines.append(f"| {forest.label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
