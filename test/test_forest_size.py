@@ -12,26 +12,26 @@ import pytest
 from helpers import ROOT, STUDY_COUNTS, console_script, study_store
 
 from sky_filter_ros.errors import SettingsError
-from sky_filter_training import forest_size, samples
+from sky_filter_training import fit, forest_size, samples
 
 SHIPPED = ROOT / "sky_filter_ros" / "models" / "sky_filter_default.joblib"
 
 
 def test_a_forest_is_read_as_trees_depth_and_leaf():
-    assert forest_size.Forest.parse("27:7:17") == forest_size.Forest(27, 7, 17)
-    assert forest_size.Forest.parse(" 100:None:1") == forest_size.Forest(100, None, 1)
-    assert forest_size.Forest(100, None, 1).label == "100 trees, depth unlimited, leaf 1"
+    assert fit.Forest.parse("27:7:17") == fit.Forest(27, 7, 17)
+    assert fit.Forest.parse(" 100:None:1") == fit.Forest(100, None, 1)
+    assert fit.Forest(100, None, 1).label == "100 trees, depth unlimited, leaf 1"
     for bad in ("27:7", "27:seven:17", "0:7:17", "27:0:17", "27:7:0", ""):
         with pytest.raises(SettingsError, match="forest"):
-            forest_size.Forest.parse(bad)
+            fit.Forest.parse(bad)
     # the defaults parse as the CLI gives them
-    assert all(forest_size.Forest.parse(f"{t}:{'none' if d is None else d}:{leaf}")
-               == forest_size.Forest(t, d, leaf) for t, d, leaf in forest_size.FORESTS)
+    assert all(fit.Forest.parse(f"{t}:{'none' if d is None else d}:{leaf}")
+               == fit.Forest(t, d, leaf) for t, d, leaf in forest_size.FORESTS)
 
 
 def test_each_forest_is_scored_on_the_validation_groups_and_on_every_left_out_source():
     store = study_store(inverted=("d",))
-    small = forest_size.Forest(2, 2, 1)
+    small = fit.Forest(2, 2, 1)
     points, costs = forest_size.run(store, np.arange(1), (small,), "sqrt", 0.5, seeds=2)
     validation = samples.held_out_groups(store.sources, store.groups)
     assert len(validation) == 4  # one of each source's two images
@@ -80,3 +80,32 @@ def test_forest_size_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 2 and "--forests: comma-separated trees:depth:leaf, each at " \
         "least 1 (depth none: unlimited), got '27:deep:1'" in run.stderr
+
+
+def test_a_fixed_forest_is_fitted_without_a_search(tmp_path, tree_sample_store):
+    """``--forest``: the model of a camera whose frames are in training, of the size the
+    few-shot study measured, fitted as given (also in each left-out fold); the report says no
+    search ran."""
+    model_path, report_dir = tmp_path / "fixed.joblib", tmp_path / "report"
+    run = subprocess.run([console_script("sky-filter-train"), "fit", "--out",
+                          str(tree_sample_store), "--model-out", str(model_path), "--report-dir",
+                          str(report_dir), "--forest", "5:3:2", "--loso", "--jobs", "1",
+                          "--quiet"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    from sky_filter_ros import model
+
+    loaded = model.load(model_path)
+    assert loaded.metadata["hyperparameters"] == {"n_estimators": 5, "max_depth": 3,
+                                                  "min_samples_leaf": 2, "max_features": "sqrt"}
+    assert loaded.ensemble.n_trees == 5 and loaded.ensemble.depth <= 3
+    assert loaded.metadata["training_data"]["fixed_forest"] == "5:3:2"
+    report = (report_dir / "report.md").read_text()
+    assert "## No hyperparameter search: the forest was fixed (--forest 5:3:2)" in report
+    assert "## Hyperparameter search" not in report
+    assert json.loads((report_dir / "report.json").read_text())["search"] == []
+    # refused before anything is read or extracted
+    run = subprocess.run([console_script("sky-filter-train"), "run", str(tmp_path / "nothing"),
+                          "--out", str(tmp_path / "new"), "--model-out", str(model_path),
+                          "--forest", "5:3"], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2 and "a forest is trees:depth:leaf" in run.stderr
+    assert not (tmp_path / "new").exists()

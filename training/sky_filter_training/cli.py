@@ -91,6 +91,11 @@ def _store_field(out: Path, key: str, default: str) -> str:
         return str(d[key]) if key in d else default
 
 
+def _fixed_forest(args) -> fit.Forest | None:
+    """The forest of ``--forest`` (no search), or None: search as usual."""
+    return fit.Forest.parse(args.forest) if getattr(args, "forest", None) else None
+
+
 def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     out = Path(args.out)
     store = samples.load_store(out, image_ids)
@@ -104,7 +109,8 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
           f"validation rows ({args.split} split)", file=sys.stderr)
     result = fit.search_and_fit(store, train_bal, columns, args.model, n_iter=args.n_iter,
                                 seed=args.seed, jobs=args.jobs, verbose=not args.quiet,
-                                threshold_rows=train, folds_by=args.search_folds)
+                                threshold_rows=train, folds_by=args.search_folds,
+                                forest=_fixed_forest(args))
     src, lab = store.source[val], store.label[val]
     p = result.ensemble.predict_proba(store.x[val][:, columns])
     bd = store.boundary_distance[val]
@@ -142,7 +148,8 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         "keypoints": int(len(store)), "sources": sorted(set(store.sources)),
         "per_source_keypoints": {s: int((store.source == s).sum()) for s in set(store.sources)},
         "balanced_training_rows": int(len(train_bal)), "balancing": balancing.as_dict(),
-        "search_folds": args.search_folds, "split": args.split, "seed": args.seed,
+        "search_folds": args.search_folds, "fixed_forest": args.forest or "",
+        "split": args.split, "seed": args.seed,
         "terms": args.terms, "input": _store_field(out, "input", "colour"),
         "label_convention": _store_field(out, "label_convention", "as-labelled"),
     }
@@ -185,7 +192,7 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         "n_trees": result.ensemble.n_trees, "depth": result.ensemble.depth,
         "n_nodes": result.ensemble.n_nodes, "model_bytes": model_out.stat().st_size,
         "balancing": balancing.as_dict(), "balanced_training_rows": int(len(train_bal)),
-        "search_folds": args.search_folds,
+        "search_folds": args.search_folds, "fixed_forest": args.forest or "",
         "feature_names": names, "orb": OrbSettings(**_orb_args(args)).to_dict(),
         "operating_threshold": result.operating_threshold, "predict_ms_per_2000": predict_ms,
         "predict_budget_ms": fit.PREDICT_BUDGET_MS, "validation": summary_validation,
@@ -221,7 +228,8 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
         return {}
     print("leave-one-source-out ...", file=sys.stderr)
     held = loso.run(store, columns, args.model, n_iter=args.n_iter, balancing=balancing,
-                    seed=args.seed, jobs=args.jobs, folds_by=args.search_folds)
+                    seed=args.seed, jobs=args.jobs, folds_by=args.search_folds,
+                                forest=_fixed_forest(args))
     mean, low = loso.mean_and_min(held)
     lab = store.label[np.concatenate([h.rows for h in held])]
     prob = np.concatenate([h.probability for h in held])
@@ -235,7 +243,8 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
     def spread_over_seeds(cols: np.ndarray, first: list[loso.HeldOut]) -> dict | None:
         return (loso.seed_spread(store, cols, first, args.loso_seeds, args.model,
                                  n_iter=args.n_iter, balancing=balancing, seed=args.seed,
-                                 jobs=args.jobs, folds_by=args.search_folds)
+                                 jobs=args.jobs, folds_by=args.search_folds,
+                                forest=_fixed_forest(args))
                 if args.loso_seeds > 1 else None)
 
     spread = spread_over_seeds(columns, held)
@@ -250,11 +259,13 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
         bal = balancing.rows(store, train, args.seed)
         r = fit.search_and_fit(store, bal, cols, args.model, n_iter=args.n_iter, seed=args.seed,
                                jobs=args.jobs, verbose=False, threshold_rows=train,
-                               folds_by=args.search_folds)
+                               folds_by=args.search_folds,
+                                forest=_fixed_forest(args))
         g = metrics.breakdown(store.label[val], r.ensemble.predict_proba(store.x[val][:, cols]),
                               store.source[val], store.boundary_distance[val], 0.5)["all"]
         h = loso.run(store, cols, args.model, n_iter=args.n_iter, balancing=balancing,
-                     seed=args.seed, jobs=args.jobs, folds_by=args.search_folds)
+                     seed=args.seed, jobs=args.jobs, folds_by=args.search_folds,
+                                forest=_fixed_forest(args))
         m, lo = loso.mean_and_min(h)
         set_spread = spread_over_seeds(cols, h)
         comparison.append({"features": set_name, "n_features": len(set_names),
@@ -310,8 +321,10 @@ def cmd_few_shot(args) -> int:
                          "comma-separated counts or 'all'")
     meta = loaded.metadata
     threshold = float(meta["operating_threshold"])
+    forest = _fixed_forest(args)
+    hyperparameters = (forest.hyperparameters() if forest else dict(meta["hyperparameters"]))
     trials = few_shot.run(store, column_indices(list(meta["feature_names"])),
-                          dict(meta["hyperparameters"]), threshold, frames, seeds=args.seeds,
+                          hyperparameters, threshold, frames, seeds=args.seeds,
                           balancing=replace(samples.Balancing.from_dict(
                               meta["training_data"].get("balancing")),
                               small_source_rows=args.small_source_rows), seed=args.seed,
@@ -320,8 +333,8 @@ def cmd_few_shot(args) -> int:
                    "does not set the equal count)" if args.small_source_rows else "")
     text = (f"# A few labelled frames of a camera: {loaded.model_id}\n\n"
             f"Store {args.out} ({len(store.image_ids)} images); the model file's "
-            f"{len(meta['feature_names'])} features, forest {meta['hyperparameters']} and "
-            f"balancing{small_words}, no search per fit.\n\n"
+            f"{len(meta['feature_names'])} features and balancing{small_words}, forest "
+            f"{hyperparameters}{' (--forest)' if forest else ''}, no search per fit.\n\n"
             + few_shot.markdown(trials, threshold))
     _write_study(args, "few_shot.md", text, {"model": loaded.model_id, "threshold": threshold,
                                              "per_source": few_shot.summary(trials)})
@@ -350,7 +363,7 @@ def cmd_learning_curve(args) -> int:
 
 def cmd_forest_size(args) -> int:
     loaded, store = _model_recipe(args)
-    forests = _comma_list("--forests", args.forests, forest_size.Forest.parse,
+    forests = _comma_list("--forests", args.forests, fit.Forest.parse,
                           "comma-separated trees:depth:leaf, each at least 1 (depth none: "
                           "unlimited)")
     meta = loaded.metadata
@@ -449,6 +462,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--report-dir", help="default OUT/report")
         p.add_argument("--model", choices=["rf", "extratrees", "hgb"], default="rf")
         p.add_argument("--n-iter", type=int, default=8, help="random search candidates")
+        p.add_argument("--forest", help="trees:depth:min_samples_leaf (depth none: unlimited): "
+                       "fit this forest instead of searching, for a model of a camera whose "
+                       "frames are in training (README: your own camera); e.g. 32:14:2")
         p.add_argument("--split", choices=["group", "random"], default="group")
         p.add_argument("--compare-random", action="store_true",
                        help="also fit on the random 80/20 split and report it side by side")
@@ -522,6 +538,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with equal sources, a source with fewer rows of a class gives all "
                    "it has and does not set the others' count (default 0: every source sets "
                    "it, as the training command does)")
+    p.add_argument("--forest", help="trees:depth:min_samples_leaf: this forest instead of "
+                   "the model file's (what a --forest of the training command buys)")
     p = _study_parser(sub, "learning-curve", "what more cameras, or more frames of the same "
                       "ones, buy on a camera left out of training, with a model file's recipe",
                       "learning_curve.md")
@@ -569,6 +587,7 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_learning_curve(args)
         if args.command == "forest-size":
             return cmd_forest_size(args)
+        _fixed_forest(args)  # a malformed --forest is refused before the extraction
         if args.command == "extract":
             cmd_extract(args)
             return 0

@@ -104,6 +104,41 @@ def estimator_and_space(kind: str, seed: int):
     raise SettingsError(f"unknown model kind {kind!r} (rf, extratrees, hgb)")
 
 
+@dataclass(frozen=True)
+class Forest:
+    """A forest of fixed size: ``--forest`` of the training command (no search) and the forests
+    of the forest-size study."""
+
+    trees: int
+    depth: int | None
+    min_leaf: int
+
+    def hyperparameters(self, max_features: object = "sqrt") -> dict:
+        return {"n_estimators": self.trees, "max_depth": self.depth,
+                "min_samples_leaf": self.min_leaf, "max_features": max_features}
+
+    @property
+    def label(self) -> str:
+        depth = "unlimited" if self.depth is None else str(self.depth)
+        return f"{self.trees} trees, depth {depth}, leaf {self.min_leaf}"
+
+    @classmethod
+    def parse(cls, spec: str) -> Forest:
+        """``trees:depth:leaf`` (depth ``none`` for unlimited): SettingsError when malformed."""
+        parts = spec.strip().split(":")
+        try:
+            if len(parts) != 3:
+                raise ValueError
+            trees, leaf = int(parts[0]), int(parts[2])
+            depth = None if parts[1].lower() == "none" else int(parts[1])
+        except ValueError as exc:
+            raise SettingsError(f"a forest is trees:depth:leaf (depth 'none' for unlimited), "
+                                f"got {spec!r}") from exc
+        if trees < 1 or leaf < 1 or (depth is not None and depth < 1):
+            raise SettingsError(f"a forest needs at least one tree, depth and leaf, got {spec!r}")
+        return cls(trees, depth, leaf)
+
+
 SCORE_TOLERANCE = 0.005  # search scores this close to the best count as equal
 
 
@@ -185,7 +220,7 @@ def search_folds(samples: Samples, rows: np.ndarray, by: str, folds: int = 3
 def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray, kind: str = "rf",
                    n_iter: int = 8, folds: int = 3, seed: int = 0, jobs: int = 1,
                    verbose: bool = True, threshold_rows: np.ndarray | None = None,
-                   folds_by: str = "sources") -> FitResult:
+                   folds_by: str = "sources", forest: Forest | None = None) -> FitResult:
     """RandomizedSearchCV over the capped space with the folds of :func:`search_folds` (whole
     sources or groups held out, ``folds_by``), then the final fit on all of ``train_rows``
     (balanced).
@@ -195,17 +230,32 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
     (``threshold_rows``: the unbalanced training part; default ``train_rows``), and the threshold
     whose worst source comes closest to keeping 90% of the non-sky keypoints and removing 80% of
     the sky ones (:func:`~sky_filter_ros.evaluation.scoring.target_threshold`) is kept.
+
+    ``forest``: fit this forest (``max_features`` sqrt) instead of searching, for a model of a
+    camera whose frames are in training (README "Your own camera"); the threshold is chosen
+    as above.
     """
     x, y = samples.x[train_rows][:, columns], samples.label[train_rows]
     fold_of, cv = search_folds(samples, train_rows, folds_by, folds)
     groups = fold_of[train_rows]
     estimator, space = estimator_and_space(kind, seed)
     t0 = time.perf_counter()
-    search = RandomizedSearchCV(estimator, space, n_iter=n_iter, cv=cv, scoring="balanced_accuracy",
-                                random_state=seed, n_jobs=jobs, refit=False,
-                                verbose=1 if verbose else 0)
-    search.fit(x, y, groups=groups)
-    best = cheapest_within(search.cv_results_, kind)
+    results: list[dict] = []
+    if forest is not None:
+        if kind not in ("rf", "extratrees"):
+            raise SettingsError(f"a fixed forest is for the rf and extratrees models, not {kind}")
+        best = forest.hyperparameters()
+    else:
+        search = RandomizedSearchCV(estimator, space, n_iter=n_iter, cv=cv,
+                                    scoring="balanced_accuracy", random_state=seed, n_jobs=jobs,
+                                    refit=False, verbose=1 if verbose else 0)
+        search.fit(x, y, groups=groups)
+        best = cheapest_within(search.cv_results_, kind)
+        results = [{"params": {k: (v if isinstance(v, (int, float, str)) else str(v))
+                               for k, v in p.items()},
+                    "mean_balanced_accuracy": float(s)}
+                   for p, s in zip(search.cv_results_["params"],
+                                   search.cv_results_["mean_test_score"], strict=True)]
     judged = train_rows if threshold_rows is None else np.asarray(threshold_rows)
     judged_groups = fold_of[judged]
     oof = np.zeros(len(judged), np.float32)
@@ -216,11 +266,6 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
     threshold = metrics.target_threshold(samples.label[judged], oof, samples.source[judged])
     final = estimator.__class__(**{**estimator.get_params(), **best}).fit(x, y)
     seconds = time.perf_counter() - t0
-    results = [{"params": {k: (v if isinstance(v, (int, float, str)) else str(v))
-                           for k, v in p.items()},
-                "mean_balanced_accuracy": float(s)}
-               for p, s in zip(search.cv_results_["params"],
-                               search.cv_results_["mean_test_score"], strict=True)]
     return FitResult(final, to_ensemble(final), {k: (v.item() if hasattr(v, "item") else v)
                                                  for k, v in best.items()},
                      threshold, seconds, results)

@@ -22,7 +22,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sky_filter_ros.errors import SettingsError
 from sky_filter_ros.evaluation import scoring as metrics
 
 from . import fit, samples
@@ -38,44 +37,10 @@ SETTINGS = ("grouped", "left_out")
 
 
 @dataclass(frozen=True)
-class Forest:
-    """The size of one forest of the study."""
-
-    trees: int
-    depth: int | None
-    min_leaf: int
-
-    def hyperparameters(self, max_features: object) -> dict:
-        return {"n_estimators": self.trees, "max_depth": self.depth,
-                "min_samples_leaf": self.min_leaf, "max_features": max_features}
-
-    @property
-    def label(self) -> str:
-        depth = "unlimited" if self.depth is None else str(self.depth)
-        return f"{self.trees} trees, depth {depth}, leaf {self.min_leaf}"
-
-    @classmethod
-    def parse(cls, spec: str) -> Forest:
-        """``trees:depth:leaf`` (depth ``none`` for unlimited): SettingsError when malformed."""
-        parts = spec.strip().split(":")
-        try:
-            if len(parts) != 3:
-                raise ValueError
-            trees, leaf = int(parts[0]), int(parts[2])
-            depth = None if parts[1].lower() == "none" else int(parts[1])
-        except ValueError as exc:
-            raise SettingsError(f"a forest is trees:depth:leaf (depth 'none' for unlimited), "
-                                f"got {spec!r}") from exc
-        if trees < 1 or leaf < 1 or (depth is not None and depth < 1):
-            raise SettingsError(f"a forest needs at least one tree, depth and leaf, got {spec!r}")
-        return cls(trees, depth, leaf)
-
-
-@dataclass(frozen=True)
 class Point:
     """One source scored by one forest, on the grouped split or left out of training."""
 
-    forest: Forest
+    forest: fit.Forest
     setting: str  # one of SETTINGS
     source: str
     seed: int
@@ -90,17 +55,17 @@ class Cost:
     classify_ms: float  # the node's traversal, 2000 keypoints, median
 
 
-def run(store: Samples, columns: np.ndarray, forests: tuple[Forest, ...], max_features: object,
+def run(store: Samples, columns: np.ndarray, forests: tuple[fit.Forest, ...], max_features: object,
         threshold: float, seeds: int = 3, kind: str = "rf",
         balancing: samples.Balancing = samples.Balancing(), seed: int = 0,
-        split_seed: int = 0) -> tuple[list[Point], dict[Forest, Cost]]:
+        split_seed: int = 0) -> tuple[list[Point], dict[fit.Forest, Cost]]:
     """Every forest on the grouped split (seed ``seed``) and with each source left out
     (``seeds`` seeds from ``seed``); its cost from the grouped fit."""
     validation_groups = samples.held_out_groups(store.sources, store.groups, seed=split_seed)
     in_validation = np.isin(store.group, sorted(validation_groups))
     train, test = np.flatnonzero(~in_validation), np.flatnonzero(in_validation)
     points: list[Point] = []
-    costs: dict[Forest, Cost] = {}
+    costs: dict[fit.Forest, Cost] = {}
     for forest in forests:
         hyperparameters = forest.hyperparameters(max_features)
         estimator = fit.fixed_fit(store, balancing.rows(store, train, seed), columns, kind,
@@ -125,7 +90,7 @@ def run(store: Samples, columns: np.ndarray, forests: tuple[Forest, ...], max_fe
     return points, costs
 
 
-def summary(points: list[Point], costs: dict[Forest, Cost]
+def summary(points: list[Point], costs: dict[fit.Forest, Cost]
             ) -> dict[str, dict[str, dict[str, dict[str, list[float]]]]]:
     """Per forest, per setting, per source: each fit's balanced accuracy, ROC AUC, sky removed
     and non-sky kept; and per forest its ``cost`` (nodes, classification ms)."""
@@ -139,7 +104,7 @@ def summary(points: list[Point], costs: dict[Forest, Cost]
     return out
 
 
-def _means_per_seed(points: list[Point], forest: Forest, setting: str) -> list[float]:
+def _means_per_seed(points: list[Point], forest: fit.Forest, setting: str) -> list[float]:
     """The mean of per-source balanced accuracy of each seed's fits."""
     seeds = sorted({p.seed for p in points if p.forest == forest and p.setting == setting})
     return [float(np.mean([p.scores.balanced_accuracy for p in points
@@ -147,7 +112,7 @@ def _means_per_seed(points: list[Point], forest: Forest, setting: str) -> list[f
             for s in seeds]
 
 
-def markdown(points: list[Point], costs: dict[Forest, Cost], threshold: float) -> str:
+def markdown(points: list[Point], costs: dict[fit.Forest, Cost], threshold: float) -> str:
     """A row per forest: its cost, the grouped mean (lowest source) and the left-out mean
     (range over the seeds; lowest source); then per source, both settings."""
     table = summary(points, costs)

@@ -47,7 +47,8 @@ def held_out_scores(store: Samples, rows: np.ndarray, probability: np.ndarray,
 
 def run(store: Samples, columns: np.ndarray, kind: str = "rf", n_iter: int = 8,
         balancing: samples.Balancing = samples.Balancing(), seed: int = 0, jobs: int = 1,
-        verbose: bool = False, folds_by: str = "sources") -> list[HeldOut]:
+        verbose: bool = False, folds_by: str = "sources",
+        forest: fit.Forest | None = None) -> list[HeldOut]:
     """Train without each source in turn and score it (the minimum of equal-source balancing
     is then over the other sources only, as it would be for a camera nobody has labelled)."""
     out = []
@@ -58,7 +59,7 @@ def run(store: Samples, columns: np.ndarray, kind: str = "rf", n_iter: int = 8,
         balanced = balancing.rows(store, train, seed)
         result = fit.search_and_fit(store, balanced, columns, kind, n_iter=n_iter, seed=seed,
                                     jobs=jobs, verbose=verbose, threshold_rows=train,
-                                    folds_by=folds_by)
+                                    folds_by=folds_by, forest=forest)
         p = result.ensemble.predict_proba(store.x[test][:, columns])
         out.append(HeldOut(held, result.operating_threshold, test, p,
                            held_out_scores(store, test, p, result.operating_threshold)))
@@ -78,12 +79,13 @@ SPREAD_METRICS = ("balanced_accuracy", "roc_auc", "sky_removed", "non_sky_kept",
 def seed_spread(store: Samples, columns: np.ndarray, first: list[HeldOut], seeds: int,
                 kind: str = "rf", n_iter: int = 8,
                 balancing: samples.Balancing = samples.Balancing(),
-                seed: int = 0, jobs: int = 1, folds_by: str = "sources") -> dict[str, Any]:
+                seed: int = 0, jobs: int = 1, folds_by: str = "sources",
+                forest: fit.Forest | None = None) -> dict[str, Any]:
     """The left-out figures again with other random seeds (undersampling, search, forest):
     how far a single run's figure is from the next, so a change smaller than that is not read
     as progress. ``first`` is the run with ``seed`` itself, reused."""
     runs = [first] + [run(store, columns, kind, n_iter=n_iter, balancing=balancing,
-                          seed=seed + k, jobs=jobs, folds_by=folds_by)
+                          seed=seed + k, jobs=jobs, folds_by=folds_by, forest=forest)
                       for k in range(1, seeds)]
     per_source: dict[str, dict[str, list[float]]] = {}
     for held in runs:

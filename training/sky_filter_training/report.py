@@ -285,11 +285,15 @@ def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
                      f"{rnd['all']['mean_per_source_balanced_accuracy']:.3f} |")
     held_out = ("one source held out per fold" if summary.get("search_folds") == "sources"
                 else "groups held out")
-    lines += ["", f"## Hyperparameter search (RandomizedSearchCV on the training part, {held_out}"
-              "; balanced accuracy; of the candidates within 0.005 of the best, the cheapest is "
-              "kept)", "", "| params | mean balanced accuracy |", "|---|---|"]
-    for r in sorted(summary["search"], key=lambda r: -r["mean_balanced_accuracy"]):
-        lines.append(f"| {r['params']} | {r['mean_balanced_accuracy']:.3f} |")
+    if summary.get("fixed_forest"):
+        lines += ["", f"## No hyperparameter search: the forest was fixed (--forest "
+                  f"{summary['fixed_forest']})"]
+    else:
+        lines += ["", f"## Hyperparameter search (RandomizedSearchCV on the training part, "
+                  f"{held_out}; balanced accuracy; of the candidates within 0.005 of the best, "
+                  "the cheapest is kept)", "", "| params | mean balanced accuracy |", "|---|---|"]
+        for r in sorted(summary["search"], key=lambda r: -r["mean_balanced_accuracy"]):
+            lines.append(f"| {r['params']} | {r['mean_balanced_accuracy']:.3f} |")
     lines += ["", "## Figures", ""]
     for name, caption in figures.items():
         lines += [f"![{caption}]({name})", "", f"*{caption}*", ""]
