@@ -11,9 +11,9 @@ search per fit (as :mod:`few_shot` and :mod:`learning_curve`):
 - ``left_out``: without each source in turn, scored on every keypoint of it, for ``seeds``
   seeds (the undersampling and the forest).
 
-Its node count (the model file grows with it: about 50 bytes a node) and the node's
-classification time for 2000 keypoints are given beside the scores: what the forest would cost
-on a robot, the other half of the choice.
+Its node count (the model file grows with it: 0.25 MB for the shipped 4,921 nodes, 1.0 MB for
+44,608, 4.4 MB for 216,154) and the node's classification time for 2000 keypoints are given
+beside the scores: what the forest would cost on a robot, the other half of the choice.
 """
 
 from __future__ import annotations
