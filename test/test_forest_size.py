@@ -24,9 +24,9 @@ def test_a_forest_is_read_as_trees_depth_and_leaf():
     for bad in ("27:7", "27:seven:17", "0:7:17", "27:0:17", "27:7:0", ""):
         with pytest.raises(SettingsError, match="forest"):
             fit.Forest.parse(bad)
-    # the defaults parse as the CLI gives them
-    assert all(fit.Forest.parse(f"{t}:{'none' if d is None else d}:{leaf}")
-               == fit.Forest(t, d, leaf) for t, d, leaf in forest_size.FORESTS)
+    # the defaults parse back as the CLI gives them
+    assert [fit.Forest.parse(f.spec) for f in forest_size.FORESTS] == list(forest_size.FORESTS)
+    assert fit.Forest(100, None, 1).spec == "100:none:1"
 
 
 def test_each_forest_is_scored_on_the_validation_groups_and_on_every_left_out_source():

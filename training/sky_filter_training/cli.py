@@ -99,6 +99,7 @@ def _fixed_forest(args) -> fit.Forest | None:
 def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     out = Path(args.out)
     store = samples.load_store(out, image_ids)
+    forest = _fixed_forest(args)
     names = fit.feature_names(args.features)
     columns = column_indices(names)
     train, val = (samples.group_split(store, seed=args.seed) if args.split == "group"
@@ -110,7 +111,7 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     result = fit.search_and_fit(store, train_bal, columns, args.model, n_iter=args.n_iter,
                                 seed=args.seed, jobs=args.jobs, verbose=not args.quiet,
                                 threshold_rows=train, folds_by=args.search_folds,
-                                forest=_fixed_forest(args))
+                                forest=forest)
     src, lab = store.source[val], store.label[val]
     p = result.ensemble.predict_proba(store.x[val][:, columns])
     bd = store.boundary_distance[val]
@@ -226,10 +227,10 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
     feature sets of --compare-features, for the report's comparison table."""
     if not args.loso:
         return {}
+    forest = _fixed_forest(args)
     print("leave-one-source-out ...", file=sys.stderr)
     held = loso.run(store, columns, args.model, n_iter=args.n_iter, balancing=balancing,
-                    seed=args.seed, jobs=args.jobs, folds_by=args.search_folds,
-                                forest=_fixed_forest(args))
+                    seed=args.seed, jobs=args.jobs, folds_by=args.search_folds, forest=forest)
     mean, low = loso.mean_and_min(held)
     lab = store.label[np.concatenate([h.rows for h in held])]
     prob = np.concatenate([h.probability for h in held])
@@ -243,8 +244,7 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
     def spread_over_seeds(cols: np.ndarray, first: list[loso.HeldOut]) -> dict | None:
         return (loso.seed_spread(store, cols, first, args.loso_seeds, args.model,
                                  n_iter=args.n_iter, balancing=balancing, seed=args.seed,
-                                 jobs=args.jobs, folds_by=args.search_folds,
-                                forest=_fixed_forest(args))
+                                 jobs=args.jobs, folds_by=args.search_folds, forest=forest)
                 if args.loso_seeds > 1 else None)
 
     spread = spread_over_seeds(columns, held)
@@ -259,13 +259,11 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
         bal = balancing.rows(store, train, args.seed)
         r = fit.search_and_fit(store, bal, cols, args.model, n_iter=args.n_iter, seed=args.seed,
                                jobs=args.jobs, verbose=False, threshold_rows=train,
-                               folds_by=args.search_folds,
-                                forest=_fixed_forest(args))
+                               folds_by=args.search_folds, forest=forest)
         g = metrics.breakdown(store.label[val], r.ensemble.predict_proba(store.x[val][:, cols]),
                               store.source[val], store.boundary_distance[val], 0.5)["all"]
         h = loso.run(store, cols, args.model, n_iter=args.n_iter, balancing=balancing,
-                     seed=args.seed, jobs=args.jobs, folds_by=args.search_folds,
-                                forest=_fixed_forest(args))
+                     seed=args.seed, jobs=args.jobs, folds_by=args.search_folds, forest=forest)
         m, lo = loso.mean_and_min(h)
         set_spread = spread_over_seeds(cols, h)
         comparison.append({"features": set_name, "n_features": len(set_names),
@@ -548,8 +546,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _study_parser(sub, "forest-size", "what more or deeper trees buy on the cameras "
                       "trained on (grouped) and on one left out, with a model file's recipe "
                       "(its forest's size aside)", "forest_size.md")
-    p.add_argument("--forests", default=",".join(
-        f"{t}:{'none' if d is None else d}:{leaf}" for t, d, leaf in forest_size.FORESTS),
+    p.add_argument("--forests", default=",".join(f.spec for f in forest_size.FORESTS),
         help="comma-separated trees:depth:min_samples_leaf (depth none: unlimited)")
     p = sub.add_parser("run", help="extract, then fit, write the model and the report")
     data_args(p)

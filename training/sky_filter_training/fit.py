@@ -122,6 +122,11 @@ class Forest:
         depth = "unlimited" if self.depth is None else str(self.depth)
         return f"{self.trees} trees, depth {depth}, leaf {self.min_leaf}"
 
+    @property
+    def spec(self) -> str:
+        """What :meth:`parse` reads back."""
+        return f"{self.trees}:{'none' if self.depth is None else self.depth}:{self.min_leaf}"
+
     @classmethod
     def parse(cls, spec: str) -> Forest:
         """``trees:depth:leaf`` (depth ``none`` for unlimited): SettingsError when malformed."""

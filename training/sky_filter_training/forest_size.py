@@ -31,8 +31,8 @@ from .samples import Samples
 
 #: trees, depth (None: grown until leaves are pure or ``min_samples_leaf``), min_samples_leaf:
 #: the shipped forest's size, more of its trees, deeper ones, and scikit-learn's default forest
-FORESTS: tuple[tuple[int, int | None, int], ...] = (
-    (27, 7, 17), (64, 7, 17), (27, 10, 17), (32, 14, 2), (100, None, 1))
+FORESTS: tuple[fit.Forest, ...] = tuple(fit.Forest(*size) for size in (
+    (27, 7, 17), (64, 7, 17), (27, 10, 17), (32, 14, 2), (100, None, 1)))
 SETTINGS = ("grouped", "left_out")
 
 
@@ -61,30 +61,32 @@ def run(store: Samples, columns: np.ndarray, forests: tuple[fit.Forest, ...], ma
         split_seed: int = 0) -> tuple[list[Point], dict[fit.Forest, Cost]]:
     """Every forest on the grouped split (seed ``seed``) and with each source left out
     (``seeds`` seeds from ``seed``); its cost from the grouped fit."""
-    validation_groups = samples.held_out_groups(store.sources, store.groups, seed=split_seed)
-    in_validation = np.isin(store.group, sorted(validation_groups))
-    train, test = np.flatnonzero(~in_validation), np.flatnonzero(in_validation)
+    train, test = samples.group_split(store, seed=split_seed)
+    x_test, test_source = store.x[test][:, columns], store.source[test]
+    grouped_rows = balancing.rows(store, train, seed)
+    # per left-out source: its rows, their features, and each seed's balanced training rows,
+    # the same for every forest
+    left_out = {held: (np.flatnonzero(store.source == held),
+                       [(s, balancing.rows(store, np.flatnonzero(store.source != held), s))
+                        for s in range(seed, seed + seeds)])
+                for held in sorted(set(store.sources))}
     points: list[Point] = []
     costs: dict[fit.Forest, Cost] = {}
     for forest in forests:
         hyperparameters = forest.hyperparameters(max_features)
-        estimator = fit.fixed_fit(store, balancing.rows(store, train, seed), columns, kind,
-                                  hyperparameters, seed)
-        x_test = store.x[test][:, columns]
+        estimator = fit.fixed_fit(store, grouped_rows, columns, kind, hyperparameters, seed)
         p = estimator.predict_proba(x_test)[:, 1]
         for source in sorted(set(store.sources)):
-            mine = store.source[test] == source
+            mine = test_source == source
             points.append(Point(forest, "grouped", source, seed,
                                 metrics.scores(store.label[test][mine], p[mine], threshold)))
         ensemble = to_ensemble(estimator)
         costs[forest] = Cost(ensemble.n_nodes, fit.predict_ms_per_2000(ensemble, x_test))
-        for held in sorted(set(store.sources)):
-            rows = np.flatnonzero(store.source != held)
-            held_rows = np.flatnonzero(store.source == held)
-            for s in range(seed, seed + seeds):
-                p = fit.fixed_fit_probability(store, balancing.rows(store, rows, s), columns,
-                                              kind, hyperparameters, s,
-                                              store.x[held_rows][:, columns])
+        for held, (held_rows, fits) in left_out.items():
+            x_held = store.x[held_rows][:, columns]
+            for s, rows in fits:
+                p = fit.fixed_fit_probability(store, rows, columns, kind, hyperparameters, s,
+                                              x_held)
                 points.append(Point(forest, "left_out", held, s,
                                     metrics.scores(store.label[held_rows], p, threshold)))
     return points, costs
