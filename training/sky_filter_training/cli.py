@@ -7,6 +7,8 @@
     sky-filter-train few-shot --out DIR            # what k labelled frames of a camera buy
     sky-filter-train learning-curve --out DIR      # what more cameras or more frames would buy
     sky-filter-train forest-size --out DIR         # what bigger forests buy, seen and unseen
+    sky-filter-train blur --out DIR --degraded D   # what blurred frames cost, and what
+                                                   # training on blurred copies buys back
 """
 
 from __future__ import annotations
@@ -25,10 +27,12 @@ from sky_filter_ros.dense_mask import MaskSettings
 from sky_filter_ros.errors import SettingsError, SkyFilterError
 from sky_filter_ros.evaluation import datasets
 from sky_filter_ros.evaluation import scoring as metrics
+from sky_filter_ros.evaluation.degrade import Degradation
 from sky_filter_ros.features import OrbSettings, column_indices  # noqa: E402
 from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
 
 from . import (  # noqa: E402
+    blur,
     extract,
     few_shot,
     fit,
@@ -75,10 +79,17 @@ def cmd_extract(args) -> dict:
                  for i in [j for j in items if j.source == s][:args.limit_per_source]]
     summary = extract.run(items, _orb_from_args(args), Path(args.out), jobs=args.jobs,
                           progress=not args.quiet,
-                          convention=args.label_convention, mono=args.mono)
+                          convention=args.label_convention, mono=args.mono,
+                          degradation=_degradation(args))
     summary["skipped_at_read"] = col.skipped
     summary["image_ids"] = [i.image_id for i in items]
     return summary
+
+
+def _degradation(args) -> Degradation | None:
+    """The blur of ``--degrade`` (extract only), or None: the frames as they are."""
+    spec = getattr(args, "degrade", None)
+    return Degradation.parse(spec) if spec else None
 
 
 def _store_field(out: Path, key: str, default: str) -> str:
@@ -102,13 +113,17 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     forest = _fixed_forest(args)
     names = fit.feature_names(args.features)
     columns = column_indices(names)
+    copies_spec, copies = _training_copies(args, store)
     train, val = (samples.group_split(store, seed=args.seed) if args.split == "group"
                   else samples.random_split(store, seed=args.seed))
     balancing = _balancing(args)
-    train_bal = balancing.rows(store, train, args.seed)
-    print(f"{len(store)} keypoints, {len(train_bal)} balanced training rows, {len(val)} "
+    pool = samples.training_pool(store, copies)
+    train_bal = balancing.rows(pool, samples.with_copies(store, copies, train), args.seed)
+    copy_rows = int((train_bal >= len(store)).sum())
+    print(f"{len(store)} keypoints, {len(train_bal)} balanced training rows"
+          f"{f' ({copy_rows} of blurred copies)' if copies else ''}, {len(val)} "
           f"validation rows ({args.split} split)", file=sys.stderr)
-    result = fit.search_and_fit(store, train_bal, columns, args.model, n_iter=args.n_iter,
+    result = fit.search_and_fit(pool, train_bal, columns, args.model, n_iter=args.n_iter,
                                 seed=args.seed, jobs=args.jobs, verbose=not args.quiet,
                                 threshold_rows=train, folds_by=args.search_folds,
                                 forest=forest)
@@ -150,6 +165,7 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         "per_source_keypoints": {s: int((store.source == s).sum()) for s in set(store.sources)},
         "balanced_training_rows": int(len(train_bal)), "balancing": balancing.as_dict(),
         "search_folds": args.search_folds, "fixed_forest": args.forest or "",
+        "training_copies": copies_spec, "training_copy_rows": copy_rows,
         "split": args.split, "seed": args.seed,
         "terms": args.terms, "input": _store_field(out, "input", "colour"),
         "label_convention": _store_field(out, "label_convention", "as-labelled"),
@@ -174,7 +190,7 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         figures[name] = (f"{where}: model overlay at threshold 0.5 (sky blue, kept red) beside the "
                          "sky mask (orange = sky)")
     unseen = _unseen_camera(args, store, names, columns, headline, out, report_dir, figures,
-                            balancing)
+                            balancing, copies)
     if unseen:
         val_meta["leave_one_source_out"] = {
             "mean_per_source_balanced_accuracy": unseen["loso_mean"],
@@ -194,6 +210,7 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         "n_nodes": result.ensemble.n_nodes, "model_bytes": model_out.stat().st_size,
         "balancing": balancing.as_dict(), "balanced_training_rows": int(len(train_bal)),
         "search_folds": args.search_folds, "fixed_forest": args.forest or "",
+        "training_copies": copies_spec, "training_copy_rows": copy_rows,
         "feature_names": names, "orb": OrbSettings(**_orb_args(args)).to_dict(),
         "operating_threshold": result.operating_threshold, "predict_ms_per_2000": predict_ms,
         "predict_budget_ms": fit.PREDICT_BUDGET_MS, "validation": summary_validation,
@@ -222,7 +239,7 @@ def _over_seeds(spread: dict | None) -> dict:
 
 
 def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figures,
-                   balancing: samples.Balancing) -> dict:
+                   balancing: samples.Balancing, copies: samples.Samples | None) -> dict:
     """LOSO of the shipped feature set (with its failure gallery), and grouped + LOSO of the
     feature sets of --compare-features, for the report's comparison table."""
     if not args.loso:
@@ -230,7 +247,8 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
     forest = _fixed_forest(args)
     print("leave-one-source-out ...", file=sys.stderr)
     held = loso.run(store, columns, args.model, n_iter=args.n_iter, balancing=balancing,
-                    seed=args.seed, jobs=args.jobs, folds_by=args.search_folds, forest=forest)
+                    seed=args.seed, jobs=args.jobs, folds_by=args.search_folds, forest=forest,
+                    copies=copies)
     mean, low = loso.mean_and_min(held)
     lab = store.label[np.concatenate([h.rows for h in held])]
     prob = np.concatenate([h.probability for h in held])
@@ -244,7 +262,8 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
     def spread_over_seeds(cols: np.ndarray, first: list[loso.HeldOut]) -> dict | None:
         return (loso.seed_spread(store, cols, first, args.loso_seeds, args.model,
                                  n_iter=args.n_iter, balancing=balancing, seed=args.seed,
-                                 jobs=args.jobs, folds_by=args.search_folds, forest=forest)
+                                 jobs=args.jobs, folds_by=args.search_folds, forest=forest,
+                                 copies=copies)
                 if args.loso_seeds > 1 else None)
 
     spread = spread_over_seeds(columns, held)
@@ -256,14 +275,16 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
         set_names = list(fit.FEATURE_SETS[set_name])
         cols = column_indices(set_names)
         train, val = samples.group_split(store, seed=args.seed)
-        bal = balancing.rows(store, train, args.seed)
-        r = fit.search_and_fit(store, bal, cols, args.model, n_iter=args.n_iter, seed=args.seed,
+        pool = samples.training_pool(store, copies)
+        bal = balancing.rows(pool, samples.with_copies(store, copies, train), args.seed)
+        r = fit.search_and_fit(pool, bal, cols, args.model, n_iter=args.n_iter, seed=args.seed,
                                jobs=args.jobs, verbose=False, threshold_rows=train,
                                folds_by=args.search_folds, forest=forest)
         g = metrics.breakdown(store.label[val], r.ensemble.predict_proba(store.x[val][:, cols]),
                               store.source[val], store.boundary_distance[val], 0.5)["all"]
         h = loso.run(store, cols, args.model, n_iter=args.n_iter, balancing=balancing,
-                     seed=args.seed, jobs=args.jobs, folds_by=args.search_folds, forest=forest)
+                     seed=args.seed, jobs=args.jobs, folds_by=args.search_folds, forest=forest,
+                     copies=copies)
         m, lo = loso.mean_and_min(h)
         set_spread = spread_over_seeds(cols, h)
         comparison.append({"features": set_name, "n_features": len(set_names),
@@ -383,6 +404,67 @@ def cmd_forest_size(args) -> int:
     return 0
 
 
+def _blurred_store(args, path: str, columns: np.ndarray | None) -> tuple[str, samples.Samples]:
+    """A store extracted with --degrade (its spec, and its rows, with ``columns`` only when
+    given), refused unless it was made as the sample store of --out was, but blurred."""
+    folder = Path(path)
+    store = samples.load_store(folder)
+    if columns is not None:
+        store = samples.narrowed(store, columns)
+    spec = _store_field(folder, "degradation", "none")
+    if spec == "none":
+        raise SettingsError(f"{folder} holds sharp frames: extract it with --degrade")
+    for key, default in (("label_convention", "as-labelled"), ("input", "colour")):
+        mine, theirs = _store_field(folder, key, default), _store_field(Path(args.out), key,
+                                                                        default)
+        if mine != theirs:
+            raise SettingsError(f"{folder} has {key} {mine!r}, {args.out} has {theirs!r}")
+    return spec, store
+
+
+def _training_copies(args, store: samples.Samples) -> tuple[str, samples.Samples | None]:
+    """The blurred copies of --copies (their spec and rows) to train on beside ``store``, or
+    ("", None)."""
+    if not args.copies:
+        return "", None
+    if args.split != "group" or args.compare_random:
+        raise SettingsError("--copies: with the grouped split only (a random keypoint split "
+                            "would train on copies of the validation images)")
+    spec, copies = _blurred_store(args, args.copies, None)
+    samples.check_copies(store, copies, args.copies)
+    return spec, copies
+
+
+def cmd_blur(args) -> int:
+    loaded, store = _model_recipe(args)
+    meta = loaded.metadata
+    threshold = float(meta["operating_threshold"])
+    columns = column_indices(list(meta["feature_names"]))
+    store = samples.narrowed(store, columns)
+    degraded = dict(_blurred_store(args, d, columns) for d in args.degraded)
+    if len(degraded) < len(args.degraded):
+        raise SettingsError("--degraded: two stores were blurred alike; give each blur once")
+    copies_spec, copies = _blurred_store(args, args.copies, columns) if args.copies \
+        else ("", None)
+    hyperparameters = dict(meta["hyperparameters"])
+    points = blur.run(store, degraded, copies, np.arange(len(columns)), hyperparameters,
+                      threshold, seeds=args.seeds, balancing=samples.Balancing.from_dict(
+                          meta["training_data"].get("balancing")), seed=args.seed,
+                      split_seed=int(meta["training_data"].get("seed", 0)))
+    copies_words = (f"; blurred training copies: {args.copies} ({copies_spec}, "
+                    f"{len(copies.image_ids)} images)" if copies else "")
+    text = (f"# Blurred frames: {loaded.model_id}\n\n"
+            f"Store {args.out} ({len(store.image_ids)} images); degraded copies of its images: "
+            + ", ".join(f"{d} ({spec})" for d, spec in zip(args.degraded, degraded, strict=True))
+            + f"{copies_words}. The model file's {len(columns)} features, forest "
+            f"{hyperparameters} and balancing, no search per fit.\n\n"
+            + blur.markdown(points, threshold))
+    _write_study(args, "blur.md", text, {"model": loaded.model_id, "threshold": threshold,
+                                         "copies": copies_spec,
+                                         "per_recipe": blur.summary(points)})
+    return 0
+
+
 def cmd_mask(args) -> int:
     items = _collection(args).items
     if args.limit_per_source:
@@ -463,6 +545,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--forest", help="trees:depth:min_samples_leaf (depth none: unlimited): "
                        "fit this forest instead of searching, for a model of a camera whose "
                        "frames are in training (README: your own camera); e.g. 32:14:2")
+        p.add_argument("--copies", help="a store of the same images extracted with "
+                       "--degrade random-blur: train on these blurred copies too (each fit on "
+                       "the copies of its own training images), for a camera whose frames are "
+                       "often soft or motion-blurred (README: blurred frames)")
         p.add_argument("--split", choices=["group", "random"], default="group")
         p.add_argument("--compare-random", action="store_true",
                        help="also fit on the random 80/20 split and report it side by side")
@@ -495,6 +581,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("extract", help="step 1: keypoints, features, labels per image")
     data_args(p)
     common(p)
+    p.add_argument("--degrade", help="store a blurred copy of every image instead: "
+                   "gauss:SIGMA, motion:LENGTH or random-blur (for sky-filter-train blur)")
     p = sub.add_parser("fit", help="steps 2-5 on an existing sample store")
     common(p)
     fit_args(p)
@@ -548,6 +636,13 @@ def build_parser() -> argparse.ArgumentParser:
                       "(its forest's size aside)", "forest_size.md")
     p.add_argument("--forests", default=",".join(f.spec for f in forest_size.FORESTS),
         help="comma-separated trees:depth:min_samples_leaf (depth none: unlimited)")
+    p = _study_parser(sub, "blur", "what blurred frames cost the model, on the cameras "
+                      "trained on and on one left out, and what training on blurred copies "
+                      "buys back, with a model file's recipe", "blur.md")
+    p.add_argument("--degraded", nargs="+", required=True,
+                   help="stores of the same images extracted with --degrade (gauss:1, ...)")
+    p.add_argument("--copies", help="a store of the same images extracted with --degrade "
+                   "random-blur: also train on these copies beside the sharp rows")
     p = sub.add_parser("run", help="extract, then fit, write the model and the report")
     data_args(p)
     common(p)
@@ -584,7 +679,10 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_learning_curve(args)
         if args.command == "forest-size":
             return cmd_forest_size(args)
+        if args.command == "blur":
+            return cmd_blur(args)
         _fixed_forest(args)  # a malformed --forest is refused before the extraction
+        _degradation(args)  # and so is a malformed --degrade
         if args.command == "extract":
             cmd_extract(args)
             return 0

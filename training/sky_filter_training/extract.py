@@ -24,6 +24,7 @@ from joblib import Parallel, delayed
 from sky_filter_ros import features
 from sky_filter_ros.errors import DatasetError
 from sky_filter_ros.evaluation.datasets import LabelledImage
+from sky_filter_ros.evaluation.degrade import Degradation
 from sky_filter_ros.evaluation.labels import label_keypoints, tree_convention
 from sky_filter_ros.features import OrbSettings
 
@@ -33,14 +34,19 @@ def sample_path(out_dir: Path, item: LabelledImage) -> Path:
 
 
 def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path,
-                convention: str = "as-labelled", mono: bool = False) -> dict:
+                convention: str = "as-labelled", mono: bool = False,
+                degradation: Degradation | None = None) -> dict:
     """Extract one image into its sample file; returns counts or the reason it was skipped.
 
     ``convention``: ``tree`` relabels the mask first as CamVid and ADE20K label trees (the sky
     between branches becomes tree, :func:`~sky_filter_ros.evaluation.labels.tree_convention`).
     ``mono``: the image as a greyscale camera gives it (for a model of mono cameras).
+    ``degradation``: a blurred copy of the image instead
+    (:mod:`~sky_filter_ros.evaluation.degrade`); the labels are the mask's, at the copy's own
+    keypoints.
     """
     kind = "mono" if mono else "colour"
+    blur = degradation.spec if degradation else "none"
     target = sample_path(out_dir, item)
     if target.exists():
         with np.load(target) as done:
@@ -53,6 +59,10 @@ def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path,
             if made_from != kind:
                 raise DatasetError(f"{target} was extracted from {made_from} images, not "
                                    f"{kind}: extract into another --out")
+            made_blur = str(done["degradation"]) if "degradation" in done else "none"
+            if made_blur != blur:
+                raise DatasetError(f"{target} was extracted with degradation {made_blur!r}, "
+                                   f"not {blur!r}: extract into another --out")
             return {"image_id": item.image_id, "keypoints": int(len(done["label"])),
                     "resumed": True}
     try:
@@ -61,6 +71,8 @@ def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path,
         return {"image_id": item.image_id, "skipped": str(exc)}
     if convention == "tree":
         sky = tree_convention(sky)
+    if degradation is not None:  # the optics blur the scene before a mono sensor greys it
+        image = degradation.apply(image, item.image_id)
     if mono:
         image = features.as_mono(image)
     keypoints, x, fov = features.extract(image, orb)
@@ -74,21 +86,23 @@ def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path,
         boundary_distance=labels.boundary_distance[k], points=keypoints.points[k],
         descriptors=keypoints.descriptors[k], image_id=item.image_id, source=item.source,
         group=item.group, image_path=str(item.image_path), label_convention=convention,
-        input=kind,
+        input=kind, degradation=blur,
         fov=np.array([fov.center_x, fov.center_y, fov.radius, float(fov.is_circle)]))
     os.replace(tmp, target)
     return {"image_id": item.image_id, "keypoints": int(k.sum()), "void_dropped": int((~k).sum())}
 
 
 def run(items: list[LabelledImage], orb: OrbSettings, out_dir: Path, jobs: int = 1,
-        progress: bool = True, convention: str = "as-labelled", mono: bool = False) -> dict:
+        progress: bool = True, convention: str = "as-labelled", mono: bool = False,
+        degradation: Degradation | None = None) -> dict:
     """Extract every item (in parallel over images); print keypoints/s and peak memory."""
     from tqdm import tqdm
 
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     results = []
-    tasks = (delayed(extract_one)(item, orb, out_dir, convention, mono) for item in items)
+    tasks = (delayed(extract_one)(item, orb, out_dir, convention, mono, degradation)
+             for item in items)
     runner = Parallel(n_jobs=jobs, return_as="generator", batch_size=1)
     for r in tqdm(runner(tasks), total=len(items), desc="extract", unit="img",
                   disable=not progress, file=sys.stderr):

@@ -285,6 +285,11 @@ def write(out_dir: Path, summary: dict, figures: dict[str, str]) -> Path:
                      f"{rnd['all']['mean_per_source_balanced_accuracy']:.3f} |")
     held_out = ("one source held out per fold" if summary.get("search_folds") == "sources"
                 else "groups held out")
+    if summary.get("training_copies"):
+        lines += ["", f"Trained also on blurred copies of its training images (--copies, "
+                  f"{summary['training_copies']}): {summary['training_copy_rows']} of the "
+                  f"{summary['balanced_training_rows']} balanced training rows; every figure "
+                  "scores the sharp frames."]
     if summary.get("fixed_forest"):
         lines += ["", f"## No hyperparameter search: the forest was fixed (--forest "
                   f"{summary['fixed_forest']})"]

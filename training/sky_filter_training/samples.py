@@ -13,12 +13,12 @@ split leaks the validation scenes into training. ``random`` reproduces the sourc
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from sky_filter_ros.errors import DatasetError
+from sky_filter_ros.errors import DatasetError, SettingsError
 
 
 @dataclass
@@ -70,6 +70,55 @@ def load_store(out_dir: Path, image_ids: list[str] | None = None) -> Samples:
     cat = {k: np.concatenate(v) for k, v in parts.items()}
     return Samples(cat["x"], cat["label"].astype(bool), cat["sky_share"],
                    cat["boundary_distance"], cat["image"], ids, sources, groups, paths)
+
+
+def narrowed(samples: Samples, columns: np.ndarray) -> Samples:
+    """The store with only ``columns`` of its features (in that order): a study that holds
+    several stores at once keeps the model's columns only, a sixth of the store."""
+    return replace(samples, x=np.ascontiguousarray(samples.x[:, columns]))
+
+
+def concat(first: Samples, second: Samples) -> Samples:
+    """Both stores' rows as one store, ``first``'s first; ``second``'s images keep their ids,
+    sources and groups (blurred copies of ``first``'s images stay in their groups, so a split
+    by group never puts a copy on the other side of its image)."""
+    return Samples(np.concatenate([first.x, second.x]),
+                   np.concatenate([first.label, second.label]),
+                   np.concatenate([first.sky_share, second.sky_share]),
+                   np.concatenate([first.boundary_distance, second.boundary_distance]),
+                   np.concatenate([first.image, second.image + len(first.image_ids)]),
+                   first.image_ids + second.image_ids, first.sources + second.sources,
+                   first.groups + second.groups, first.image_paths + second.image_paths)
+
+
+def check_copies(store: Samples, other: Samples, name: str) -> None:
+    """SettingsError unless ``other`` holds copies of ``store``'s images only, in their
+    sources and groups: a copy of an image the split does not know could land on either side."""
+    known = dict(zip(store.image_ids, zip(store.sources, store.groups, strict=True),
+                     strict=True))
+    for image_id, source, group in zip(other.image_ids, other.sources, other.groups,
+                                       strict=True):
+        if known.get(image_id) != (source, group):
+            raise SettingsError(f"{name} holds {image_id} ({group}), which the sample store "
+                                "does not: extract both from the same data")
+
+
+def training_pool(store: Samples, copies: Samples | None) -> Samples:
+    """What a fit draws its rows from: ``store``, and after its rows the ``copies`` (blurred
+    copies of its images, ``sky-filter-train extract --degrade random-blur``) when given, so
+    that ``store``'s row indices hold in the pool."""
+    return store if copies is None else concat(store, copies)
+
+
+def with_copies(store: Samples, copies: Samples | None, rows: np.ndarray) -> np.ndarray:
+    """``rows`` of ``store`` and, in :func:`training_pool`'s indexing, every row of the copies
+    of their images: a fit trains on the copies of its own training images only, so a copy
+    never scores its own image's fit."""
+    if copies is None:
+        return rows
+    trained = [store.image_ids[i] for i in np.unique(store.image[rows])]
+    mine = np.flatnonzero(np.isin(np.asarray(copies.image_ids)[copies.image], trained))
+    return np.concatenate([rows, len(store) + mine])
 
 
 def balance(samples: Samples, rows: np.ndarray, per_class: int | None = None,
