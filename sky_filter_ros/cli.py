@@ -119,7 +119,9 @@ def _bag_images(bag_path: str, topic: str | None) -> Any:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from .evaluation import datasets, evaluate
+    from .evaluation.degrade import Degradation
 
+    degradation = Degradation.parse(args.degrade) if args.degrade else None
     if args.bag:
         items: list[Any] = datasets.bag_frames(_bag_images(args.bag, args.topic), args.masks,
                                                Path(args.bag).name)
@@ -141,7 +143,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     # by default the masks are read the way the model learnt them (recorded in its file)
     convention = args.label_convention or sky_filter.model.label_convention
     summary = evaluate.evaluate(sky_filter, items, Path(args.out) if args.out else None,
-                                fit_items, convention, args.mono)
+                                fit_items, convention, args.mono, degradation)
     print(f"label convention: {convention}; input: {summary['input']}")
     print(evaluate.table(summary))
     print(evaluate.trade_off_table(summary))
@@ -149,7 +151,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
           f"(chosen on {summary['static_mask_fit_on']}); ms per frame: "
           f"{json.dumps({k: round(v, 1) for k, v in summary['ms_per_frame'].items()})}")
     if args.dense_mask:
-        masks = evaluate.evaluate_masks(sky_filter, items, args.mono)
+        masks = evaluate.evaluate_masks(sky_filter, items, args.mono, degradation)
         print("dense mask: ORB detecting with ~/mask; sky share / non-sky found outside and "
               f"inside the {evaluate.mask_scoring.BAND_PX} px band around the true sky boundary")
         print(evaluate.mask_table(masks))
@@ -314,6 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mono", action="store_true",
                    help="feed every frame as a greyscale camera gives it (mono8): what a "
                    "monochrome camera gets from the colour-trained model")
+    p.add_argument("--degrade", help="blur every frame first: gauss:SIGMA, motion:LENGTH or "
+                   "random-blur (README: blurred frames); the masks stay as they are")
     p.add_argument("--dense-mask", action="store_true",
                    help="also judge the dense mask (~/mask) as a SLAM front end uses it")
     _add_filter_options(p)

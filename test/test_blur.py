@@ -230,3 +230,24 @@ def test_fit_with_blurred_copies(tmp_path, tree_sample_store, blurred_stores):
     bad = subprocess.run([*command[:-1], str(tree_sample_store)], capture_output=True,
                          text=True, timeout=300)
     assert bad.returncode == 2 and "holds sharp frames" in bad.stderr
+
+
+def test_evaluate_blurred_frames_through_the_node_pipeline(tmp_path):
+    """``sky-filter evaluate --degrade`` scores the blurred frames against the sharp masks; on
+    the upward fisheye samples the shipped model then keeps fewer non-sky keypoints, the
+    weakness the blur study measures."""
+    kept = {}
+    for spec in (None, "gauss:2"):
+        out = tmp_path / (spec or "sharp").replace(":", "")
+        run = subprocess.run([console_script("sky-filter"), "evaluate", str(SAMPLES), "--out",
+                              str(out), *(["--degrade", spec] if spec else [])],
+                             capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["input"] == ("colour, blurred (gauss:2)" if spec else "colour")
+        kept[spec] = summary["per_source"]["fisheye_gnss_sky"]["model"]["all"][
+            "non_sky_kept_share"]
+    assert kept["gauss:2"] < kept[None] - 0.05
+    bad = subprocess.run([console_script("sky-filter"), "evaluate", str(SAMPLES), "--degrade",
+                          "motion:1"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "--degrade: gauss:SIGMA" in bad.stderr

@@ -22,6 +22,7 @@ from ..fov import FieldOfView, detect_fov
 from ..pipeline import SkyFilter
 from . import mask_scoring, scoring, sky_detector
 from .datasets import LabelledImage
+from .degrade import Degradation
 from .labels import label_keypoints, tree_convention
 
 STATIC_FRACTIONS = np.round(np.arange(0.05, 0.96, 0.05), 2)
@@ -44,13 +45,23 @@ class ImageScore:
     shen_wang_ms: float
 
 
+def as_fed(image: np.ndarray, item: LabelledImage, mono: bool,
+           degradation: Degradation | None) -> np.ndarray:
+    """The frame as the evaluation feeds it: blurred first (``degradation``: the optics),
+    then greyed (``mono``: the sensor)."""
+    if degradation is not None:
+        image = degradation.apply(image, item.image_id)
+    return as_mono(image) if mono else image
+
+
 def score_image(sky_filter: SkyFilter, item: LabelledImage, convention: str = "as-labelled",
-                mono: bool = False) -> tuple[ImageScore, np.ndarray, FieldOfView]:
+                mono: bool = False, degradation: Degradation | None = None,
+                ) -> tuple[ImageScore, np.ndarray, FieldOfView]:
     """One image's keypoints scored against its mask, as labelled or in the tree convention;
-    ``mono``: as a greyscale camera would give the frame (mono8), colour discarded."""
+    ``mono``: as a greyscale camera would give the frame (mono8), colour discarded;
+    ``degradation``: a blurred copy of the frame (:mod:`.degrade`), scored against the mask."""
     image, sky, void = item.load()
-    if mono:
-        image = as_mono(image)
+    image = as_fed(image, item, mono, degradation)
     if convention == "tree":
         sky = tree_convention(sky)
     t0 = time.perf_counter()
@@ -170,11 +181,12 @@ def trade_off_table(summary: dict) -> str:
 
 def evaluate(sky_filter: SkyFilter, items: list[LabelledImage], out_dir: Path | None,
              fit_items: list[LabelledImage] | None = None,
-             convention: str = "as-labelled", mono: bool = False) -> dict:
+             convention: str = "as-labelled", mono: bool = False,
+             degradation: Degradation | None = None) -> dict:
     """Score every item; write summary.json and overlays (beside the masks' names) to out_dir."""
     scores = []
     for item in items:
-        score, image, fov = score_image(sky_filter, item, convention, mono)
+        score, image, fov = score_image(sky_filter, item, convention, mono, degradation)
         scores.append(score)
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
@@ -184,14 +196,15 @@ def evaluate(sky_filter: SkyFilter, items: list[LabelledImage], out_dir: Path | 
                                  f"{len(is_sky)}")
             cv2.imwrite(str(out_dir / (item.image_id.replace("/", "__") + "_overlay.png")), drawn)
     fit_scores = scores if fit_items is None else [
-        score_image(sky_filter, i, convention, mono)[0] for i in fit_items]
+        score_image(sky_filter, i, convention, mono, degradation)[0] for i in fit_items]
     fractions = fit_static_fractions(fit_scores)
     summary = summarise(scores, fractions)
     summary["model_id"] = sky_filter.model.model_id
     summary["sky_threshold"] = sky_filter.settings.sky_threshold
     summary["images"] = len(items)
     summary["label_convention"] = convention
-    summary["input"] = "mono (greyscale)" if mono else "colour"
+    summary["input"] = ("mono (greyscale)" if mono else "colour") + (
+        f", blurred ({degradation.spec})" if degradation else "")
     summary["static_mask_fit_on"] = "the evaluated images (optimistic for the static mask)" \
         if fit_items is None else f"{len(fit_items)} separate images"
     if out_dir is not None:
@@ -213,8 +226,8 @@ def table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def evaluate_masks(sky_filter: SkyFilter, items: list[LabelledImage],
-                   mono: bool = False) -> dict[str, dict[str, float]]:
+def evaluate_masks(sky_filter: SkyFilter, items: list[LabelledImage], mono: bool = False,
+                   degradation: Degradation | None = None) -> dict[str, dict[str, float]]:
     """The filter's dense mask on every item, judged as a SLAM front end uses it
     (:mod:`~sky_filter_ros.evaluation.mask_scoring`), per source and pooled. Each image is its
     own camera here: its field of view is detected on it."""
@@ -222,8 +235,7 @@ def evaluate_masks(sky_filter: SkyFilter, items: list[LabelledImage],
     counts = []
     for item in items:
         image, sky, void = item.load()
-        if mono:
-            image = as_mono(image)
+        image = as_fed(image, item, mono, degradation)
         fov = detect_fov(image, sky_filter.settings.fov.margin) \
             if sky_filter.settings.fov.mode == "auto" else None
         result = sky_filter.process(image, fov=fov, with_mask=True)
