@@ -28,6 +28,9 @@ from .settings import check_fields, setting
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "models" / "sky_filter_default.joblib"
 #: the shipped model for greyscale cameras (trained on the same images, greyed)
 MONO_MODEL_PATH = DEFAULT_MODEL_PATH.parent / "sky_filter_mono.joblib"
+#: trained also on blurred copies of the images (README "Blurred frames"): for a camera whose
+#: frames are often motion-blurred or soft
+BLUR_MODEL_PATH = DEFAULT_MODEL_PATH.parent / "sky_filter_blur.joblib"
 DEFAULT_MAX_IMAGE_PIXELS = 16_000_000
 
 

@@ -251,3 +251,27 @@ def test_evaluate_blurred_frames_through_the_node_pipeline(tmp_path):
     bad = subprocess.run([console_script("sky-filter"), "evaluate", str(SAMPLES), "--degrade",
                           "motion:1"], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "--degrade: gauss:SIGMA" in bad.stderr
+
+
+def test_the_shipped_blur_model_keeps_more_of_a_blurred_frames_non_sky_keypoints():
+    """The third shipped model: the default's recipe and features, trained also on blurred
+    copies; on the blurred upward fisheye samples it keeps more non-sky keypoints than the
+    default model does (README "Blurred frames" gives the figures on unseen cameras)."""
+    from sky_filter_ros.evaluation.evaluate import score_image
+    from sky_filter_ros.pipeline import BLUR_MODEL_PATH, SkyFilter
+
+    default, blurred = SkyFilter.load(), SkyFilter.load(BLUR_MODEL_PATH)
+    meta = blurred.model.metadata
+    assert meta["training_data"]["training_copies"] == "random-blur"
+    assert meta["training_data"]["training_copy_rows"] > 0
+    assert blurred.model.feature_names == default.model.feature_names
+    items = [i for i in datasets.manifest(SAMPLES / "manifest.tsv").items
+             if i.source == "fisheye_gnss_sky"]
+    kept = {}
+    for name, f in (("default", default), ("blur", blurred)):
+        scores = [score_image(f, i, "tree", degradation=Degradation.parse("gauss:2"))[0]
+                  for i in items]
+        label = np.concatenate([s.label for s in scores])
+        called = np.concatenate([s.model for s in scores])
+        kept[name] = float((~called[~label]).mean())
+    assert kept["blur"] > kept["default"] + 0.05

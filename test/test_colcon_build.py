@@ -39,8 +39,11 @@ def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
     node = install / "lib" / "sky_filter_ros" / "sky_filter_node"
     assert node.is_file()
     models = sorted(install.glob("lib/python3*/site-packages/sky_filter_ros/models/*.joblib"))
-    assert [m.name for m in models] == ["sky_filter_default.joblib", "sky_filter_mono.joblib"]
-    site = models[0].parents[2]
+    names = [m.name for m in models]
+    assert names == ["sky_filter_blur.joblib", "sky_filter_default.joblib",
+                     "sky_filter_mono.joblib"]
+    default = models[names.index("sky_filter_default.joblib")]
+    site = default.parents[2]
     run_env = local_dds.environment(DOMAIN_ID, {**env, "PYTHONPATH": str(site)})
     proc = subprocess.Popen([str(node), "--ros-args", "-r", "__ns:=/colcon", "--params-file",
                              str(share / "config" / "sky_filter.yaml")], env=run_env,
@@ -53,7 +56,7 @@ def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
                 break
         text = "".join(lines)
         assert "ready in" in text, text
-        assert str(models[0]) in text  # the installed model, not the source tree's
+        assert str(default) in text  # the installed model, not the source tree's
     finally:
         proc.terminate()
         proc.wait(10)
