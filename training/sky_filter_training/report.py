@@ -454,7 +454,8 @@ def model_card(summary: dict) -> str:
         f"`sky_threshold`): {summary['operating_threshold']:.2f}.",
         f"- **ORB settings of training**: {summary['orb']}.",
         "- **Made by**: the commands in the README (\"Training a model\"; \"Greyscale (mono) "
-        "cameras\" for the mono model); this card by `sky-filter-train card "
+        "cameras\" for the mono model, \"Blurred frames\" for the blur model); this card by "
+        "`sky-filter-train card "
         f"{summary.get('report_path', 'docs/model_report/report.json')}` from the report and "
         "the file.",
         f"- **Input**: {summary.get('input', 'colour')} frames"
@@ -465,7 +466,11 @@ def model_card(summary: dict) -> str:
         f"convention: **{summary.get('label_convention', 'as-labelled')}**"
         + (" (every mask relabelled as CamVid and ADE20K label trees: the sky seen between "
            "branches counts as tree; README, Accuracy)"
-           if summary.get("label_convention") == "tree" else " (the masks as they are)") + ".",
+           if summary.get("label_convention") == "tree" else " (the masks as they are)") + "."
+        + (f" Trained also on blurred copies of its training images (`--copies`, "
+           f"{summary['training_copies']}: {summary['training_copy_rows']} of the "
+           f"{summary['balanced_training_rows']} balanced rows)."
+           if summary.get("training_copies") else ""),
         f"- **Terms of the data**: {summary.get('terms') or 'see the README'}. This model file "
         "is made from them and is for research use.",
         f"- **Seen cameras** (grouped split, held-out groups "
