@@ -24,9 +24,10 @@ code='
 import hashlib, json, sys, cv2, numpy as np, sklearn
 from sky_filter_ros import masked_image
 from sky_filter_ros.ros.sample_bag import sample_images
-from sky_filter_ros.pipeline import MONO_MODEL_PATH, SkyFilter
+from sky_filter_ros.pipeline import BLUR_MODEL_PATH, MONO_MODEL_PATH, SkyFilter
 out = {}
-for name, f in (("colour", SkyFilter.load()), ("mono", SkyFilter.load(MONO_MODEL_PATH))):
+for name, f in (("colour", SkyFilter.load()), ("mono", SkyFilter.load(MONO_MODEL_PATH)),
+                ("blur", SkyFilter.load(BLUR_MODEL_PATH))):
     for stem, image, _ in sample_images():
         r = f.process(image, with_mask=True)
         out[f"{name}/{stem}"] = [np.concatenate([r.points.ravel(), r.sky_probability]).tolist(),
@@ -43,7 +44,7 @@ a, b = (json.load(open(x)) for x in sys.argv[1:])
 same = a["out"] == b["out"]
 print(f"python/opencv/numpy/sklearn {a['versions']} vs {b['versions']}: "
       f"{'identical' if same else 'DIFFERENT'} keypoints, sky probabilities, masks and "
-      f"masked images (colour and mono models) on "
-      f"{len(a['out']) // 2} sample frames")
+      f"masked images (colour, mono and blur models) on "
+      f"{len(a['out']) // 3} sample frames")
 sys.exit(0 if same else 1)
 PY

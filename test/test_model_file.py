@@ -15,7 +15,12 @@ from sklearn.ensemble import (
 )
 
 from sky_filter_ros import model
-from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH, SkyFilter
+from sky_filter_ros.pipeline import (
+    BLUR_MODEL_PATH,
+    DEFAULT_MODEL_PATH,
+    MONO_MODEL_PATH,
+    SkyFilter,
+)
 from sky_filter_training.convert import to_ensemble
 
 
@@ -77,11 +82,13 @@ def test_a_tree_deeper_than_its_stated_depth_is_refused(tmp_path, saved):
         model.load(path)
 
 
-def test_shipped_model_reproduces_scikit_learn():
-    """The shipped file carries rows and scikit-learn's own probabilities for them."""
-    raw = joblib.load(DEFAULT_MODEL_PATH)
+@pytest.mark.parametrize("path", [DEFAULT_MODEL_PATH, MONO_MODEL_PATH, BLUR_MODEL_PATH],
+                         ids=lambda p: p.stem)
+def test_shipped_model_reproduces_scikit_learn(path):
+    """Each shipped file carries rows and scikit-learn's own probabilities for them."""
+    raw = joblib.load(path)
     assert {"check_x", "check_p"} <= set(raw["arrays"])
-    m = model.load(DEFAULT_MODEL_PATH)
+    m = model.load(path)
     spec_x, spec_p = raw["arrays"]["check_x"], raw["arrays"]["check_p"]
     x = np.frombuffer(spec_x["data"], spec_x["dtype"]).reshape(spec_x["shape"])
     p = np.frombuffer(spec_p["data"], spec_p["dtype"]).reshape(spec_p["shape"])

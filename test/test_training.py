@@ -17,7 +17,7 @@ from sky_filter_ros.evaluation import datasets, scoring
 from sky_filter_ros.evaluation.labels import label_keypoints, tree_convention
 from sky_filter_ros.features import OrbSettings
 from sky_filter_ros.fov import detect_fov
-from sky_filter_ros.pipeline import SkyFilter
+from sky_filter_ros.pipeline import BLUR_MODEL_PATH, SkyFilter
 from sky_filter_training import extract, fit, samples
 
 
@@ -314,9 +314,10 @@ def test_tiny_mask_run_adds_a_mask_forest_and_keeps_the_keypoint_model(tmp_path)
     assert f.has_mask and f.process(image, with_mask=True).usable.shape == image.shape[:2]
 
 
-def test_shipped_model_reproduces_its_recorded_validation(shared_data):
-    """The headline figure of the shipped model, recomputed through the node's pipeline."""
-    f = SkyFilter.load()
+@pytest.mark.parametrize("path", [None, BLUR_MODEL_PATH], ids=["default", "blur"])
+def test_shipped_model_reproduces_its_recorded_validation(shared_data, path):
+    """The headline figure of a shipped colour model, recomputed through the node's pipeline."""
+    f = SkyFilter.load(path)
     meta = f.model.metadata
     groups = set(meta["validation"]["groups"])
     items = [i for i in datasets.open_any(shared_data).items
