@@ -224,6 +224,19 @@ def test_fit_with_blurred_copies(tmp_path, tree_sample_store, blurred_stores):
     assert 0 < copy_rows < training["balanced_training_rows"]
     assert f"(--copies, random-blur): {copy_rows} of the " in (report_dir / "report.md").read_text()
     assert f"({copy_rows} of blurred copies)" in run.stderr
+    assert "training copies: 8 of the store's 8 images, blurred random-blur" in run.stderr
+    # a store of a few of the images takes the copies of those images only (run
+    # --limit-per-source), whatever else the copies' store holds
+    from argparse import Namespace
+
+    from sky_filter_training import cli
+
+    few = samples.load_store(tree_sample_store)
+    few = samples.load_store(tree_sample_store, few.image_ids[:3])
+    spec, copies = cli._training_copies(Namespace(
+        copies=str(blurred_stores["random-blur"]), split="group", compare_random=False,
+        out=str(tree_sample_store)), few)
+    assert spec == "random-blur" and copies.image_ids == few.image_ids
     bad = subprocess.run([*command, "--split", "random"], capture_output=True, text=True,
                          timeout=300)
     assert bad.returncode == 2 and "--copies: with the grouped split only" in bad.stderr

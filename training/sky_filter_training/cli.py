@@ -404,11 +404,13 @@ def cmd_forest_size(args) -> int:
     return 0
 
 
-def _blurred_store(args, path: str, columns: np.ndarray | None) -> tuple[str, samples.Samples]:
-    """A store extracted with --degrade (its spec, and its rows, with ``columns`` only when
-    given), refused unless it was made as the sample store of --out was, but blurred."""
+def _blurred_store(args, path: str, columns: np.ndarray | None,
+                   image_ids: list[str] | None = None) -> tuple[str, samples.Samples]:
+    """A store extracted with --degrade (its spec, and its rows: of ``image_ids`` only, and
+    with ``columns`` only, when given), refused unless it was made as the sample store of
+    --out was, but blurred."""
     folder = Path(path)
-    store = samples.load_store(folder)
+    store = samples.load_store(folder, image_ids)
     if columns is not None:
         store = samples.narrowed(store, columns)
     spec = _store_field(folder, "degradation", "none")
@@ -430,8 +432,11 @@ def _training_copies(args, store: samples.Samples) -> tuple[str, samples.Samples
     if args.split != "group" or args.compare_random:
         raise SettingsError("--copies: with the grouped split only (a random keypoint split "
                             "would train on copies of the validation images)")
-    spec, copies = _blurred_store(args, args.copies, None)
+    # the copies of the store's images only: ``run --limit-per-source`` trains on a few
+    spec, copies = _blurred_store(args, args.copies, None, store.image_ids)
     samples.check_copies(store, copies, args.copies)
+    print(f"training copies: {len(copies.image_ids)} of the store's {len(store.image_ids)} "
+          f"images, blurred {spec}", file=sys.stderr)
     return spec, copies
 
 
