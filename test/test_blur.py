@@ -195,15 +195,15 @@ def test_a_fit_takes_the_copies_of_its_own_training_images_only():
     store = study_store()
     copies = study_store(inverted=("b",))
     pool = samples.training_pool(store, copies)
-    assert len(pool) == 2 * len(store) and samples.training_pool(store, None) is store
-    np.testing.assert_array_equal(pool.x[:len(store)], store.x)  # the store's rows hold
+    assert len(pool.samples) == 2 * len(store) and samples.training_pool(store).samples is store
+    np.testing.assert_array_equal(pool.samples.x[:len(store)], store.x)  # the store's rows hold
     a0 = np.flatnonzero(store.group == "a/0")
-    rows = samples.with_copies(store, copies, a0)
+    rows = pool.rows(a0)
     np.testing.assert_array_equal(rows[:len(a0)], a0)
-    assert set(pool.image_ids[i] for i in np.unique(pool.image[rows])) == {"a/0"}
+    assert set(pool.samples.image_ids[i] for i in np.unique(pool.samples.image[rows])) == {"a/0"}
     assert len(rows) == 2 * len(a0)
-    np.testing.assert_array_equal(pool.label[rows[len(a0):]], store.label[a0])
-    assert samples.with_copies(store, None, a0) is a0
+    np.testing.assert_array_equal(pool.samples.label[rows[len(a0):]], store.label[a0])
+    assert samples.training_pool(store).rows(a0) is a0
 
 
 def test_fit_with_blurred_copies(tmp_path, tree_sample_store, blurred_stores):

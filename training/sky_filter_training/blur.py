@@ -50,7 +50,8 @@ def run(store: Samples, degraded: dict[str, Samples], copies: Samples | None,
     """Every recipe (``copies``: the blurred training copies, or None for ``sharp`` only) on
     the grouped split (seed ``seed``) and with each source left out (``seeds`` seeds from
     ``seed``), scored on the sharp store and on each of ``degraded`` (by name)."""
-    for name, other in {**degraded, **({"the copies": copies} if copies else {})}.items():
+    for name, other in {**degraded,
+                        **({"the copies": copies} if copies is not None else {})}.items():
         samples.check_copies(store, other, name)
     validation = list(samples.held_out_groups(store.sources, store.groups, seed=split_seed))
     frames = {SHARP: store, **degraded}
@@ -67,19 +68,18 @@ def run(store: Samples, degraded: dict[str, Samples], copies: Samples | None,
                 points.append(Point(recipe, setting, name, s, fit_seed,
                                     metrics.scores(frames[name].label[rows], p, threshold)))
 
-    def fitted(pool: Samples, recipe_copies: Samples | None, rows: np.ndarray, fit_seed: int):
-        rows = samples.with_copies(store, recipe_copies, rows)
-        return fit.fixed_fit(pool, balancing.rows(pool, rows, fit_seed), columns, kind,
-                             hyperparameters, fit_seed)
+    def fitted(pool: samples.TrainingPool, rows: np.ndarray, fit_seed: int):
+        return fit.fixed_fit(pool.samples, balancing.rows(pool.samples, pool.rows(rows), fit_seed),
+                             columns, kind, hyperparameters, fit_seed)
 
     for recipe, recipe_copies in recipes.items():
         pool = samples.training_pool(store, recipe_copies)
         train = np.flatnonzero(~np.isin(store.group, validation))
-        score(recipe, "grouped", seed, fitted(pool, recipe_copies, train, seed), None)
+        score(recipe, "grouped", seed, fitted(pool, train, seed), None)
         for held in sorted(set(store.sources)):
             others = np.flatnonzero(store.source != held)
             for s in range(seed, seed + seeds):
-                score(recipe, "left_out", s, fitted(pool, recipe_copies, others, s), held)
+                score(recipe, "left_out", s, fitted(pool, others, s), held)
     return points
 
 

@@ -118,12 +118,12 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
                   else samples.random_split(store, seed=args.seed))
     balancing = _balancing(args)
     pool = samples.training_pool(store, copies)
-    train_bal = balancing.rows(pool, samples.with_copies(store, copies, train), args.seed)
+    train_bal = balancing.rows(pool.samples, pool.rows(train), args.seed)
     copy_rows = int((train_bal >= len(store)).sum())
     print(f"{len(store)} keypoints, {len(train_bal)} balanced training rows"
           f"{f' ({copy_rows} of blurred copies)' if copies else ''}, {len(val)} "
           f"validation rows ({args.split} split)", file=sys.stderr)
-    result = fit.search_and_fit(pool, train_bal, columns, args.model, n_iter=args.n_iter,
+    result = fit.search_and_fit(pool.samples, train_bal, columns, args.model, n_iter=args.n_iter,
                                 seed=args.seed, jobs=args.jobs, verbose=not args.quiet,
                                 threshold_rows=train, folds_by=args.search_folds,
                                 forest=forest)
@@ -190,7 +190,7 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         figures[name] = (f"{where}: model overlay at threshold 0.5 (sky blue, kept red) beside the "
                          "sky mask (orange = sky)")
     unseen = _unseen_camera(args, store, names, columns, headline, out, report_dir, figures,
-                            balancing, copies)
+                            balancing, pool)
     if unseen:
         val_meta["leave_one_source_out"] = {
             "mean_per_source_balanced_accuracy": unseen["loso_mean"],
@@ -239,7 +239,7 @@ def _over_seeds(spread: dict | None) -> dict:
 
 
 def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figures,
-                   balancing: samples.Balancing, copies: samples.Samples | None) -> dict:
+                   balancing: samples.Balancing, pool: samples.TrainingPool) -> dict:
     """LOSO of the shipped feature set (with its failure gallery), and grouped + LOSO of the
     feature sets of --compare-features, for the report's comparison table."""
     if not args.loso:
@@ -248,7 +248,7 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
     print("leave-one-source-out ...", file=sys.stderr)
     held = loso.run(store, columns, args.model, n_iter=args.n_iter, balancing=balancing,
                     seed=args.seed, jobs=args.jobs, folds_by=args.search_folds, forest=forest,
-                    copies=copies)
+                    pool=pool)
     mean, low = loso.mean_and_min(held)
     lab = store.label[np.concatenate([h.rows for h in held])]
     prob = np.concatenate([h.probability for h in held])
@@ -263,7 +263,7 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
         return (loso.seed_spread(store, cols, first, args.loso_seeds, args.model,
                                  n_iter=args.n_iter, balancing=balancing, seed=args.seed,
                                  jobs=args.jobs, folds_by=args.search_folds, forest=forest,
-                                 copies=copies)
+                                 pool=pool)
                 if args.loso_seeds > 1 else None)
 
     spread = spread_over_seeds(columns, held)
@@ -275,16 +275,15 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
         set_names = list(fit.FEATURE_SETS[set_name])
         cols = column_indices(set_names)
         train, val = samples.group_split(store, seed=args.seed)
-        pool = samples.training_pool(store, copies)
-        bal = balancing.rows(pool, samples.with_copies(store, copies, train), args.seed)
-        r = fit.search_and_fit(pool, bal, cols, args.model, n_iter=args.n_iter, seed=args.seed,
-                               jobs=args.jobs, verbose=False, threshold_rows=train,
+        bal = balancing.rows(pool.samples, pool.rows(train), args.seed)
+        r = fit.search_and_fit(pool.samples, bal, cols, args.model, n_iter=args.n_iter,
+                               seed=args.seed, jobs=args.jobs, verbose=False, threshold_rows=train,
                                folds_by=args.search_folds, forest=forest)
         g = metrics.breakdown(store.label[val], r.ensemble.predict_proba(store.x[val][:, cols]),
                               store.source[val], store.boundary_distance[val], 0.5)["all"]
         h = loso.run(store, cols, args.model, n_iter=args.n_iter, balancing=balancing,
                      seed=args.seed, jobs=args.jobs, folds_by=args.search_folds, forest=forest,
-                     copies=copies)
+                     pool=pool)
         m, lo = loso.mean_and_min(h)
         set_spread = spread_over_seeds(cols, h)
         comparison.append({"features": set_name, "n_features": len(set_names),

@@ -48,19 +48,22 @@ def held_out_scores(store: Samples, rows: np.ndarray, probability: np.ndarray,
 def run(store: Samples, columns: np.ndarray, kind: str = "rf", n_iter: int = 8,
         balancing: samples.Balancing = samples.Balancing(), seed: int = 0, jobs: int = 1,
         verbose: bool = False, folds_by: str = "sources",
-        forest: fit.Forest | None = None, copies: Samples | None = None) -> list[HeldOut]:
+        forest: fit.Forest | None = None,
+        pool: samples.TrainingPool | None = None) -> list[HeldOut]:
     """Train without each source in turn and score it (the minimum of equal-source balancing
     is then over the other sources only, as it would be for a camera nobody has labelled).
-    ``copies``: blurred copies of the store's images, trained on beside the other sources'
-    rows (:func:`samples.with_copies`); the left-out source is scored on its sharp rows."""
+    ``pool``: the store with blurred copies of its images (:func:`samples.training_pool`),
+    trained on beside the other sources' rows; the left-out source is scored on its sharp
+    rows."""
     out = []
     source = store.source
-    pool = samples.training_pool(store, copies)
+    if pool is None:
+        pool = samples.training_pool(store)
     for held in sorted(set(store.sources)):
         train = np.flatnonzero(source != held)
         test = np.flatnonzero(source == held)
-        balanced = balancing.rows(pool, samples.with_copies(store, copies, train), seed)
-        result = fit.search_and_fit(pool, balanced, columns, kind, n_iter=n_iter, seed=seed,
+        balanced = balancing.rows(pool.samples, pool.rows(train), seed)
+        result = fit.search_and_fit(pool.samples, balanced, columns, kind, n_iter=n_iter, seed=seed,
                                     jobs=jobs, verbose=verbose, threshold_rows=train,
                                     folds_by=folds_by, forest=forest)
         p = result.ensemble.predict_proba(store.x[test][:, columns])
@@ -84,13 +87,13 @@ def seed_spread(store: Samples, columns: np.ndarray, first: list[HeldOut], seeds
                 balancing: samples.Balancing = samples.Balancing(),
                 seed: int = 0, jobs: int = 1, folds_by: str = "sources",
                 forest: fit.Forest | None = None,
-                copies: Samples | None = None) -> dict[str, Any]:
+                pool: samples.TrainingPool | None = None) -> dict[str, Any]:
     """The left-out figures again with other random seeds (undersampling, search, forest):
     how far a single run's figure is from the next, so a change smaller than that is not read
     as progress. ``first`` is the run with ``seed`` itself, reused."""
     runs = [first] + [run(store, columns, kind, n_iter=n_iter, balancing=balancing,
                           seed=seed + k, jobs=jobs, folds_by=folds_by, forest=forest,
-                          copies=copies)
+                          pool=pool)
                       for k in range(1, seeds)]
     per_source: dict[str, dict[str, list[float]]] = {}
     for held in runs:

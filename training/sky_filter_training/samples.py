@@ -103,22 +103,31 @@ def check_copies(store: Samples, other: Samples, name: str) -> None:
                                 "does not: extract both from the same data")
 
 
-def training_pool(store: Samples, copies: Samples | None) -> Samples:
-    """What a fit draws its rows from: ``store``, and after its rows the ``copies`` (blurred
-    copies of its images, ``sky-filter-train extract --degrade random-blur``) when given, so
-    that ``store``'s row indices hold in the pool."""
-    return store if copies is None else concat(store, copies)
+@dataclass(frozen=True)
+class TrainingPool:
+    """What fits draw their rows from: the sample store, and after its rows the ``copies``
+    (blurred copies of its images, ``sky-filter-train extract --degrade random-blur``) when
+    given, so that the store's row indices hold in ``samples``. Made once per command: the
+    concatenation copies both stores."""
+
+    store: Samples
+    copies: Samples | None
+    samples: Samples
+
+    def rows(self, rows: np.ndarray) -> np.ndarray:
+        """``rows`` of the store and every row of the copies of their images: a fit trains on
+        the copies of its own training images only, so a copy never scores its own image's
+        fit."""
+        if self.copies is None:
+            return rows
+        trained = [self.store.image_ids[i] for i in np.unique(self.store.image[rows])]
+        copies = self.copies
+        mine = np.flatnonzero(np.isin(np.asarray(copies.image_ids)[copies.image], trained))
+        return np.concatenate([rows, len(self.store) + mine])
 
 
-def with_copies(store: Samples, copies: Samples | None, rows: np.ndarray) -> np.ndarray:
-    """``rows`` of ``store`` and, in :func:`training_pool`'s indexing, every row of the copies
-    of their images: a fit trains on the copies of its own training images only, so a copy
-    never scores its own image's fit."""
-    if copies is None:
-        return rows
-    trained = [store.image_ids[i] for i in np.unique(store.image[rows])]
-    mine = np.flatnonzero(np.isin(np.asarray(copies.image_ids)[copies.image], trained))
-    return np.concatenate([rows, len(store) + mine])
+def training_pool(store: Samples, copies: Samples | None = None) -> TrainingPool:
+    return TrainingPool(store, copies, store if copies is None else concat(store, copies))
 
 
 def balance(samples: Samples, rows: np.ndarray, per_class: int | None = None,
