@@ -8,8 +8,9 @@ of the matrix with it minus the time of the matrix without it, through the publi
 ``features.feature_matrix`` on the same frames and keypoints (1280x966, ORB 2000, one thread),
 each variant run in turn on every repeat, after ORB as in the pipeline, so that a slow phase
 of the machine and what ORB leaves in the caches fall on all of them alike. ``base`` is what
-every model pays (the half- and quarter-size copies, the centre pixel, the large patch's
-statistics, the keypoint attributes); the whole matrix of the model (the shipped one, or
+every model of this package that reads the large patch pays (the half- and quarter-size
+copies, the centre pixel, the large patch's statistics, the keypoint attributes; a model of the
+keypoint's own pixel pays none of the copies: ``scripts/cost_frontier.sh``); the whole matrix of the model (the shipped one, or
 ``--model``'s) and its classification are timed too, and, in a run of its own, the part of
 that matrix spent inside OpenCV's calls (resizes, colour conversions, integral images, Canny,
 connected components): what a compiled glue around them (numba, C) could not save. It answers
@@ -40,7 +41,7 @@ from bench_pipeline import add_frame_options, load_frames, pin_opencv_threads  #
 from sky_filter_ros import features, sharpness, structure  # noqa: E402
 from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
 
-#: the columns every model in this package reads, whatever else it asks for
+#: the columns every shipped model reads, whatever else it asks for
 BASE = tuple(n for n in features.CONTEXT_FEATURES
              if n.startswith(("centre_", "large_", "kp_")) and n not in structure.NAMES)
 FAMILIES = {

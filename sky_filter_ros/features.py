@@ -9,9 +9,11 @@ reproduce.
 Colour statistics are computed on area-downsampled copies of the image (half size for the small
 patch, quarter size for the large one) with integral images: that keeps the per-frame cost to a few
 milliseconds on a 1280x966 frame, where full-resolution integral images alone cost more than 10 ms.
-Families that cost a map or a gather of their own (the small patch, the structure columns) are
-computed only when a model asks for one of their columns: the frame's cost is that of the
-model's features, not of the schema (``benchmarks/bench_features.py`` gives each family's).
+Families that cost a map or a gather of their own (the downsampled copies and the large patch,
+the small patch, the structure columns) are computed only when a model asks for one of their
+columns: the frame's cost is that of the model's features, not of the schema
+(``benchmarks/bench_features.py`` gives each family's; ``scripts/cost_frontier.sh`` what the
+cheapest sets score).
 """
 
 from __future__ import annotations
@@ -54,6 +56,8 @@ FEATURE_NAMES: tuple[str, ...] = (
 )
 FEATURE_INDEX = {name: i for i, name in enumerate(FEATURE_NAMES)}
 SMALL_PATCH: tuple[str, ...] = tuple(n for n in FEATURE_NAMES if n.startswith("small_"))
+#: the columns read from the large patch (the quarter-size copy's box statistics)
+LARGE_PATCH: tuple[str, ...] = tuple(n for n in FEATURE_NAMES if n.startswith("large_"))
 CONTEXT_FEATURES: tuple[str, ...] = tuple(n for n in FEATURE_NAMES if not n.startswith("bit_"))
 DESCRIPTOR_BITS: tuple[str, ...] = tuple(n for n in FEATURE_NAMES if n.startswith("bit_"))
 
@@ -258,9 +262,13 @@ def downsample(bgr: np.ndarray, factor: int) -> np.ndarray:
     """Area-average by an integer factor; the last rows / columns that do not fill a block are
     dropped, which keeps OpenCV on its fast integer-ratio path (a 966-row frame's quarter would
     otherwise take 10x longer)."""
-    height, width = bgr.shape[:2]
-    h, w = max(height // factor, 1), max(width // factor, 1)
+    h, w = downsampled_size(bgr.shape[:2], factor)
     return cv2.resize(bgr[:h * factor, :w * factor], (w, h), interpolation=cv2.INTER_AREA)
+
+
+def downsampled_size(size: tuple[int, ...], factor: int) -> tuple[int, int]:
+    """(height, width) of :func:`downsample`'s copy of an image of ``size`` (height, width)."""
+    return max(size[0] // factor, 1), max(size[1] // factor, 1)
 
 
 def _named(prefix: str, block: np.ndarray) -> dict[str, np.ndarray]:
@@ -276,7 +284,8 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
 
     ``columns`` are indices into FEATURE_NAMES (all of them when None). Descriptor bits are
     only unpacked when a requested column needs them. ``keep``: receives the ``quarter``-size
-    copy made on the way, so the dense mask of the same frame need not make it again.
+    copy made on the way (when the columns read one), so the dense mask of the same frame need
+    not make it again.
     ``grey``: the grey plane ORB read (``BGR2GRAY`` of ``bgr``), which the sharpness columns
     read; made here when not given.
     """
@@ -294,34 +303,49 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
         centre_bgr = bgr.reshape(-1, 3).take(ys * width + xs, axis=0)[:, None, :]
         centre_hsv = cv2.cvtColor(centre_bgr, cv2.COLOR_BGR2HSV)
         centre = np.hstack([centre_bgr[:, 0, :], centre_hsv[:, 0, :]]).astype(np.float32)
-        half = downsample(bgr, 2)
-        quarter = downsample(half, 2)
-        if keep is not None:
-            keep["quarter"] = quarter
         asked = {FEATURE_NAMES[i] for i in wanted}
-        quarter_hsv = cv2.cvtColor(quarter, cv2.COLOR_BGR2HSV)
-        large_mean, large_std = _box_stats((quarter, quarter_hsv), pts, 4.0, LARGE_PATCH_RADIUS)
-        image_v = float(structure.channel_means(quarter_hsv)[2]) + 1.0
+        sharp = asked & set(sharpness.NAMES)
+        # the sharpness ratio is taken against a texture column, asked for or not
+        for_structure = asked | ({sharpness.COARSE} if sharpness.RATIO in sharp else set())
+        needs_structure = bool(for_structure & set(structure.NAMES))
+        needs_small = bool(asked & set(SMALL_PATCH))
+        # the region columns compare the large patch's colour with the frame's sky
+        needs_large = bool(asked & set(LARGE_PATCH) or for_structure & set(structure.REGIONS))
+        # the keypoint density counts keypoints on the quarter-size grid, but reads no pixel
+        needs_quarter = needs_large or bool(for_structure & set(structure.NAMES)
+                                            - set(structure.DENSITY))
         columns_by_name: dict[str, np.ndarray] = {
             **_named("centre", centre),
-            **_named("large_mean", large_mean), **_named("large_std", large_std),
             "centre_blue_minus_red": centre[:, 0] - centre[:, 2],
-            "large_blue_minus_red": large_mean[:, 0] - large_mean[:, 2],
-            "large_v_over_image_v": large_mean[:, 5] / image_v,
             "kp_size": keypoints.size,
             "kp_response": keypoints.response,
             "kp_octave": keypoints.octave,
             "radius_norm": fov.radius_norm(pts),
         }
-        if asked & set(SMALL_PATCH):  # 0.5-0.7 ms a frame: only for a model that reads them
+        # the half- and quarter-size copies only for a model whose columns read them: a model
+        # of the keypoint's own pixels and full-resolution edges pays none of their cost
+        half = downsample(bgr, 2) if needs_quarter or needs_small else None
+        quarter = downsample(half, 2) if half is not None and needs_quarter else None
+        if keep is not None and quarter is not None:
+            keep["quarter"] = quarter
+        large_mean = np.zeros((n, len(CHANNELS)))  # read only by the region columns
+        if quarter is not None and needs_large:
+            quarter_hsv = cv2.cvtColor(quarter, cv2.COLOR_BGR2HSV)
+            large_mean, large_std = _box_stats((quarter, quarter_hsv), pts, 4.0,
+                                               LARGE_PATCH_RADIUS)
+            image_v = float(structure.channel_means(quarter_hsv)[2]) + 1.0
+            columns_by_name.update({
+                **_named("large_mean", large_mean), **_named("large_std", large_std),
+                "large_blue_minus_red": large_mean[:, 0] - large_mean[:, 2],
+                "large_v_over_image_v": large_mean[:, 5] / image_v})
+        if half is not None and needs_small:  # 0.5-0.7 ms a frame
             small_mean, small_std = _gathered_stats(half, pts, 2.0, SMALL_PATCH_RADIUS)
             columns_by_name.update(_named("small_mean", small_mean))
             columns_by_name.update(_named("small_std", small_std))
-        sharp = asked & set(sharpness.NAMES)
-        # the sharpness ratio is taken against a texture column, asked for or not
-        for_structure = asked | ({sharpness.COARSE} if sharpness.RATIO in sharp else set())
-        if for_structure & set(structure.NAMES):  # maps that cost: only the families asked for
-            columns_by_name.update(structure.columns(quarter, pts, large_mean, for_structure))
+        if needs_structure:  # maps that cost: only the families asked for
+            size = downsampled_size(downsampled_size((height, width), 2), 2)
+            columns_by_name.update(structure.columns(size, quarter, pts, large_mean,
+                                                     for_structure))
         if sharp:
             if grey is None:
                 grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)

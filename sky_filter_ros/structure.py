@@ -136,24 +136,30 @@ TEXTURE_NEAR: tuple[str, ...] = tuple(n for n in TEXTURE
 REGIONS: tuple[str, ...] = tuple(n for n in NAMES if n not in TEXTURE and n not in DENSITY)
 
 
-def columns(quarter: np.ndarray, points: np.ndarray, large_mean: np.ndarray,
+def columns(size: tuple[int, int], quarter: np.ndarray | None, points: np.ndarray,
+            large_mean: np.ndarray,
             wanted: set[str] | frozenset[str] = frozenset(NAMES)) -> dict[str, np.ndarray]:
     """The structure columns of ``NAMES`` for keypoints at ``points`` (full-frame pixels), of
     the families (texture, density, regions) that ``wanted`` names: each family's maps cost.
 
-    ``quarter``: the frame's quarter-size BGR copy; ``large_mean``: each keypoint's large-patch
-    mean of B, G, R, H, S, V (the colour statistics), compared with the frame's own sky colour.
+    ``size``: (height, width) of the frame's quarter-size copy, on whose grid the keypoints are
+    counted; ``quarter``: that BGR copy, which the texture and region maps read (None when
+    only the density is wanted); ``large_mean``: each keypoint's large-patch mean of B, G, R,
+    H, S, V (the colour statistics), compared with the frame's own sky colour.
     """
-    height, width = quarter.shape[:2]
+    height, width = size
     x = np.clip((points[:, 0] / 4.0).astype(np.intp), 0, width - 1)
     y = np.clip((points[:, 1] / 4.0).astype(np.intp), 0, height - 1)
     out: dict[str, np.ndarray] = {}
-    if wanted & set(TEXTURE):
-        out.update(_texture(quarter, x, y, wanted))
     if wanted & set(DENSITY):
         out.update(_density(x, y, width, height))
-    if wanted & set(REGIONS):
-        out.update(_region_columns(quarter, x, y, large_mean))
+    if wanted & (set(TEXTURE) | set(REGIONS)):
+        if quarter is None:
+            raise ValueError("the texture and region columns read the quarter-size copy")
+        if wanted & set(TEXTURE):
+            out.update(_texture(quarter, x, y, wanted))
+        if wanted & set(REGIONS):
+            out.update(_region_columns(quarter, x, y, large_mean))
     return out
 
 

@@ -200,7 +200,7 @@ def test_structure_columns_alone_equal_their_columns_of_the_whole_matrix(fisheye
     model reads: each asked for alone, or a family at a time, gives exactly its columns of the
     whole matrix."""
     from sky_filter_ros import sharpness, structure
-    from sky_filter_training.fit import DEFAULT_FEATURES
+    from sky_filter_training.fit import DEFAULT_FEATURES, FEATURE_SETS
 
     image = fisheye_frames[1][0]
     keypoints, x_all, fov = features.extract(image, OrbSettings(n_features=600))
@@ -210,11 +210,36 @@ def test_structure_columns_alone_equal_their_columns_of_the_whole_matrix(fisheye
                                                   list(structure.REGIONS),
                                                   list(structure.DENSITY),
                                                   list(features.SMALL_PATCH),
-                                                  list(DEFAULT_FEATURES)]
+                                                  list(features.LARGE_PATCH),
+                                                  list(DEFAULT_FEATURES),
+                                                  *map(list, FEATURE_SETS.values())]
     for names in subsets:
         cols = features.column_indices(names)
         x = features.feature_matrix(image, keypoints, fov, cols)
         np.testing.assert_array_equal(x, x_all[:, cols], err_msg=str(names))
+
+
+@pytest.mark.parametrize("feature_set, copies", [("keypoint-pixel", 0),
+                                                 ("keypoint-pixel+sharpness", 0),
+                                                 ("no-quarter", 1), ("colour", 2), ("", 2)])
+def test_downsampled_copies_are_made_only_for_columns_that_read_them(
+        feature_set, copies, fisheye_frames, monkeypatch):
+    """A model of the keypoint's own pixel and full-resolution edges makes no half- or
+    quarter-size copy of the frame (their cost is most of the feature stage's fixed part); the
+    small patch needs the half-size one only; and the dense mask is handed the quarter-size
+    copy only when one was made."""
+    from sky_filter_training.fit import feature_names
+
+    image = fisheye_frames[0][0]
+    keypoints, _, fov = features.extract(image, OrbSettings(n_features=300))
+    made = []
+    downsample = features.downsample
+    monkeypatch.setattr(features, "downsample", lambda *a: made.append(a[1]) or downsample(*a))
+    kept: dict = {}
+    features.feature_matrix(image, keypoints, fov,
+                            features.column_indices(feature_names(feature_set)), kept)
+    assert made == [2] * copies
+    assert ("quarter" in kept) == (copies == 2)
 
 
 def test_bright_share_from_the_histogram_is_numpys_percentile():
