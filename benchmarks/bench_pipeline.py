@@ -130,6 +130,10 @@ def main() -> int:
                              "range of the ratios: a shared machine is slower for a while")
     parser.add_argument("--features", type=int, nargs="*", default=[2000])
     parser.add_argument("--own-size", action="store_true", help="also at the frames' own size")
+    parser.add_argument("--compare", nargs="+", default=[], metavar="MODEL",
+                        help="more model files, each timed after --model's on every case of "
+                             "every run, so that a slow phase of the machine falls on all "
+                             "alike; a table of each one's ratios ends the output")
     args = parser.parse_args()
     pin_opencv_threads(args, f"{args.repeats} repeats per frame, {args.runs} run(s)")
     cases = []  # (label, source, size, n_features, images)
@@ -145,10 +149,15 @@ def main() -> int:
                 label = f"{source} ({len(images)} frames from {folder}), {size}, " \
                         f"orb.n_features={n}"
                 cases.append((label, source, size, n, images))
-    runs: dict[str, list[dict[str, list[float]]]] = {c[0]: [] for c in cases}
+    models = [args.model, *args.compare]
+    # per model (in the order given), per case: one stage dict per run
+    timings: list[dict[str, list[dict[str, list[float]]]]] = [
+        {c[0]: [] for c in cases} for _ in models]
     for _ in range(args.runs):
         for label, _source, _size, n, images in cases:
-            runs[label].append(bench(images, n, args.repeats, args.model))
+            for path, runs_of_model in zip(models, timings, strict=True):
+                runs_of_model[label].append(bench(images, n, args.repeats, path))
+    runs = timings[0]
     report: dict[str, dict[str, Any]] = {}
     summary = []
     for label, source, size, n, _images in cases:
@@ -174,9 +183,29 @@ def main() -> int:
     print("\nwhole frame / ORB alone, per source:")
     for source, size, n, whole, spread in summary:
         print(f"  {source:18s} {size:9s} n_features={n}: {whole:.2f}x{spread}")
+    if args.compare:
+        print_comparison(models, timings, cases)
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2))
     return 0
+
+
+def print_comparison(models: list[str | None], timings: list[dict[str, list[dict]]],
+                     cases: list[tuple]) -> None:
+    """Per model: its feature set's size and, per case, the whole frame / ORB alone (median
+    run, and the range over the runs) and the ms of features + classification."""
+    print("\nwhole frame / ORB alone per model, timed in turn in the same runs "
+          "(features + classification, median ms):")
+    for path, runs_of_model in zip(models, timings, strict=True):
+        loaded = SkyFilter.load(path).model
+        print(f"  {Path(path).name if path else 'shipped model'} "
+              f"({len(loaded.feature_names)} features, {loaded.ensemble.n_trees} trees)")
+        for label, source, size, n, _images in cases:
+            per_run = [ratio(run) for run in runs_of_model[label]]
+            extra = np.median([np.add(run["features"], run["classification"])
+                               for run in runs_of_model[label]])
+            print(f"    {source:18s} {size:9s} n_features={n}: {np.median(per_run):.2f}x "
+                  f"(runs {min(per_run):.2f}-{max(per_run):.2f}x), {extra:.2f} ms")
 
 
 if __name__ == "__main__":

@@ -400,6 +400,14 @@ def test_features_option_takes_a_named_set_or_names():
     cheaper = fit.feature_names("without-small-patch")
     assert len(cheaper) == 41 and cheaper == [n for n in fit.DEFAULT_FEATURES
                                                if not n.startswith("small_")]
+    pixel = fit.feature_names("keypoint-pixel")
+    assert pixel == ["centre_b", "centre_g", "centre_r", "centre_h", "centre_s", "centre_v",
+                     "centre_blue_minus_red", "kp_size", "kp_response", "kp_octave"]
+    assert fit.feature_names("keypoint-pixel+sharpness") == pixel + [
+        "sharp_grad_mean_7", "sharp_grad_max_7", "sharp_lap_mean_3"]
+    assert sorted(fit.feature_names("no-quarter")) == sorted(
+        pixel + ["sharp_grad_mean_7", "sharp_grad_max_7", "sharp_lap_mean_3", "kp_density_24",
+                 "kp_density_96", *(n for n in fit.DEFAULT_FEATURES if n.startswith("small_"))])
 
 
 @pytest.mark.parametrize("command", [["few-shot", "--out", "store"],

@@ -66,6 +66,12 @@ SCHEMA_2_FEATURES: tuple[str, ...] = (COLOUR_FEATURES + structure.DENSITY + stru
 DEFAULT_FEATURES: tuple[str, ...] = (
     tuple(n for n in SCHEMA_2_FEATURES if not n.startswith("edge_density_"))
     + sharpness.NAMES)
+#: The keypoint's own pixel (colour) and its ORB attributes: what costs nothing beyond ORB.
+KEYPOINT_PIXEL: tuple[str, ...] = (
+    tuple(n for n in COLOUR_FEATURES if n.startswith("centre_")) + ("kp_size", "kp_response",
+                                                                      "kp_octave"))
+#: The full-resolution sharpness columns that need no quarter-size texture (all but the ratio).
+SHARPNESS_OWN: tuple[str, ...] = tuple(n for n in sharpness.NAMES if n != sharpness.RATIO)
 #: Feature sets the training report compares on seen (grouped) and unseen (LOSO) cameras.
 #: ``without-small-patch``: the shipped set less the small patch's twelve statistics, the one
 #: colour family with a gather of its own, for a robot that would rather save its cost;
@@ -77,6 +83,11 @@ FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "colour+texture": COLOUR_FEATURES + structure.TEXTURE,
     "colour+structure": COLOUR_FEATURES + structure.NAMES,
     "without-small-patch": tuple(n for n in DEFAULT_FEATURES if n not in features.SMALL_PATCH),
+    # the cheap end of the cost frontier (scripts/cost_frontier.sh): sets that make neither
+    # the quarter-size copy nor its maps
+    "keypoint-pixel": KEYPOINT_PIXEL,
+    "keypoint-pixel+sharpness": KEYPOINT_PIXEL + SHARPNESS_OWN,
+    "no-quarter": KEYPOINT_PIXEL + SHARPNESS_OWN + structure.DENSITY + features.SMALL_PATCH,
 }
 
 
