@@ -8,8 +8,9 @@
 # training command), then times them all and the shipped model through the pipeline, in turn
 # in the same runs (`benchmarks/bench_pipeline.py --compare`).
 # Usage: scripts/cost_frontier.sh [STORE]  (default work/train_tree; about 30 minutes here)
-# Output: docs/cost_frontier/ (each fit's report.md and the benchmark's figures); the model
-# files go to work/cost_frontier/ (not committed: the figures are what the study is for).
+# Output: docs/cost_frontier/accuracy.md (a row per model, from each fit's report.json and the
+# shipped model's docs/model_report/report.json) and bench_pipeline.txt; the model files and
+# their full reports go to work/cost_frontier/ (not committed: the figures are the study).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -18,6 +19,7 @@ models=work/cost_frontier
 out=docs/cost_frontier
 mkdir -p "$models" "$out"
 compare=()
+reports=()
 for set in keypoint-pixel keypoint-pixel+sharpness no-quarter; do
   for forest in 9:6:17 27:7:17; do
     name="${set}_${forest%%:*}trees"
@@ -26,9 +28,11 @@ for set in keypoint-pixel keypoint-pixel+sharpness no-quarter; do
         --loso --loso-seeds 3 --name "$name" --model-out "$models/$name.joblib" \
         --report-dir "$models/report_$name" --quiet
     fi
-    cp "$models/report_$name/report.md" "$out/report_$name.md"
+    reports+=("$models/report_$name/report.json")
     compare+=("$models/$name.joblib")
   done
 done
+.venv/bin/python scripts/cost_frontier_table.py "${reports[@]}" docs/model_report/report.json \
+  > "$out/accuracy.md"
 .venv/bin/python benchmarks/bench_pipeline.py --runs 3 --compare "${compare[@]}" \
   | tee "$out/bench_pipeline.txt"
