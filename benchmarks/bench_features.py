@@ -6,15 +6,15 @@
 The feature stage computes only the families a model asks for, so a family's cost is the time
 of the matrix with it minus the time of the matrix without it, through the public
 ``features.feature_matrix`` on the same frames and keypoints (1280x966, ORB 2000, one thread),
-each variant run in turn on every repeat, after ORB as in the pipeline, so that a slow phase
-of the machine and what ORB leaves in the caches fall on all of them alike. ``base`` is what
-every model of this package that reads the large patch pays (the half- and quarter-size
-copies, the centre pixel, the large patch's statistics, the keypoint attributes; a model of the
-keypoint's own pixel pays none of the copies: ``scripts/cost_frontier.sh``); the whole matrix of the model (the shipped one, or
-``--model``'s) and its classification are timed too, and, in a run of its own, the part of
-that matrix spent inside OpenCV's calls (resizes, colour conversions, integral images, Canny,
-connected components): what a compiled glue around them (numba, C) could not save. It answers
-where the filter's cost beside ORB goes, and what a feature set would save.
+each variant run in turn on every repeat, after ORB as in the pipeline, so that a slow phase of
+the machine and what ORB leaves in the caches fall on all of them alike. ``base`` is what every
+model of this package that reads the large patch pays (the half- and quarter-size copies, the
+centre pixel, the large patch's statistics, the keypoint attributes; a model of the keypoint's
+own pixel pays none of the copies: ``scripts/cost_frontier.sh``); the whole matrix of the model
+(the shipped one, or ``--model``'s) and its classification are timed too, and, in a run of its
+own, the part of that matrix spent inside OpenCV's calls (resizes, colour conversions, integral
+images, Canny, connected components): what a compiled glue around them (numba, C) could not
+save. It answers where the filter's cost beside ORB goes, and what a feature set would save.
 """
 
 from __future__ import annotations

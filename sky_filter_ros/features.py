@@ -311,9 +311,10 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
         needs_small = bool(asked & set(SMALL_PATCH))
         # the region columns compare the large patch's colour with the frame's sky
         needs_large = bool(asked & set(LARGE_PATCH) or for_structure & set(structure.REGIONS))
-        # the keypoint density counts keypoints on the quarter-size grid, but reads no pixel
-        needs_quarter = needs_large or bool(for_structure & set(structure.NAMES)
-                                            - set(structure.DENSITY))
+        # the texture and region maps read the quarter-size copy; the keypoint density only
+        # counts keypoints on its grid
+        needs_quarter = needs_large or bool(for_structure
+                                            & set(structure.TEXTURE + structure.REGIONS))
         columns_by_name: dict[str, np.ndarray] = {
             **_named("centre", centre),
             "centre_blue_minus_red": centre[:, 0] - centre[:, 2],
