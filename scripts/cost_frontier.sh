@@ -7,7 +7,7 @@
 # over three seeds (`sky-filter-train fit --loso --loso-seeds 3`, on the store of the README's
 # training command), then times them all and the shipped model through the pipeline, in turn
 # in the same runs (`benchmarks/bench_pipeline.py --compare`).
-# Usage: scripts/cost_frontier.sh [STORE]  (default work/train_tree; about 30 minutes here)
+# Usage: scripts/cost_frontier.sh [STORE]  (default work/train_tree; about 45 minutes here)
 # Output: docs/cost_frontier/accuracy.md (a row per model, from each fit's report.json and the
 # shipped model's docs/model_report/report.json) and bench_pipeline.txt; the model files and
 # their full reports go to work/cost_frontier/ (not committed: the figures are the study).
