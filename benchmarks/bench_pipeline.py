@@ -2,14 +2,15 @@
 
     .venv/bin/python benchmarks/bench_pipeline.py [--frames 6] [--repeats 10] [--runs 1]
         [--json out.json] [--features 2000] [--sources fisheye_gnss_sky wsiseg_allsky camvid ade20k]
-        [--model my_model.joblib] [--opencv-threads 1]
+        [--model my_model.joblib] [--compare other.joblib ...] [--opencv-threads 1]
 
 Frames: evenly spaced images of each source folder of ../shared/data (the committed samples
 when it is absent), resized to 1280x966 (WoodScape's frame size), and with --own-size also at
 their own size. ORB's own cost depends on the scene (about 10 ms on an all-sky frame, 25 ms on
 a street), so the ratio is taken per source. For each source and ORB keypoint budget it prints
 the median and p95 ms of every stage and the ratio of the whole per-frame cost (debug overlay
-off) to ORB alone (cv2.ORB.detectAndCompute on the grey image, measured in the same run).
+off) to ORB alone (cv2.ORB.detectAndCompute on the grey image, measured in the same run);
+with --compare, the same for each further model, timed in turn with the first on every case.
 """
 
 from __future__ import annotations

@@ -67,9 +67,8 @@ DEFAULT_FEATURES: tuple[str, ...] = (
     tuple(n for n in SCHEMA_2_FEATURES if not n.startswith("edge_density_"))
     + sharpness.NAMES)
 #: The keypoint's own pixel (colour) and its ORB attributes: what costs nothing beyond ORB.
-KEYPOINT_PIXEL: tuple[str, ...] = (
-    tuple(n for n in COLOUR_FEATURES if n.startswith("centre_")) + ("kp_size", "kp_response",
-                                                                      "kp_octave"))
+KEYPOINT_PIXEL: tuple[str, ...] = (*(n for n in COLOUR_FEATURES if n.startswith("centre_")),
+                                    "kp_size", "kp_response", "kp_octave")
 #: The full-resolution sharpness columns that need no quarter-size texture (all but the ratio).
 SHARPNESS_OWN: tuple[str, ...] = tuple(n for n in sharpness.NAMES if n != sharpness.RATIO)
 #: Feature sets the training report compares on seen (grouped) and unseen (LOSO) cameras.
