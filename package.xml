@@ -15,7 +15,6 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-sklearn</exec_depend>
   <exec_depend>python3-joblib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- sky-filter bag process / play; rosbags itself is not packaged by apt:

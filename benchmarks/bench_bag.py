@@ -24,9 +24,9 @@ from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
-from sky_filter_ros import image_conversion  # noqa: E402
-from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
+from sky_filter_ros.filter.pipeline import SkyFilter  # noqa: E402
 from sky_filter_ros.ros import bag, sample_bag  # noqa: E402
+from sky_filter_ros.ros.messages import image_conversion  # noqa: E402
 
 
 def main() -> int:

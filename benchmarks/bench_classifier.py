@@ -26,8 +26,8 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from bench_pipeline import SOURCES, load_frames  # noqa: E402
 
-from sky_filter_ros import features  # noqa: E402
-from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
+from sky_filter_ros.filter import features  # noqa: E402
+from sky_filter_ros.filter.pipeline import SkyFilter  # noqa: E402
 
 
 def median_ms(fn, x: np.ndarray, repeats: int) -> float:

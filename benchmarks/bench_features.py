@@ -38,8 +38,8 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from bench_pipeline import add_frame_options, load_frames, pin_opencv_threads  # noqa: E402
 
-from sky_filter_ros import features, sharpness, structure  # noqa: E402
-from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
+from sky_filter_ros.filter import features, sharpness, structure  # noqa: E402
+from sky_filter_ros.filter.pipeline import SkyFilter  # noqa: E402
 
 #: the columns every shipped model reads, whatever else it asks for
 BASE = tuple(n for n in features.CONTEXT_FEATURES

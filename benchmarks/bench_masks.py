@@ -35,9 +35,10 @@ import numpy as np  # noqa: E402
 from bench_pipeline import SOURCES, load_frames, settle_fov  # noqa: E402
 from sensor_msgs.msg import Image, PointCloud2, PointField  # noqa: E402
 
-from sky_filter_ros import dense_mask, frame_outputs, masked_image  # noqa: E402
-from sky_filter_ros.evaluation import datasets, mask_scoring  # noqa: E402
-from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
+from sky_filter_ros.filter import dense_mask, masked_image  # noqa: E402
+from sky_filter_ros.filter.pipeline import SkyFilter  # noqa: E402
+from sky_filter_ros.ros.messages import frame_outputs  # noqa: E402
+from sky_filter_training.evaluation import datasets, mask_scoring  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
@@ -116,7 +117,7 @@ def quality(limit: int) -> dict[str, dict[str, float]]:
 
 def _own_fov(bgr: np.ndarray):
     """Each labelled image is its own camera here (the folders mix sizes): detect per image."""
-    from sky_filter_ros.fov import detect_fov
+    from sky_filter_ros.filter.fov import detect_fov
 
     return detect_fov(bgr)
 

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import cv2
 
-from sky_filter_ros import image_conversion
 from sky_filter_ros.ros import local_dds, sample_bag
+from sky_filter_ros.ros.messages import image_conversion
 
 DOMAIN = 150 + os.getpid() % 50
 local_dds.apply(DOMAIN)

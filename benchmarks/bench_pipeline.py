@@ -30,9 +30,10 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from sensor_msgs.msg import Image, PointCloud2, PointField  # noqa: E402
 
-from sky_filter_ros import frame_outputs, image_conversion, parameters  # noqa: E402
-from sky_filter_ros.features import OrbSettings  # noqa: E402
-from sky_filter_ros.pipeline import SkyFilter  # noqa: E402
+from sky_filter_ros.filter.features import OrbSettings  # noqa: E402
+from sky_filter_ros.filter.pipeline import SkyFilter  # noqa: E402
+from sky_filter_ros.ros.messages import frame_outputs, image_conversion  # noqa: E402
+from sky_filter_ros.settings import parameters  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)

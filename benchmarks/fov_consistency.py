@@ -6,7 +6,7 @@
 A node decides its camera's field of view from the frames it sees first. Here every run of
 ``VOTES`` consecutive frames of one sequence (one camera, one place; frames in name order)
 stands for the start of a run: "first frame" is the detection on its first frame alone, "vote"
-the consensus over all of them (:func:`sky_filter_ros.fov_consensus.consensus`, the node's own
+the consensus over all of them (:func:`~sky_filter_ros.filter.fov_consensus.consensus`, the node's
 code). The data's frames lie further apart than ``VOTE_EVERY`` frames of a live stream (about a
 second for CamVid), so these are the figures for frames that differ as much as that.
 
@@ -24,9 +24,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sky_filter_ros.evaluation.datasets import manifest
-from sky_filter_ros.fov import FieldOfView, detect_fov
-from sky_filter_ros.fov_consensus import VOTES, consensus
+from sky_filter_ros.filter.fov import FieldOfView, detect_fov
+from sky_filter_ros.filter.fov_consensus import VOTES, consensus
+from sky_filter_training.evaluation.datasets import manifest
 
 LENS_SOURCES = ("fisheye_gnss_sky", "wsiseg_allsky")
 NO_LENS_SOURCES = ("camvid",)

@@ -12,6 +12,6 @@ for image in "$frames"/*; do
   name="$(basename "${image%.*}")"
   .venv/bin/sky-filter demo --images "$image" --out "out/dual/$name" --rate 4 | grep "^frame 0:" \
     | sed "s|^frame 0|$name|"
-  .venv/bin/python -c "import sys, cv2; from sky_filter_ros.fov import detect_fov; \
+  .venv/bin/python -c "import sys, cv2; from sky_filter_ros.filter.fov import detect_fov; \
 print('   field of view:', detect_fov(cv2.imread(sys.argv[1])).describe())" "$image"
 done

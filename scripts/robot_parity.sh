@@ -24,7 +24,7 @@ code='
 import hashlib, json, sys, cv2, numpy as np, sklearn
 from sky_filter_ros import masked_image
 from sky_filter_ros.ros.sample_bag import sample_images
-from sky_filter_ros.pipeline import BLUR_MODEL_PATH, MONO_MODEL_PATH, SkyFilter
+from sky_filter_ros.filter.pipeline import BLUR_MODEL_PATH, MONO_MODEL_PATH, SkyFilter
 out = {}
 for name, f in (("colour", SkyFilter.load()), ("mono", SkyFilter.load(MONO_MODEL_PATH)),
                 ("blur", SkyFilter.load(BLUR_MODEL_PATH))):

@@ -41,7 +41,7 @@ done
 for exe in sky_filter_node sky-filter sky-filter-train; do
   [ -x "$venv/bin/$exe" ] || { echo "setup.sh: $exe was not installed" >&2; exit 1; }
 done
-"$venv/bin/python" -c "import rclpy, sensor_msgs.msg, diagnostic_msgs.msg, cv2, sklearn, rosbags, sky_filter_ros.pipeline, sky_filter_training.cli" \
+"$venv/bin/python" -c "import rclpy, sensor_msgs.msg, diagnostic_msgs.msg, cv2, sklearn, rosbags, sky_filter_ros.filter.pipeline, sky_filter_training.cli" \
   || { echo "setup.sh: the environment does not import; see the messages above" >&2; exit 1; }
 echo "$stamp_value" > "$venv/.setup-stamp"
 echo "setup.sh: ready ($venv)" >&2

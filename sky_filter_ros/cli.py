@@ -22,10 +22,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from . import parameters
-from .errors import BagError, DatasetError, ModelError, SkyFilterError
-from .pipeline import SkyFilter
-from .settings import Spec
+from sky_filter_ros.errors import BagError, DatasetError, ModelError, SkyFilterError
+from sky_filter_ros.filter.pipeline import SkyFilter
+from sky_filter_ros.settings import parameters
+from sky_filter_ros.settings.spec import Spec
 
 #: short names kept for the two options people type most
 _ALIASES = {"model_path": ["--model"], "sky_threshold": ["--threshold"]}
@@ -71,7 +71,7 @@ def filter_from_args(args: argparse.Namespace) -> SkyFilter:
 
 
 def cmd_bag_process(args: argparse.Namespace) -> int:
-    from .ros import bag
+    from sky_filter_ros.ros import bag
 
     options = bag.ProcessOptions(topic=args.topic, namespace=args.namespace,
                                  copy=not args.no_copy, skip_bad=args.skip_bad,
@@ -85,7 +85,7 @@ def cmd_bag_process(args: argparse.Namespace) -> int:
 
 
 def cmd_bag_play(args: argparse.Namespace) -> int:
-    from .ros import bag, local_dds
+    from sky_filter_ros.ros import bag, local_dds
 
     local_dds.apply()
     sent = bag.play(args.input, topic=args.topic, remap=args.remap, rate=args.rate,
@@ -96,7 +96,7 @@ def cmd_bag_play(args: argparse.Namespace) -> int:
 
 
 def cmd_bag_export_frames(args: argparse.Namespace) -> int:
-    from .ros import bag
+    from sky_filter_ros.ros import bag
 
     summary = bag.export_frames(args.input, args.output, count=args.count, topic=args.topic,
                                 name=args.name)
@@ -110,16 +110,16 @@ def cmd_bag_export_frames(args: argparse.Namespace) -> int:
 
 def _bag_images(bag_path: str, topic: str | None) -> Any:
     """(stamp, image) of a bag's image topic, decoded here so that evaluation needs no ROS."""
-    from . import image_conversion
-    from .ros import bag
+    from sky_filter_ros.ros import bag
+    from sky_filter_ros.ros.messages import image_conversion
 
     for stamp, msg, compressed in bag.frames(bag_path, topic):
         yield stamp, image_conversion.message_to_array(msg, compressed, 100_000_000)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from .evaluation import datasets, evaluate
-    from .evaluation.degrade import Degradation
+    from sky_filter_training.evaluation import datasets, evaluate
+    from sky_filter_training.evaluation.degrade import Degradation
 
     degradation = Degradation.parse(args.degrade) if args.degrade else None
     if args.bag:
@@ -177,7 +177,7 @@ def _pose_eval_sequences(args: argparse.Namespace) -> dict[str, list[Any]]:
     """Frames in time order per sequence: a bag's topic, or each group of a data folder."""
     import cv2
 
-    from .evaluation import datasets, pose_eval
+    from sky_filter_training.evaluation import datasets, pose_eval
 
     if args.bag:
         return {Path(args.bag).name: [pose_eval.Frame(str(stamp), stamp / 1e9, image)
@@ -208,7 +208,7 @@ def _pose_eval_sequences(args: argparse.Namespace) -> dict[str, list[Any]]:
 
 
 def cmd_pose_eval(args: argparse.Namespace) -> int:
-    from .evaluation import pose_eval
+    from sky_filter_training.evaluation import pose_eval
 
     sky_filter = filter_from_args(args)
     camera = pose_eval.Camera.from_yaml(args.camera) if args.camera else None
@@ -235,7 +235,7 @@ def cmd_pose_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_make_sample_bag(args: argparse.Namespace) -> int:
-    from .ros import sample_bag
+    from sky_filter_ros.ros import sample_bag
 
     path = sample_bag.write(Path(args.output), storage=args.storage, rate_hz=args.rate,
                             repeat=args.repeat, compressed=args.compressed)
@@ -244,7 +244,7 @@ def cmd_make_sample_bag(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from .ros import demo
+    from sky_filter_ros.ros import demo
 
     return demo.run(Path(args.out), rate_hz=args.rate,
                     images=[Path(p) for p in args.images] if args.images else None)
@@ -380,6 +380,14 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except (SkyFilterError, OSError) as exc:  # settings, model, data set, file system
         print(f"sky-filter: error: {exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:
+        if (exc.name or "").split(".")[0] not in ("sky_filter_training", "sklearn"):
+            raise
+        print(f"sky-filter {args.command}: scoring against labelled masks lives with training "
+              f"and needs the sky_filter_training package and scikit-learn ({exc.name} is not "
+              "installed): on a workstation, scripts/setup.sh installs both; a robot needs "
+              "neither to run the node or the bag tools", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -13,6 +13,15 @@ import numpy as np
 import pytest
 from helpers import NODE_NUMBERS, SHARED_DATA, NodeProcess, load_sample, sample_rows
 
+#: a test that uses one of these talks over real DDS: it is marked ``dds`` (left out by --fast)
+DDS_FIXTURES = {"start_node", "ros", "ros_executor"}
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if DDS_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.dds)
+
 
 @pytest.fixture(scope="session")
 def fisheye_frames() -> list[tuple[np.ndarray, np.ndarray]]:
@@ -28,7 +37,7 @@ def fisheye_frames() -> list[tuple[np.ndarray, np.ndarray]]:
 @pytest.fixture(scope="module")
 def sky_filter():
     """The shipped model with default settings (a module's own: FoV caches stay apart)."""
-    from sky_filter_ros.pipeline import SkyFilter
+    from sky_filter_ros.filter.pipeline import SkyFilter
 
     return SkyFilter.load()
 

@@ -44,9 +44,13 @@ def load_sample(row: dict[str, str]) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 def as_learnt(sky: np.ndarray, model_file) -> np.ndarray:
     """A sky mask in the label convention the model was trained in (recorded in its file)."""
-    from sky_filter_ros.evaluation.labels import tree_convention
+    from sky_filter_training.evaluation.labels import tree_convention
 
     return tree_convention(sky) if model_file.label_convention == "tree" else sky
+
+
+#: the studies' command (research/ is never installed: it runs from the source tree)
+RESEARCH = [sys.executable, str(ROOT / "research")]
 
 
 def console_script(name: str) -> str:

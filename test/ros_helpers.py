@@ -13,7 +13,7 @@ from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2
 
-from sky_filter_ros import image_conversion
+from sky_filter_ros.ros.messages import image_conversion
 
 NODE = "/test/sky_filter"
 

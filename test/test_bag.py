@@ -15,11 +15,12 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Image, PointCloud2
 
-from sky_filter_ros import cli, image_conversion, keypoint_cloud
+from sky_filter_ros import cli
 from sky_filter_ros.errors import BagError
-from sky_filter_ros.evaluation import datasets
-from sky_filter_ros.pipeline import SkyFilter
+from sky_filter_ros.filter.pipeline import SkyFilter
 from sky_filter_ros.ros import bag, local_dds, sample_bag
+from sky_filter_ros.ros.messages import image_conversion, keypoint_cloud
+from sky_filter_training.evaluation import datasets
 
 
 def read_topic(path, topic, msg_type):
@@ -210,7 +211,7 @@ def test_undecodable_message_bytes(tmp_path, sky_filter):
 def test_process_writes_masks_masked_image_and_camera_info(tmp_path, sky_filter):
     from sensor_msgs.msg import CameraInfo
 
-    from sky_filter_ros import masked_image
+    from sky_filter_ros.filter import masked_image
 
     bag_in = sample_bag.write(tmp_path / "in", camera_info=True)
     out = tmp_path / "out"
@@ -243,7 +244,7 @@ def test_process_writes_masks_masked_image_and_camera_info(tmp_path, sky_filter)
 def test_yuv_bag_of_a_usb_camera(tmp_path, sky_filter):
     """yuyv frames (usb_cam's pixel_format yuyv): read as the filter reads them, and the masked
     image comes out as the bgr8 it saw (filling shared chroma samples would mix colours)."""
-    from sky_filter_ros import masked_image
+    from sky_filter_ros.filter import masked_image
 
     frames = [yuv_layout(im, "yuyv") for _, im, _ in sample_bag.sample_images()[:2]]
     bag_in = sample_bag.write(tmp_path / "in", images=frames, encoding="yuyv")
@@ -306,8 +307,8 @@ def test_field_of_view_vote_is_the_same_with_threads(tmp_path):
     """The vote over a camera's first frames (fov_consensus) decides what later frames keep, so
     frames are processed in order until it settles: two threads detect on the same frames as
     one, and give the same keypoints as the pipeline frame by frame."""
-    from sky_filter_ros.fov import detect_fov
-    from sky_filter_ros.fov_consensus import VOTE_EVERY, VOTES
+    from sky_filter_ros.filter.fov import detect_fov
+    from sky_filter_ros.filter.fov_consensus import VOTE_EVERY, VOTES
 
     clear = cv2.resize(sample_bag.sample_images(("wsiseg_allsky",))[0][1], (240, 225),
                        interpolation=cv2.INTER_AREA)

@@ -9,13 +9,16 @@ import subprocess
 import cv2
 import numpy as np
 import pytest
-from helpers import ROOT, SAMPLES, STUDY_COUNTS, console_script, study_store
+from helpers import RESEARCH, ROOT, SAMPLES, STUDY_COUNTS, console_script, study_store
 
-from sky_filter_ros import features
+from research.studies import blur
 from sky_filter_ros.errors import DatasetError, SettingsError
-from sky_filter_ros.evaluation import datasets
-from sky_filter_ros.evaluation.degrade import Degradation, motion_kernel
-from sky_filter_training import blur, extract, fit, samples
+from sky_filter_ros.filter import features
+from sky_filter_training import extract, fit, samples
+from sky_filter_training.evaluation import datasets
+from sky_filter_training.evaluation.degrade import Degradation, motion_kernel
+
+pytestmark = pytest.mark.study  # a study's code (research/), not the product
 
 SHIPPED = ROOT / "sky_filter_ros" / "models" / "sky_filter_default.joblib"
 
@@ -162,7 +165,7 @@ def blurred_stores(tmp_path_factory):
 
 def test_blur_cli_with_the_shipped_recipe(tmp_path, tree_sample_store, blurred_stores):
     report = tmp_path / "blur.md"
-    run = subprocess.run([console_script("sky-filter-train"), "blur", "--out",
+    run = subprocess.run([*RESEARCH, "blur", "--out",
                           str(tree_sample_store), "--model", str(SHIPPED), "--degraded",
                           str(blurred_stores["gauss:2"]), "--copies",
                           str(blurred_stores["random-blur"]), "--seeds", "1", "--report",
@@ -180,7 +183,7 @@ def test_blur_cli_with_the_shipped_recipe(tmp_path, tree_sample_store, blurred_s
     # a sharp store given as a blurred one, and one blur given twice, are refused
     for degraded in ([str(tree_sample_store)],
                      [str(blurred_stores["gauss:2"])] * 2):
-        bad = subprocess.run([console_script("sky-filter-train"), "blur", "--out",
+        bad = subprocess.run([*RESEARCH, "blur", "--out",
                               str(tree_sample_store), "--degraded", *degraded],
                              capture_output=True, text=True, timeout=300)
         assert bad.returncode == 2
@@ -210,7 +213,7 @@ def test_fit_with_blurred_copies(tmp_path, tree_sample_store, blurred_stores):
     """``fit --copies`` trains the grouped fit and every left-out fold on the copies of its
     own training images too, says so in the model file and the report, and refuses the
     random split."""
-    from sky_filter_ros import model
+    from sky_filter_ros.filter import model
 
     model_path, report_dir = tmp_path / "blurred.joblib", tmp_path / "report"
     command = [console_script("sky-filter-train"), "fit", "--out", str(tree_sample_store),
@@ -270,8 +273,8 @@ def test_the_shipped_blur_model_keeps_more_of_a_blurred_frames_non_sky_keypoints
     """The third shipped model: the default's recipe and features, trained also on blurred
     copies; on the blurred upward fisheye samples it keeps more non-sky keypoints than the
     default model does (README "Blurred frames" gives the figures on unseen cameras)."""
-    from sky_filter_ros.evaluation.evaluate import score_image
-    from sky_filter_ros.pipeline import BLUR_MODEL_PATH, SkyFilter
+    from sky_filter_ros.filter.pipeline import BLUR_MODEL_PATH, SkyFilter
+    from sky_filter_training.evaluation.evaluate import score_image
 
     default, blurred = SkyFilter.load(), SkyFilter.load(BLUR_MODEL_PATH)
     meta = blurred.model.metadata

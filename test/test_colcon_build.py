@@ -18,6 +18,7 @@ PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg", "resource", "sky_filter
 
 
 @pytest.mark.slow
+@pytest.mark.dds
 def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
     src = tmp_path / "ws" / "src" / "sky_filter_ros"
     src.mkdir(parents=True)

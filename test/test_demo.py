@@ -7,9 +7,10 @@ import re
 import subprocess
 from collections import defaultdict
 
+import pytest
 from helpers import console_script
 
-from sky_filter_ros.pipeline import SkyFilter
+from sky_filter_ros.filter.pipeline import SkyFilter
 from sky_filter_ros.ros import sample_bag
 
 
@@ -21,6 +22,7 @@ def _counts(first, image) -> tuple[int, int]:
     return int((~result.is_sky).sum()), int(result.is_sky.sum())
 
 
+@pytest.mark.dds
 def test_demo_prints_each_frames_counts_under_its_own_number(tmp_path):
     # 8 Hz can be faster than the node finishes a frame with every output on a busy machine:
     # superseded frames must come back, by the demo's replays, under their own numbers

@@ -6,7 +6,7 @@ import re
 
 from helpers import ROOT
 
-from sky_filter_ros import parameters
+from sky_filter_ros.settings import parameters
 
 README = (ROOT / "README.md").read_text()
 

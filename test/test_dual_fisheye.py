@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from helpers import ROOT
 
-from sky_filter_ros import fov as fov_module
 from sky_filter_ros.errors import SettingsError
-from sky_filter_ros.fov import Circle, FieldOfView, FovSettings, detect_fov
+from sky_filter_ros.filter import fov as fov_module
+from sky_filter_ros.filter.fov import Circle, FieldOfView, FovSettings, detect_fov
 
 DUAL = ROOT.parent / "shared" / "data_unlabelled" / "dual_fisheye"
 #: file -> ((x, y, r) left lens, (x, y, r) right lens), and how close detection must come (px)
@@ -136,7 +136,7 @@ def test_no_image_of_the_shared_data_is_taken_for_dual(shared_data):
 
 
 def test_overlay_draws_both_circles():
-    from sky_filter_ros import overlay
+    from sky_filter_ros.filter import overlay
 
     canvas = np.zeros((400, 800, 3), np.uint8)
     fov = FieldOfView(800, 400, (Circle(200, 200, 150),

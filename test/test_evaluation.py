@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from helpers import SAMPLES, console_script
 
-from sky_filter_ros import model
-from sky_filter_ros.evaluation import evaluate as evaluation
-from sky_filter_ros.evaluation import scoring, sky_detector
-from sky_filter_ros.evaluation.datasets import mask_folder
-from sky_filter_ros.features import FEATURE_SCHEMA, OrbSettings
-from sky_filter_ros.fov import FovSettings, whole_frame
-from sky_filter_ros.pipeline import FilterSettings, SkyFilter
+from sky_filter_ros.filter import model
+from sky_filter_ros.filter.features import FEATURE_SCHEMA, OrbSettings
+from sky_filter_ros.filter.fov import FovSettings, whole_frame
+from sky_filter_ros.filter.pipeline import FilterSettings, SkyFilter
+from sky_filter_training.evaluation import evaluate as evaluation
+from sky_filter_training.evaluation import scoring, sky_detector
+from sky_filter_training.evaluation.datasets import mask_folder
 
 
 def test_scores_of_known_decisions():
@@ -139,7 +139,7 @@ def test_tree_convention_turns_sky_between_branches_into_tree():
     """A 200x200 mask: open sky above row 60, a crown below with a 3 px wide gap of sky through
     it and a 40x40 clearing. The gap becomes tree; open sky and the clearing (wider than twice
     the 2 px disc radius of a 200 px frame) stay sky."""
-    from sky_filter_ros.evaluation.labels import tree_convention
+    from sky_filter_training.evaluation.labels import tree_convention
 
     sky = np.zeros((200, 200), bool)
     sky[:60] = True

@@ -9,12 +9,15 @@ import subprocess
 
 import numpy as np
 import pytest
-from helpers import ROOT, SAMPLES, console_script, sample_rows
+from helpers import RESEARCH, ROOT, SAMPLES, console_script, sample_rows
 
+from research.studies import few_shot
 from sky_filter_ros.errors import DatasetError, SettingsError
-from sky_filter_ros.evaluation import datasets
-from sky_filter_ros.features import OrbSettings
-from sky_filter_training import extract, few_shot, samples
+from sky_filter_ros.filter.features import OrbSettings
+from sky_filter_training import extract, samples
+from sky_filter_training.evaluation import datasets
+
+pytestmark = pytest.mark.study  # a study's code (research/), not the product
 
 SHIPPED = ROOT / "sky_filter_ros" / "models" / "sky_filter_default.joblib"
 
@@ -130,7 +133,7 @@ def test_k_frames_come_from_the_training_groups_only(tmp_path):
 def test_few_shot_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):
     store = tree_sample_store
     report = tmp_path / "few.md"
-    run = subprocess.run([console_script("sky-filter-train"), "few-shot", "--out", str(store),
+    run = subprocess.run([*RESEARCH, "few-shot", "--out", str(store),
                           "--model", str(SHIPPED), "--frames", "0,all", "--seeds", "1",
                           "--report", str(report)], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
@@ -145,7 +148,7 @@ def test_few_shot_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):
     subprocess.run([console_script("sky-filter-train"), "extract", str(SAMPLES), "--out",
                     str(other), "--quiet", "--jobs", "1", "--limit-per-source", "1"],
                    check=True, capture_output=True, timeout=300)
-    run = subprocess.run([console_script("sky-filter-train"), "few-shot", "--out", str(other),
+    run = subprocess.run([*RESEARCH, "few-shot", "--out", str(other),
                           "--model", str(SHIPPED)], capture_output=True, text=True, timeout=300)
     assert run.returncode == 2 and "labelled 'as-labelled'" in run.stderr
 

@@ -9,10 +9,13 @@ import subprocess
 
 import numpy as np
 import pytest
-from helpers import ROOT, STUDY_COUNTS, console_script, study_store
+from helpers import RESEARCH, ROOT, STUDY_COUNTS, console_script, study_store
 
+from research.studies import forest_size
 from sky_filter_ros.errors import SettingsError
-from sky_filter_training import fit, forest_size, samples
+from sky_filter_training import fit, samples
+
+pytestmark = pytest.mark.study  # a study's code (research/), not the product
 
 SHIPPED = ROOT / "sky_filter_ros" / "models" / "sky_filter_default.joblib"
 
@@ -58,7 +61,7 @@ def test_each_forest_is_scored_on_the_validation_groups_and_on_every_left_out_so
 
 def test_forest_size_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):
     report = tmp_path / "forests.md"
-    run = subprocess.run([console_script("sky-filter-train"), "forest-size", "--out",
+    run = subprocess.run([*RESEARCH, "forest-size", "--out",
                           str(tree_sample_store), "--model", str(SHIPPED), "--forests",
                           "3:4:17,3:none:1", "--seeds", "1", "--report", str(report)],
                          capture_output=True, text=True, timeout=300)
@@ -75,7 +78,7 @@ def test_forest_size_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):
     # a tree of unlimited depth grows at least as many nodes as one cut at depth 4
     assert forests["3 trees, depth unlimited, leaf 1"]["cost"]["nodes"] > \
         forests["3 trees, depth 4, leaf 17"]["cost"]["nodes"]
-    run = subprocess.run([console_script("sky-filter-train"), "forest-size", "--out",
+    run = subprocess.run([*RESEARCH, "forest-size", "--out",
                           str(tree_sample_store), "--forests", "27:deep:1"],
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 2 and "--forests: comma-separated trees:depth:leaf, each at " \
@@ -92,7 +95,7 @@ def test_a_fixed_forest_is_fitted_without_a_search(tmp_path, tree_sample_store):
                           str(report_dir), "--forest", "5:3:2", "--loso", "--jobs", "1",
                           "--quiet"], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
-    from sky_filter_ros import model
+    from sky_filter_ros.filter import model
 
     loaded = model.load(model_path)
     assert loaded.metadata["hyperparameters"] == {"n_estimators": 5, "max_depth": 3,

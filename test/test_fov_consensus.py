@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from helpers import load_sample, sample_rows
 
-from sky_filter_ros import fov_consensus
-from sky_filter_ros.fov import Circle, FieldOfView, FovSettings, detect_fov
-from sky_filter_ros.fov_consensus import VOTE_EVERY, VOTES, consensus, disagreement
-from sky_filter_ros.pipeline import SkyFilter
+from sky_filter_ros.filter import fov_consensus
+from sky_filter_ros.filter.fov import Circle, FieldOfView, FovSettings, detect_fov
+from sky_filter_ros.filter.fov_consensus import VOTE_EVERY, VOTES, consensus, disagreement
+from sky_filter_ros.filter.pipeline import SkyFilter
 
 SETTLES_AT = VOTE_EVERY * (VOTES - 1)  # the 0-based frame whose detection completes the vote
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from helpers import yuv_layout
 
-from sky_filter_ros.image_conversion import (
+from sky_filter_ros.ros.messages.image_conversion import (
     ENCODINGS,
     InputError,
     array_to_image_fields,

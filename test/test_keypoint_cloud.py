@@ -6,8 +6,8 @@ import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
-from sky_filter_ros import keypoint_cloud
-from sky_filter_ros.features import Keypoints
+from sky_filter_ros.filter.features import Keypoints
+from sky_filter_ros.ros.messages import keypoint_cloud
 
 
 def test_cloud_layout_and_round_trip():

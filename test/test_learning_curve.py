@@ -9,10 +9,12 @@ import subprocess
 
 import numpy as np
 import pytest
-from helpers import ROOT, STUDY_COUNTS, console_script, study_store
+from helpers import RESEARCH, ROOT, STUDY_COUNTS, study_store
 
+from research.studies import learning_curve
 from sky_filter_ros.errors import SettingsError
-from sky_filter_training import learning_curve
+
+pytestmark = pytest.mark.study  # a study's code (research/), not the product
 
 SHIPPED = ROOT / "sky_filter_ros" / "models" / "sky_filter_default.joblib"
 def test_a_share_of_images_takes_whole_images_of_each_source():
@@ -72,7 +74,7 @@ def test_every_fit_trains_on_its_subset_and_scores_the_left_out_source(monkeypat
 def test_learning_curve_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):
     store = tree_sample_store
     report = tmp_path / "curve.md"
-    run = subprocess.run([console_script("sky-filter-train"), "learning-curve", "--out",
+    run = subprocess.run([*RESEARCH, "learning-curve", "--out",
                           str(store), "--model", str(SHIPPED), "--shares", "0.5,1", "--seeds",
                           "1", "--report", str(report)], capture_output=True, text=True,
                          timeout=300)
@@ -87,7 +89,7 @@ def test_learning_curve_cli_with_the_shipped_recipe(tmp_path, tree_sample_store)
     assert [len(v["balanced_accuracy"]) for v in
             figures["per_axis"]["sources"]["camvid"].values()] == [2, 1]
     assert set(figures["per_axis"]["frames"]["camvid"]) == {"0.5", "1"}
-    run = subprocess.run([console_script("sky-filter-train"), "learning-curve", "--out",
+    run = subprocess.run([*RESEARCH, "learning-curve", "--out",
                           str(store), "--model", str(SHIPPED), "--shares", "half"],
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 2 and "--shares: comma-separated shares" in run.stderr

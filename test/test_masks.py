@@ -6,11 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from sky_filter_ros import dense_mask, masked_image, model
-from sky_filter_ros.dense_mask import MaskSettings
 from sky_filter_ros.errors import IncompatibleModel, ModelError
-from sky_filter_ros.evaluation import mask_scoring
-from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH, SkyFilter
+from sky_filter_ros.filter import dense_mask, masked_image, model
+from sky_filter_ros.filter.dense_mask import MaskSettings
+from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH, SkyFilter
+from sky_filter_training.evaluation import mask_scoring
 
 
 def test_shipped_model_has_a_mask_forest(sky_filter):

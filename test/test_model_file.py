@@ -14,8 +14,8 @@ from sklearn.ensemble import (
     RandomForestClassifier,
 )
 
-from sky_filter_ros import model
-from sky_filter_ros.pipeline import (
+from sky_filter_ros.filter import model
+from sky_filter_ros.filter.pipeline import (
     BLUR_MODEL_PATH,
     DEFAULT_MODEL_PATH,
     MONO_MODEL_PATH,

@@ -15,13 +15,14 @@ from rcl_interfaces.msg import ParameterType
 from ros_helpers import NODE, Collector, FrameSender, get_parameters, image_msg, set_parameters
 from sensor_msgs.msg import Image
 
-from sky_filter_ros import image_conversion, keypoint_cloud, parameters
-from sky_filter_ros.dense_mask import MaskSettings
 from sky_filter_ros.errors import SettingsError
-from sky_filter_ros.fov import detect_fov
-from sky_filter_ros.fov_consensus import VOTE_EVERY, VOTES
-from sky_filter_ros.pipeline import SkyFilter
+from sky_filter_ros.filter.dense_mask import MaskSettings
+from sky_filter_ros.filter.fov import detect_fov
+from sky_filter_ros.filter.fov_consensus import VOTE_EVERY, VOTES
+from sky_filter_ros.filter.pipeline import SkyFilter
+from sky_filter_ros.ros.messages import image_conversion, keypoint_cloud
 from sky_filter_ros.ros.node import params_files
+from sky_filter_ros.settings import parameters
 
 
 @pytest.fixture(scope="module")
@@ -216,7 +217,7 @@ def test_dual_fisheye_frames_over_dds(ros, start_node, reference):
     no keypoint outside them, and takes two circles set by hand at run time."""
     from helpers import ROOT
 
-    from sky_filter_ros.fov import FovSettings
+    from sky_filter_ros.filter.fov import FovSettings
 
     path = (ROOT.parent / "shared" / "data_unlabelled" / "dual_fisheye"
             / "thetaS_indoor_robinlab_img_capture_example.png")
@@ -316,7 +317,7 @@ def test_start_values_are_read_by_the_rules_of_every_settings_reader(ros, start_
 def test_model_path_change_at_run_time(ros, start_node, fisheye_frames, tmp_path):
     import shutil
 
-    from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
+    from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH
 
     start_node()
     sender = FrameSender(ros)
@@ -373,7 +374,7 @@ def keypoint_cloud_type():
 def test_masks_masked_image_and_camera_info_over_dds(ros, start_node, fisheye_frames, reference):
     from sensor_msgs.msg import CameraInfo
 
-    from sky_filter_ros import masked_image
+    from sky_filter_ros.filter import masked_image
 
     node = start_node()
     sender = FrameSender(ros)
@@ -435,7 +436,7 @@ def test_masks_masked_image_and_camera_info_over_dds(ros, start_node, fisheye_fr
 
 def test_mask_asked_of_a_model_without_mask_forest_is_counted(ros, start_node, fisheye_frames,
                                                               reference, tmp_path):
-    from sky_filter_ros import model
+    from sky_filter_ros.filter import model
 
     m = reference.model
     path = tmp_path / "keypoints_only.joblib"

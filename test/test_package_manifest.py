@@ -15,7 +15,9 @@ from helpers import ROOT
 ROSDEP_KEY = {"cv2": "python3-opencv", "numpy": "python3-numpy", "sklearn": "python3-sklearn",
               "joblib": "python3-joblib", "yaml": "python3-yaml", "tqdm": "python3-tqdm"}
 #: imported by the installed code, and on purpose not an exec_depend
-NOT_FROM_ROSDEP = {"rosbags": "not packaged by apt: pip, as the README's robot section says"}
+NOT_FROM_ROSDEP = {"rosbags": "not packaged by apt: pip, as docs/robot-setup.md says",
+                   "sky_filter_training": "the workstation's training package: `sky-filter "
+                   "evaluate` and `pose-eval` dispatch to it and say so where it is absent"}
 #: exec_depends that no installed file imports by name
 INDIRECT = {"std_msgs": "the headers of every message the node sends and reads"}
 
@@ -54,6 +56,13 @@ def test_every_module_the_installed_code_needs_is_an_exec_depend():
               if m not in NOT_FROM_ROSDEP}
     assert {"python3-opencv", "rclpy", "sensor_msgs"} <= set(needed)  # the scan finds them
     assert set(needed) - _exec_depends() == set(), "imported, but rosdep would not install"
+
+
+def test_a_robot_installs_no_scikit_learn():
+    """Scoring against labelled masks lives with training: the node and the bag tools run
+    without scikit-learn, so rosdep must not pull it onto a robot."""
+    assert "python3-sklearn" not in _exec_depends()
+    assert not any("sklearn" in _required_imports(p) for p in _installed_sources())
 
 
 def test_every_exec_depend_is_used():

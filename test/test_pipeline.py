@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from helpers import as_learnt
 
-import sky_filter_ros.features as features
+import sky_filter_ros.filter.features as features
 from sky_filter_ros.errors import IncompatibleModel, InputError, SettingsError
-from sky_filter_ros.features import OrbSettings
-from sky_filter_ros.fov import FovSettings, detect_fov
-from sky_filter_ros.pipeline import SkyFilter
+from sky_filter_ros.filter.features import OrbSettings
+from sky_filter_ros.filter.fov import FovSettings, detect_fov
+from sky_filter_ros.filter.pipeline import SkyFilter
 
 
 def synthetic_fisheye(border: int = 0) -> np.ndarray:
@@ -199,7 +199,7 @@ def test_structure_columns_alone_equal_their_columns_of_the_whole_matrix(fisheye
     """The texture maps, box sums and small-patch statistics are made only for the columns a
     model reads: each asked for alone, or a family at a time, gives exactly its columns of the
     whole matrix."""
-    from sky_filter_ros import sharpness, structure
+    from sky_filter_ros.filter import sharpness, structure
     from sky_filter_training.fit import DEFAULT_FEATURES, FEATURE_SETS
 
     image = fisheye_frames[1][0]
@@ -243,7 +243,7 @@ def test_downsampled_copies_are_made_only_for_columns_that_read_them(
 
 
 def test_bright_share_from_the_histogram_is_numpys_percentile():
-    from sky_filter_ros.structure import _at_least_percentile
+    from sky_filter_ros.filter.structure import _at_least_percentile
 
     rng = np.random.default_rng(3)
     for _ in range(500):
@@ -258,7 +258,7 @@ def test_bright_share_from_the_histogram_is_numpys_percentile():
 def test_gradient_and_the_frames_sky_colour_match_their_definitions(fisheye_frames):
     """The fast forms (one-pass Sobel pair, masked cv2.mean) give exactly what the definitions
     give: |Sobel x| + |Sobel y|, and the numpy mean of the largest smooth bright region."""
-    from sky_filter_ros.structure import (
+    from sky_filter_ros.filter.structure import (
         EIGHTH_SMOOTH_GRADIENT,
         _at_least_percentile,
         _gradient,
@@ -288,7 +288,7 @@ def test_gradient_and_the_frames_sky_colour_match_their_definitions(fisheye_fram
 
 
 def test_channel_means_are_numpys_means_exactly():
-    from sky_filter_ros.structure import channel_means
+    from sky_filter_ros.filter.structure import channel_means
 
     rng = np.random.default_rng(8)
     for _ in range(200):
@@ -347,7 +347,8 @@ def test_patch_statistics_match_a_per_keypoint_reference(fisheye_frames):
 
 
 def test_cli_options_are_generated_from_the_parameter_table():
-    from sky_filter_ros import cli, parameters
+    from sky_filter_ros import cli
+    from sky_filter_ros.settings import parameters
 
     text = cli.build_parser().parse_args(["bag", "process", "a", "b"])
     options = {k[2:] for k in vars(text) if k.startswith("p:")}
@@ -355,7 +356,7 @@ def test_cli_options_are_generated_from_the_parameter_table():
 
 
 def test_build_filter_reuses_the_model_and_refuses_bad_values(sky_filter):
-    from sky_filter_ros import parameters
+    from sky_filter_ros.settings import parameters
 
     f = parameters.build_filter({"orb.n_features": 300, "fov.mode": "none"}, sky_filter)
     assert f.model is sky_filter.model and f.settings.orb.n_features == 300
@@ -369,7 +370,8 @@ def test_build_filter_reuses_the_model_and_refuses_bad_values(sky_filter):
 def test_opencv_threads_parameter_sets_the_process_pool():
     """The bag tools' ``--opencv_threads`` as the node's parameter: at most that many threads,
     0 (the default) for OpenCV's own default (one per core)."""
-    from sky_filter_ros import cli, parameters
+    from sky_filter_ros import cli
+    from sky_filter_ros.settings import parameters
 
     try:
         assert parameters.apply_opencv_threads({"opencv_threads": 1}) == 1 == cv2.getNumThreads()
@@ -396,7 +398,7 @@ def test_every_feature_column_is_written(sky_filter, fisheye_frames):
 def test_the_mono_model_sees_colour_frames_as_a_greyscale_camera_would(fisheye_frames):
     import cv2
 
-    from sky_filter_ros.pipeline import MONO_MODEL_PATH
+    from sky_filter_ros.filter.pipeline import MONO_MODEL_PATH
 
     f = SkyFilter.load(MONO_MODEL_PATH)
     assert f.model.input_kind == "mono" and f.has_mask
@@ -412,7 +414,7 @@ def test_the_mono_model_sees_colour_frames_as_a_greyscale_camera_would(fisheye_f
 def test_overlay_marks_each_keypoint_in_its_class_colour():
     """Every pixel of a keypoint's disc (clamped at the border) takes its class colour, sky
     drawn over kept; every other pixel keeps the image's."""
-    from sky_filter_ros import overlay
+    from sky_filter_ros.filter import overlay
 
     image = np.full((200, 300, 3), 128, np.uint8)
     rng = np.random.default_rng(2)

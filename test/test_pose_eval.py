@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from helpers import SAMPLES, console_script, load_sample, sample_rows
 
-from sky_filter_ros.evaluation import pose_eval
-from sky_filter_ros.fov import Circle, FieldOfView
+from sky_filter_ros.filter.fov import Circle, FieldOfView
+from sky_filter_training.evaluation import pose_eval
 
 
 def test_equidistant_bearings():

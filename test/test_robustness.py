@@ -24,9 +24,9 @@ from ros_helpers import (
 )
 from sensor_msgs.msg import CompressedImage, Image, PointCloud2
 
-from sky_filter_ros import image_conversion, keypoint_cloud
-from sky_filter_ros.features import OrbSettings
-from sky_filter_ros.pipeline import SkyFilter
+from sky_filter_ros.filter.features import OrbSettings
+from sky_filter_ros.filter.pipeline import SkyFilter
+from sky_filter_ros.ros.messages import image_conversion, keypoint_cloud
 from sky_filter_ros.ros.node import SkyFilterNode
 
 ENCODINGS = list(image_conversion.ENCODINGS) + ["nv24", "32FC1", "", "rgb32", "bgr8 "]
@@ -233,7 +233,7 @@ def _bad_values(spec):
 def test_every_parameter_refuses_out_of_range_and_wrong_type(fuzz_node):
     from rclpy.parameter import Parameter
 
-    from sky_filter_ros import parameters
+    from sky_filter_ros.settings import parameters
 
     before = fuzz_node.config
     for spec in parameters.SPECS:

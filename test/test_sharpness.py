@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from helpers import load_sample, sample_rows
 
-from sky_filter_ros import features, sharpness
-from sky_filter_ros.fov import detect_fov
+from sky_filter_ros.filter import features, sharpness
+from sky_filter_ros.filter.fov import detect_fov
 
 
 def _step(width: int = 100, soft: int = 0) -> np.ndarray:

@@ -19,7 +19,7 @@ from rclpy.qos import QoSProfile
 from ros_helpers import NODE, Collector, image_msg
 from sensor_msgs.msg import Image, PointCloud2
 
-from sky_filter_ros.pipeline import SkyFilter
+from sky_filter_ros.filter.pipeline import SkyFilter
 
 FRAMES = 10_000
 EVERY = 500  # frames between memory samples

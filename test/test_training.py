@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 from helpers import SAMPLES, as_learnt, console_script, load_sample, sample_rows
 
-from sky_filter_ros import model
 from sky_filter_ros.errors import DatasetError, IncompatibleModel, SettingsError
-from sky_filter_ros.evaluation import datasets, scoring
-from sky_filter_ros.evaluation.labels import label_keypoints, tree_convention
-from sky_filter_ros.features import OrbSettings
-from sky_filter_ros.fov import detect_fov
-from sky_filter_ros.pipeline import BLUR_MODEL_PATH, SkyFilter
+from sky_filter_ros.filter import model
+from sky_filter_ros.filter.features import OrbSettings
+from sky_filter_ros.filter.fov import detect_fov
+from sky_filter_ros.filter.pipeline import BLUR_MODEL_PATH, SkyFilter
 from sky_filter_training import extract, fit, samples
+from sky_filter_training.evaluation import datasets, scoring
+from sky_filter_training.evaluation.labels import label_keypoints, tree_convention
 
 
 def test_labels_on_a_hand_made_mask():
@@ -61,8 +61,8 @@ def test_extraction_drops_void_and_uses_the_node_features(tmp_path):
 
 
 def test_mono_extraction_reads_the_frame_as_a_greyscale_camera_gives_it(tmp_path):
-    from sky_filter_ros.features import FEATURE_INDEX, as_mono
-    from sky_filter_ros.features import extract as node_extract
+    from sky_filter_ros.filter.features import FEATURE_INDEX, as_mono
+    from sky_filter_ros.filter.features import extract as node_extract
 
     item = next(i for i in datasets.manifest(SAMPLES / "manifest.tsv").items
                 if i.source == "fisheye_gnss_sky")  # no void: every keypoint is stored
@@ -284,8 +284,8 @@ def test_tiny_end_to_end_run(tmp_path):
 
 
 def test_tiny_mask_run_adds_a_mask_forest_and_keeps_the_keypoint_model(tmp_path):
-    from sky_filter_ros import model
-    from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
+    from sky_filter_ros.filter import model
+    from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH
 
     out, report_dir = tmp_path / "with_mask.joblib", tmp_path / "mask_report"
     run = subprocess.run([console_script("sky-filter-train"), "mask", str(SAMPLES),
@@ -376,11 +376,11 @@ def test_the_mask_judged_in_training_is_the_mask_the_node_makes():
     """sky-filter evaluate --dense-mask (the pipeline, as the node runs it) and the training
     judge (dense_mask's functions, as training calls them) give the same counts on every
     sample: one definition of the mask."""
-    from sky_filter_ros import features, model
-    from sky_filter_ros.dense_mask import MaskSettings
-    from sky_filter_ros.evaluation import evaluate, mask_scoring
-    from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
+    from sky_filter_ros.filter import features, model
+    from sky_filter_ros.filter.dense_mask import MaskSettings
+    from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH
     from sky_filter_training import mask
+    from sky_filter_training.evaluation import evaluate, mask_scoring
 
     items = datasets.manifest(SAMPLES / "manifest.tsv").items
     shipped = model.load(DEFAULT_MODEL_PATH)
@@ -410,29 +410,18 @@ def test_features_option_takes_a_named_set_or_names():
                  "kp_density_96", *(n for n in fit.DEFAULT_FEATURES if n.startswith("small_"))])
 
 
-@pytest.mark.parametrize("command", [["few-shot", "--out", "store"],
-                                     ["learning-curve", "--out", "store"],
-                                     ["forest-size", "--out", "store"],
-                                     ["card", "report.json"], ["mask", "data"]])
+@pytest.mark.parametrize("command", [["card", "report.json"], ["mask", "data"]])
 def test_the_model_read_by_default_is_the_shipped_one_from_any_folder(command, tmp_path,
                                                                       monkeypatch):
     """A path relative to the repository's root failed from any other folder ('cannot read
     model file sky_filter_ros/models/...') and after colcon install."""
-    from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
+    from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH
     from sky_filter_training.cli import build_parser
 
     monkeypatch.chdir(tmp_path)
     args = build_parser().parse_args(command)
     model = getattr(args, "model", None) or args.model_in
     assert Path(model) == DEFAULT_MODEL_PATH and Path(model).is_file()
-
-
-@pytest.mark.parametrize("study", ["few-shot", "learning-curve", "forest-size"])
-def test_a_study_of_a_folder_without_a_store_says_to_extract_first(study, tmp_path, capsys):
-    from sky_filter_training.cli import main
-
-    assert main([study, "--out", str(tmp_path)]) == 2
-    assert "no sample files" in capsys.readouterr().err  # not a label convention mismatch
 
 
 def test_the_mask_panel_draws_sky_orange_as_the_captions_say(tmp_path):

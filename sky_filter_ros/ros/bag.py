@@ -2,7 +2,7 @@
 
 Bags are read and written with the pure-Python ``rosbags`` library (no rosbag2_py needed).
 Messages are deserialised and serialised with rclpy's own CDR code, and the outputs are built by
-:mod:`sky_filter_ros.frame_outputs`, so OUT holds byte for byte what the live node publishes for
+:mod:`.messages.frame_outputs`, so OUT holds byte for byte what the live node publishes for
 the same input. OUT is written to a hidden sibling folder and renamed into place at the end: an
 interrupted run leaves no OUT that looks whole.
 """
@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from .. import frame_outputs, image_conversion
-from ..errors import BagError, InputError, SettingsError
-from ..pipeline import FilterResult, SkyFilter
-from .stamp_gaps import StampGaps
+from sky_filter_ros.errors import BagError, InputError, SettingsError
+from sky_filter_ros.filter.pipeline import FilterResult, SkyFilter
+from sky_filter_ros.ros.messages import frame_outputs, image_conversion
+from sky_filter_ros.ros.stamp_gaps import StampGaps
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 OUTPUT_TOPICS = {"keypoints": "sensor_msgs/msg/PointCloud2",
@@ -226,7 +226,7 @@ def _process_in_order(frames: Iterable[tuple[int, Any]], processor: _FrameProces
 
     The live node takes a camera's field of view from its first frame of a size and settles it
     by a vote over detections on every ``VOTE_EVERY``-th frame after it
-    (:mod:`sky_filter_ros.fov_consensus`), counted as the pipeline sees them. Threads could
+    (:mod:`sky_filter_ros.filter.fov_consensus`), counted as the pipeline sees them. Threads could
     reorder that count, so a frame due for a detection waits for the frames before it and is
     processed alone; the frames between run in parallel. A bag thus gives the same output
     every time, and as the node would in order. Compressed frames' sizes are known only once

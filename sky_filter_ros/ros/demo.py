@@ -19,8 +19,9 @@ from typing import Any
 
 import cv2
 
-from .. import image_conversion, keypoint_cloud, package_files
-from . import local_dds, sample_bag
+from sky_filter_ros import package_files
+from sky_filter_ros.ros import local_dds, sample_bag
+from sky_filter_ros.ros.messages import image_conversion, keypoint_cloud
 
 PASSES = 4  # replays of the bag at most, each at half the speed of the last
 

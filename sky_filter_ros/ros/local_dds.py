@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .. import package_files
+from sky_filter_ros import package_files
 
 PROFILE_NAME = "fastdds_localhost.xml"
 

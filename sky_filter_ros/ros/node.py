@@ -34,11 +34,12 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 
-from .. import frame_outputs, image_conversion, parameters
-from ..errors import InputError, ModelError, SettingsError
-from ..pipeline import MONO_MODEL_PATH, SkyFilter
-from ..settings import Spec, coerced
-from .node_stats import MISSED, NodeStats
+from sky_filter_ros.errors import InputError, ModelError, SettingsError
+from sky_filter_ros.filter.pipeline import MONO_MODEL_PATH, SkyFilter
+from sky_filter_ros.ros.messages import frame_outputs, image_conversion
+from sky_filter_ros.ros.node_stats import MISSED, NodeStats
+from sky_filter_ros.settings import parameters
+from sky_filter_ros.settings.spec import Spec, coerced
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .stamp_gaps import StampGaps
+from sky_filter_ros.ros.stamp_gaps import StampGaps
 
 DROPPED_PREFIX = "dropped_"
 BACKLOG = "dropped_backlog"

@@ -12,8 +12,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .. import image_conversion, package_files
-from ..errors import BagError
+from sky_filter_ros import package_files
+from sky_filter_ros.errors import BagError
+from sky_filter_ros.ros.messages import image_conversion
 
 TOPIC = "/camera/fisheye/image_raw"
 FRAME_ID = "fisheye_optical"

@@ -16,33 +16,20 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # HistGradientBoosting stalls with 2 busy threads
 
 import numpy as np  # noqa: E402
 
-from sky_filter_ros.dense_mask import MaskSettings
 from sky_filter_ros.errors import SettingsError, SkyFilterError
-from sky_filter_ros.evaluation import datasets
-from sky_filter_ros.evaluation import scoring as metrics
-from sky_filter_ros.evaluation.degrade import Degradation
-from sky_filter_ros.features import OrbSettings, column_indices  # noqa: E402
-from sky_filter_ros.pipeline import DEFAULT_MODEL_PATH
-
-from . import (  # noqa: E402
-    blur,
-    extract,
-    few_shot,
-    fit,
-    forest_size,
-    learning_curve,
-    loso,
-    mask,
-    report,
-    samples,
-)
+from sky_filter_ros.filter.dense_mask import MaskSettings
+from sky_filter_ros.filter.features import OrbSettings, column_indices  # noqa: E402
+from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH
+from sky_filter_training import extract, fit, loso, mask, report, samples  # noqa: E402
+from sky_filter_training.evaluation import datasets
+from sky_filter_training.evaluation import scoring as metrics
+from sky_filter_training.evaluation.degrade import Degradation
 
 
 def _orb_from_args(args) -> OrbSettings:
@@ -92,7 +79,7 @@ def _degradation(args) -> Degradation | None:
     return Degradation.parse(spec) if spec else None
 
 
-def _store_field(out: Path, key: str, default: str) -> str:
+def store_field(out: Path, key: str, default: str) -> str:
     """What the store's images were (``input``: ``colour``, or ``mono`` when extracted with
     --mono) or how they were labelled (``label_convention``), from its first sample file."""
     first = next(iter(sorted((out / "samples").glob("*.npz"))), None)
@@ -102,7 +89,7 @@ def _store_field(out: Path, key: str, default: str) -> str:
         return str(d[key]) if key in d else default
 
 
-def _fixed_forest(args) -> fit.Forest | None:
+def fixed_forest(args) -> fit.Forest | None:
     """The forest of ``--forest`` (no search), or None: search as usual."""
     return fit.Forest.parse(args.forest) if getattr(args, "forest", None) else None
 
@@ -110,7 +97,7 @@ def _fixed_forest(args) -> fit.Forest | None:
 def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     out = Path(args.out)
     store = samples.load_store(out, image_ids)
-    forest = _fixed_forest(args)
+    forest = fixed_forest(args)
     names = fit.feature_names(args.features)
     columns = column_indices(names)
     copies_spec, copies = _training_copies(args, store)
@@ -167,8 +154,8 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
         "search_folds": args.search_folds, "fixed_forest": args.forest or "",
         "training_copies": copies_spec, "training_copy_rows": copy_rows,
         "split": args.split, "seed": args.seed,
-        "terms": args.terms, "input": _store_field(out, "input", "colour"),
-        "label_convention": _store_field(out, "label_convention", "as-labelled"),
+        "terms": args.terms, "input": store_field(out, "input", "colour"),
+        "label_convention": store_field(out, "label_convention", "as-labelled"),
     }
     val_meta = {"mean_per_source_balanced_accuracy": headline.mean_per_source_balanced_accuracy,
                 "per_source_balanced_accuracy": {
@@ -244,7 +231,7 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
     feature sets of --compare-features, for the report's comparison table."""
     if not args.loso:
         return {}
-    forest = _fixed_forest(args)
+    forest = fixed_forest(args)
     print("leave-one-source-out ...", file=sys.stderr)
     held = loso.run(store, columns, args.model, n_iter=args.n_iter, balancing=balancing,
                     seed=args.seed, jobs=args.jobs, folds_by=args.search_folds, forest=forest,
@@ -297,113 +284,7 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
             "worst_frames_share": loso.worst_frames_share(store, held)}
 
 
-def _model_recipe(args):
-    """The model file of ``--model`` and the sample store of ``--out``, refused when their
-    label conventions differ: the studies of the training data (few-shot, the learning curve)
-    fit with the file's features, forest, balancing and threshold on the store's rows."""
-    from sky_filter_ros import model
-
-    loaded = model.load(args.model)
-    out = Path(args.out)
-    store = samples.load_store(out)  # first: an empty folder is no store, whatever its labels
-    stored = _store_field(out, "label_convention", "as-labelled")
-    if stored != loaded.label_convention:
-        raise SettingsError(f"{out} is labelled {stored!r}, {args.model} was trained "
-                            f"{loaded.label_convention!r}: extract the store in its convention")
-    return loaded, store
-
-
-def _write_study(args, default_name: str, text: str, figures: dict) -> None:
-    """A study's Markdown report (``--report``, else OUT/default_name), its figures as JSON
-    beside it, and the report on stdout."""
-    import json
-
-    path = Path(args.report) if args.report else Path(args.out) / default_name
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text)
-    path.with_suffix(".json").write_text(json.dumps(figures, indent=1))
-    print(text)
-
-
-def _comma_list(option: str, value: str, parse, words: str) -> tuple:
-    try:
-        return tuple(parse(v.strip()) for v in value.split(","))
-    except ValueError as exc:
-        raise SettingsError(f"{option}: {words}, got {value!r}") from exc
-
-
-def cmd_few_shot(args) -> int:
-    loaded, store = _model_recipe(args)
-    frames = _comma_list("--frames", args.frames,
-                         lambda v: few_shot.ALL if v == "all" else int(v),
-                         "comma-separated counts or 'all'")
-    meta = loaded.metadata
-    threshold = float(meta["operating_threshold"])
-    forest = _fixed_forest(args)
-    hyperparameters = (forest.hyperparameters() if forest else dict(meta["hyperparameters"]))
-    trials = few_shot.run(store, column_indices(list(meta["feature_names"])),
-                          hyperparameters, threshold, frames, seeds=args.seeds,
-                          balancing=replace(samples.Balancing.from_dict(
-                              meta["training_data"].get("balancing")),
-                              small_source_rows=args.small_source_rows), seed=args.seed,
-                          split_seed=int(meta["training_data"].get("seed", 0)))
-    small_words = (f" (but a source with fewer than {args.small_source_rows} rows of a class "
-                   "does not set the equal count)" if args.small_source_rows else "")
-    text = (f"# A few labelled frames of a camera: {loaded.model_id}\n\n"
-            f"Store {args.out} ({len(store.image_ids)} images); the model file's "
-            f"{len(meta['feature_names'])} features and balancing{small_words}, forest "
-            f"{hyperparameters}{' (--forest)' if forest else ''}, no search per fit.\n\n"
-            + few_shot.markdown(trials, threshold))
-    _write_study(args, "few_shot.md", text, {"model": loaded.model_id, "threshold": threshold,
-                                             "per_source": few_shot.summary(trials)})
-    return 0
-
-
-def cmd_learning_curve(args) -> int:
-    loaded, store = _model_recipe(args)
-    shares = _comma_list("--shares", args.shares, float, "comma-separated shares in (0, 1]")
-    meta = loaded.metadata
-    threshold = float(meta["operating_threshold"])
-    points = learning_curve.run(store, column_indices(list(meta["feature_names"])),
-                                dict(meta["hyperparameters"]), threshold, shares,
-                                seeds=args.seeds, balancing=samples.Balancing.from_dict(
-                                    meta["training_data"].get("balancing")), seed=args.seed)
-    text = (f"# What more labelled data would buy on an unseen camera: {loaded.model_id}\n\n"
-            f"Store {args.out} ({len(store.image_ids)} images); leave-one-source-out with the "
-            f"model file's {len(meta['feature_names'])} features, forest "
-            f"{meta['hyperparameters']} and balancing, no search per fit.\n\n"
-            + learning_curve.markdown(points, threshold))
-    _write_study(args, "learning_curve.md", text, {
-        "model": loaded.model_id, "threshold": threshold,
-        "per_axis": learning_curve.summary(points)})
-    return 0
-
-
-def cmd_forest_size(args) -> int:
-    loaded, store = _model_recipe(args)
-    forests = _comma_list("--forests", args.forests, fit.Forest.parse,
-                          "comma-separated trees:depth:leaf, each at least 1 (depth none: "
-                          "unlimited)")
-    meta = loaded.metadata
-    threshold = float(meta["operating_threshold"])
-    max_features = meta["hyperparameters"].get("max_features", "sqrt")
-    points, costs = forest_size.run(
-        store, column_indices(list(meta["feature_names"])), forests, max_features, threshold,
-        seeds=args.seeds, balancing=samples.Balancing.from_dict(
-            meta["training_data"].get("balancing")), seed=args.seed,
-        split_seed=int(meta["training_data"].get("seed", 0)))
-    text = (f"# What the forest's size buys on seen and unseen cameras: {loaded.model_id}\n\n"
-            f"Store {args.out} ({len(store.image_ids)} images); the model file's "
-            f"{len(meta['feature_names'])} features, max_features {max_features!r} and "
-            f"balancing (the shipped forest: {meta['hyperparameters']}), no search per fit.\n\n"
-            + forest_size.markdown(points, costs, threshold))
-    _write_study(args, "forest_size.md", text, {
-        "model": loaded.model_id, "threshold": threshold,
-        "per_forest": forest_size.summary(points, costs)})
-    return 0
-
-
-def _blurred_store(args, path: str, columns: np.ndarray | None,
+def blurred_store(args, path: str, columns: np.ndarray | None,
                    image_ids: list[str] | None = None) -> tuple[str, samples.Samples]:
     """A store extracted with --degrade (its spec, and its rows: of ``image_ids`` only, and
     with ``columns`` only, when given), refused unless it was made as the sample store of
@@ -412,11 +293,11 @@ def _blurred_store(args, path: str, columns: np.ndarray | None,
     store = samples.load_store(folder, image_ids)
     if columns is not None:
         store = samples.narrowed(store, columns)
-    spec = _store_field(folder, "degradation", "none")
+    spec = store_field(folder, "degradation", "none")
     if spec == "none":
         raise SettingsError(f"{folder} holds sharp frames: extract it with --degrade")
     for key, default in (("label_convention", "as-labelled"), ("input", "colour")):
-        mine, theirs = _store_field(folder, key, default), _store_field(Path(args.out), key,
+        mine, theirs = store_field(folder, key, default), store_field(Path(args.out), key,
                                                                         default)
         if mine != theirs:
             raise SettingsError(f"{folder} has {key} {mine!r}, {args.out} has {theirs!r}")
@@ -432,41 +313,11 @@ def _training_copies(args, store: samples.Samples) -> tuple[str, samples.Samples
         raise SettingsError("--copies: with the grouped split only (a random keypoint split "
                             "would train on copies of the validation images)")
     # the copies of the store's images only: ``run --limit-per-source`` trains on a few
-    spec, copies = _blurred_store(args, args.copies, None, store.image_ids)
+    spec, copies = blurred_store(args, args.copies, None, store.image_ids)
     samples.check_copies(store, copies, args.copies)
     print(f"training copies: {len(copies.image_ids)} of the store's {len(store.image_ids)} "
           f"images, blurred {spec}", file=sys.stderr)
     return spec, copies
-
-
-def cmd_blur(args) -> int:
-    loaded, store = _model_recipe(args)
-    meta = loaded.metadata
-    threshold = float(meta["operating_threshold"])
-    columns = column_indices(list(meta["feature_names"]))
-    store = samples.narrowed(store, columns)
-    degraded = dict(_blurred_store(args, d, columns) for d in args.degraded)
-    if len(degraded) < len(args.degraded):
-        raise SettingsError("--degraded: two stores were blurred alike; give each blur once")
-    copies_spec, copies = _blurred_store(args, args.copies, columns) if args.copies \
-        else ("", None)
-    hyperparameters = dict(meta["hyperparameters"])
-    points = blur.run(store, degraded, copies, np.arange(len(columns)), hyperparameters,
-                      threshold, seeds=args.seeds, balancing=samples.Balancing.from_dict(
-                          meta["training_data"].get("balancing")), seed=args.seed,
-                      split_seed=int(meta["training_data"].get("seed", 0)))
-    copies_words = (f"; blurred training copies: {args.copies} ({copies_spec}, "
-                    f"{len(copies.image_ids)} images)" if copies else "")
-    text = (f"# Blurred frames: {loaded.model_id}\n\n"
-            f"Store {args.out} ({len(store.image_ids)} images); degraded copies of its images: "
-            + ", ".join(f"{d} ({spec})" for d, spec in zip(args.degraded, degraded, strict=True))
-            + f"{copies_words}. The model file's {len(columns)} features, forest "
-            f"{hyperparameters} and balancing, no search per fit.\n\n"
-            + blur.markdown(points, threshold))
-    _write_study(args, "blur.md", text, {"model": loaded.model_id, "threshold": threshold,
-                                         "copies": copies_spec,
-                                         "per_recipe": blur.summary(points)})
-    return 0
 
 
 def cmd_mask(args) -> int:
@@ -496,20 +347,6 @@ def _balancing(args) -> samples.Balancing:
 
 def _orb_args(args) -> dict:
     return {"n_features": args.n_features, "fast_threshold": args.fast_threshold}
-
-
-def _study_parser(sub, name: str, words: str, report_name: str) -> argparse.ArgumentParser:
-    """A study of the training data: a sample store read with a model file's recipe, over
-    seeds, into a Markdown report; the options every study has."""
-    p = sub.add_parser(name, help=words)
-    p.add_argument("--out", required=True, help="the sample store (the --out of run)")
-    p.add_argument("--model", default=str(DEFAULT_MODEL_PATH),
-                   help="the model file whose features, forest, balancing and threshold are used")
-    p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--report", help="Markdown file to write (and .json beside it); "
-                   f"default OUT/{report_name}")
-    return p
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -619,34 +456,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-features", type=int, default=OrbSettings().n_features)
     p.add_argument("--fast-threshold", type=int, default=OrbSettings().fast_threshold)
     p.add_argument("--quiet", action="store_true")
-    p = _study_parser(sub, "few-shot", "what k labelled frames of a camera buy over leaving it "
-                      "out, per source, with a model file's recipe", "few_shot.md")
-    p.add_argument("--frames", default=",".join(
-        "all" if k == few_shot.ALL else str(k) for k in few_shot.FRAMES),
-        help="comma-separated frame counts; all = every frame of the training groups")
-    p.add_argument("--small-source-rows", type=int, default=0,
-                   help="with equal sources, a source with fewer rows of a class gives all "
-                   "it has and does not set the others' count (default 0: every source sets "
-                   "it, as the training command does)")
-    p.add_argument("--forest", help="trees:depth:min_samples_leaf: this forest instead of "
-                   "the model file's (what a --forest of the training command buys)")
-    p = _study_parser(sub, "learning-curve", "what more cameras, or more frames of the same "
-                      "ones, buy on a camera left out of training, with a model file's recipe",
-                      "learning_curve.md")
-    p.add_argument("--shares", default=",".join(f"{s:g}" for s in learning_curve.SHARES),
-                   help="comma-separated shares of each training source's images")
-    p = _study_parser(sub, "forest-size", "what more or deeper trees buy on the cameras "
-                      "trained on (grouped) and on one left out, with a model file's recipe "
-                      "(its forest's size aside)", "forest_size.md")
-    p.add_argument("--forests", default=",".join(f.spec for f in forest_size.FORESTS),
-        help="comma-separated trees:depth:min_samples_leaf (depth none: unlimited)")
-    p = _study_parser(sub, "blur", "what blurred frames cost the model, on the cameras "
-                      "trained on and on one left out, and what training on blurred copies "
-                      "buys back, with a model file's recipe", "blur.md")
-    p.add_argument("--degraded", nargs="+", required=True,
-                   help="stores of the same images extracted with --degrade (gauss:1, ...)")
-    p.add_argument("--copies", help="a store of the same images extracted with --degrade "
-                   "random-blur: also train on these copies beside the sharp rows")
     p = sub.add_parser("run", help="extract, then fit, write the model and the report")
     data_args(p)
     common(p)
@@ -660,7 +469,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "card":
             import json
 
-            from sky_filter_ros import model
+            from sky_filter_ros.filter import model
 
             loaded = model.load(args.model)
             meta = loaded.metadata
@@ -677,15 +486,7 @@ def main(argv: list[str] | None = None) -> int:
             Path(args.out).write_text(card)
             print(f"wrote {args.out}")
             return 0
-        if args.command == "few-shot":
-            return cmd_few_shot(args)
-        if args.command == "learning-curve":
-            return cmd_learning_curve(args)
-        if args.command == "forest-size":
-            return cmd_forest_size(args)
-        if args.command == "blur":
-            return cmd_blur(args)
-        _fixed_forest(args)  # a malformed --forest is refused before the extraction
+        fixed_forest(args)  # a malformed --forest is refused before the extraction
         _degradation(args)  # and so is a malformed --degrade
         if args.command == "extract":
             cmd_extract(args)

@@ -1,4 +1,5 @@
-"""scikit-learn tree ensembles -> the version-independent node arrays of sky_filter_ros.model.
+"""scikit-learn tree ensembles -> the version-independent node arrays of
+sky_filter_ros.filter.model.
 
 Only fitted estimators' public tree attributes (RandomForest / ExtraTrees ``tree_``) and the
 fitted predictors of HistGradientBoosting are read; what the node needs is copied into plain
@@ -15,7 +16,7 @@ from sklearn.ensemble import (
 )
 
 from sky_filter_ros.errors import ModelError
-from sky_filter_ros.model import TreeEnsemble, from_trees
+from sky_filter_ros.filter.model import TreeEnsemble, from_trees
 
 
 def _forest_trees(forest: RandomForestClassifier | ExtraTreesClassifier) -> list[dict]:

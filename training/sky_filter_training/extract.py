@@ -1,6 +1,7 @@
 """Step 1: keypoints, features and labels for every image, one sample file per image.
 
-Features come from :func:`sky_filter_ros.features.extract`, the node's own code. Each keypoint
+Features come from :func:`sky_filter_ros.filter.features.extract`, the node's own code. Each
+keypoint
 gets two labels: the mask at its centre pixel (the source method's label) and the share of sky
 in its 31x31 patch; its distance to the nearest mask boundary is kept too, so metrics can leave
 out the boundary band where the centre label is a coin toss. Void keypoints are dropped here.
@@ -21,12 +22,12 @@ from pathlib import Path
 import numpy as np
 from joblib import Parallel, delayed
 
-from sky_filter_ros import features
 from sky_filter_ros.errors import DatasetError
-from sky_filter_ros.evaluation.datasets import LabelledImage
-from sky_filter_ros.evaluation.degrade import Degradation
-from sky_filter_ros.evaluation.labels import label_keypoints, tree_convention
-from sky_filter_ros.features import OrbSettings
+from sky_filter_ros.filter import features
+from sky_filter_ros.filter.features import OrbSettings
+from sky_filter_training.evaluation.datasets import LabelledImage
+from sky_filter_training.evaluation.degrade import Degradation
+from sky_filter_training.evaluation.labels import label_keypoints, tree_convention
 
 
 def sample_path(out_dir: Path, item: LabelledImage) -> Path:
@@ -39,10 +40,10 @@ def extract_one(item: LabelledImage, orb: OrbSettings, out_dir: Path,
     """Extract one image into its sample file; returns counts or the reason it was skipped.
 
     ``convention``: ``tree`` relabels the mask first as CamVid and ADE20K label trees (the sky
-    between branches becomes tree, :func:`~sky_filter_ros.evaluation.labels.tree_convention`).
+    between branches becomes tree, :func:`~sky_filter_training.evaluation.labels.tree_convention`).
     ``mono``: the image as a greyscale camera gives it (for a model of mono cameras).
     ``degradation``: a blurred copy of the image instead
-    (:mod:`~sky_filter_ros.evaluation.degrade`); the labels are the mask's, at the copy's own
+    (:mod:`~sky_filter_training.evaluation.degrade`); the labels are the mask's, at the copy's own
     keypoints.
     """
     kind = "mono" if mono else "colour"

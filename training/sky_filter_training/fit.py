@@ -28,13 +28,12 @@ from sklearn.ensemble import (
 from sklearn.model_selection import GroupKFold, RandomizedSearchCV
 
 import sky_filter_ros
-from sky_filter_ros import features, model, sharpness, structure
 from sky_filter_ros.errors import SettingsError
-from sky_filter_ros.evaluation import scoring as metrics
-from sky_filter_ros.features import OrbSettings
-
-from .convert import to_ensemble
-from .samples import Samples
+from sky_filter_ros.filter import features, model, sharpness, structure
+from sky_filter_ros.filter.features import OrbSettings
+from sky_filter_training.convert import to_ensemble
+from sky_filter_training.evaluation import scoring as metrics
+from sky_filter_training.samples import Samples
 
 #: A forest of fewer trees scores within the search's tolerance of larger ones on its folds, so
 #: the cheapest-within rule kept 9; but an average of so few trees varies with the seed and, on
@@ -244,7 +243,7 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
     the other folds' balanced rows scores all keypoints of the held-out sources or groups
     (``threshold_rows``: the unbalanced training part; default ``train_rows``), and the threshold
     whose worst source comes closest to keeping 90% of the non-sky keypoints and removing 80% of
-    the sky ones (:func:`~sky_filter_ros.evaluation.scoring.target_threshold`) is kept.
+    the sky ones (:func:`~sky_filter_training.evaluation.scoring.target_threshold`) is kept.
 
     ``forest``: fit this forest (``max_features`` sqrt) instead of searching, for a model of a
     camera whose frames are in training (README "Your own camera"); the threshold is chosen

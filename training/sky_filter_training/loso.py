@@ -13,10 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from sky_filter_ros.evaluation import scoring as metrics
-
-from . import fit, samples
-from .samples import Samples
+from sky_filter_training import fit, samples
+from sky_filter_training.evaluation import scoring as metrics
+from sky_filter_training.samples import Samples
 
 
 @dataclass(frozen=True)

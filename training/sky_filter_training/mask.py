@@ -1,13 +1,14 @@
 """``sky-filter-train mask``: the dense-mask forest, trained on grid cells and judged as a
 SLAM front end uses a mask, then written into the model file beside the keypoint model.
 
-Cells: :func:`sky_filter_ros.dense_mask.cell_features`, the node's own code, on every labelled
+Cells: :func:`sky_filter_ros.filter.dense_mask.cell_features`, the node's own code, on every
+labelled
 image (with the image's detected field of view and ORB keypoints, as the node has them).
 Training takes only clean cells (at least 95% one class, no void, inside the field of view),
 balanced per source by undersampling; the search is a small randomized search with grouped
 folds, capped so the forest stays cheap per frame. Judged grouped (the shipped forest, trained
 on the grouped training part) and with each source left out (a forest trained on the others),
-per source, by :mod:`sky_filter_ros.evaluation.mask_scoring` at every ``dilate_px`` asked for.
+per source, by :mod:`sky_filter_training.evaluation.mask_scoring` at every ``dilate_px`` asked for.
 """
 
 from __future__ import annotations
@@ -25,15 +26,14 @@ from scipy.stats import randint
 from sklearn.ensemble import RandomForestClassifier
 from sklearn.model_selection import GroupKFold, RandomizedSearchCV
 
-from sky_filter_ros import dense_mask, features, model
-from sky_filter_ros.dense_mask import CELL_FEATURE_NAMES, MaskSettings
-from sky_filter_ros.evaluation import datasets, mask_scoring
-from sky_filter_ros.features import OrbSettings
-from sky_filter_ros.fov import FieldOfView, detect_fov
-
-from . import samples
-from .convert import to_ensemble
-from .samples import held_out_groups
+from sky_filter_ros.filter import dense_mask, features, model
+from sky_filter_ros.filter.dense_mask import CELL_FEATURE_NAMES, MaskSettings
+from sky_filter_ros.filter.features import OrbSettings
+from sky_filter_ros.filter.fov import FieldOfView, detect_fov
+from sky_filter_training import samples
+from sky_filter_training.convert import to_ensemble
+from sky_filter_training.evaluation import datasets, mask_scoring
+from sky_filter_training.samples import held_out_groups
 
 PURE = 0.95  # a training cell is at least this share one class
 PER_IMAGE = 80  # clean cells per class and image, at most

@@ -8,10 +8,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sky_filter_ros import overlay, sharpness, structure
-from sky_filter_ros.evaluation import scoring as metrics
-
-from . import loso
+from sky_filter_ros.filter import overlay, sharpness, structure
+from sky_filter_training import loso
+from sky_filter_training.evaluation import scoring as metrics
 
 
 def _fmt(v) -> str:

@@ -3,7 +3,7 @@
 Everything a model sees is computed here and nowhere else. The training package imports
 :func:`extract` (never a copy of it), so a model always reads features computed exactly as they
 were at training time. The schema is versioned: a model records ``FEATURE_SCHEMA`` and the names of
-the columns it uses, and :mod:`sky_filter_ros.pipeline` refuses a model whose schema it cannot
+the columns it uses, and :mod:`.pipeline` refuses a model whose schema it cannot
 reproduce.
 
 Colour statistics are computed on area-downsampled copies of the image (half size for the small
@@ -25,10 +25,10 @@ from typing import Any
 import cv2
 import numpy as np
 
-from . import sharpness, structure
-from .errors import InputError, SettingsError
-from .fov import FieldOfView, detect_fov
-from .settings import check_fields, setting
+from sky_filter_ros.errors import InputError, SettingsError
+from sky_filter_ros.filter import sharpness, structure
+from sky_filter_ros.filter.fov import FieldOfView, detect_fov
+from sky_filter_ros.settings.spec import check_fields, setting
 
 FEATURE_SCHEMA = "sky-features-3"
 #: Schemas whose models this code serves: schema 2 only added columns (the structure ones), and
@@ -74,7 +74,8 @@ class OrbSettings:
     """Every cv2.ORB setting, with OpenCV's defaults except ``n_features``.
 
     Ranges are the ones OpenCV accepts without misbehaving; the node's ``orb.*`` parameters,
-    the YAML check and the CLI options are generated from them (:mod:`sky_filter_ros.settings`).
+    the YAML check and the CLI options are generated from them
+    (:mod:`sky_filter_ros.settings.spec`).
     """
 
     n_features: int = setting(2000, "ORB: maximum number of keypoints", low=1, high=100_000)

@@ -2,7 +2,7 @@
 ``sky-filter`` command read the node's own YAML with the same rules.
 
 The ``orb.*`` and ``fov.*`` parameters, ``sky_threshold`` and ``max_image_pixels`` are generated
-from the settings dataclasses' own field declarations (:mod:`sky_filter_ros.settings`); only the
+from the settings dataclasses' own field declarations (:mod:`.spec`); only the
 parameters that exist for the node alone (model path, outputs, QoS) are declared here.
 """
 
@@ -16,13 +16,13 @@ from typing import Any
 
 import cv2
 
-from . import model
-from .dense_mask import MaskSettings
-from .errors import SettingsError
-from .features import OrbSettings
-from .fov import FovSettings
-from .pipeline import DEFAULT_MODEL_PATH, FilterSettings, SkyFilter
-from .settings import Spec, from_values, specs_of
+from sky_filter_ros.errors import SettingsError
+from sky_filter_ros.filter import model
+from sky_filter_ros.filter.dense_mask import MaskSettings
+from sky_filter_ros.filter.features import OrbSettings
+from sky_filter_ros.filter.fov import FovSettings
+from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH, FilterSettings, SkyFilter
+from sky_filter_ros.settings.spec import Spec, from_values, specs_of
 
 NODE_NAME = "sky_filter"
 

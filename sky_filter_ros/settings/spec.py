@@ -1,6 +1,6 @@
 """One description per setting: its type, default, range and meaning, kept beside the field.
 
-Settings dataclasses (:class:`~sky_filter_ros.features.OrbSettings`, ``fov.FovSettings``,
+Settings dataclasses (:class:`~sky_filter_ros.filter.features.OrbSettings`, ``fov.FovSettings``,
 ``FilterSettings``) declare each field with :func:`setting`. Validation, the node's ROS parameter
 descriptors, the check of a parameter YAML and the ``sky-filter`` command-line options are all
 generated from that one declaration, so a range can never be written twice and disagree.
@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from .errors import SettingsError
+from sky_filter_ros.errors import SettingsError
 
 _SPEC_KEY = "sky_filter_spec"
 T = TypeVar("T")

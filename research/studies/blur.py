@@ -1,7 +1,7 @@
 """What blurred frames cost the model, and what training on blurred copies buys back.
 
 The training photos are sharp, a robot's frames often are not (motion blur in a turn, a soft
-lens; :mod:`sky_filter_ros.evaluation.degrade`). Two training recipes, each the model file's
+lens; :mod:`sky_filter_training.evaluation.degrade`). Two training recipes, each the model file's
 features, forest, balancing and threshold with no search per fit (as :mod:`forest_size`):
 
 - ``sharp``: the sample store's rows, as the shipped model is trained;
@@ -20,11 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sky_filter_ros.evaluation import scoring as metrics
-
-from . import fit, samples
-from .few_shot import add_scores
-from .samples import Samples
+from research.studies.few_shot import add_scores
+from sky_filter_training import fit, samples
+from sky_filter_training.evaluation import scoring as metrics
+from sky_filter_training.samples import Samples
 
 SHARP = "sharp"
 WITH_COPIES = "sharp + blurred"

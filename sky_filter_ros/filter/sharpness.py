@@ -1,5 +1,5 @@
 """Edge sharpness at full resolution around each keypoint: part of the one feature definition
-(:func:`sky_filter_ros.features.feature_matrix` calls :func:`columns`).
+(:func:`sky_filter_ros.filter.features.feature_matrix` calls :func:`columns`).
 
 Why: cloud edges, haze and the glow around the sun are soft, while a facade's window frame, a
 branch or a wire is sharp at the camera's own resolution. Every other map of the features is
@@ -32,7 +32,7 @@ NAMES: tuple[str, ...] = (
     "sharp_lap_mean_3",  # mean |Laplacian| (4-neighbour) in the 3x3 pixels around it
     "sharp_over_coarse_7",  # sharp_grad_mean_7 / (grad_mean_8 + 1): sharp against the quarter size
 )
-#: the ratio column, and the texture column it is taken against (:mod:`sky_filter_ros.structure`)
+#: the ratio column, and the texture column it is taken against (:mod:`.structure`)
 RATIO = NAMES[3]
 COARSE = "grad_mean_8"
 

@@ -21,12 +21,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import DatasetError, SettingsError
-from ..features import to_bgr
-from ..fov import FieldOfView
-from ..pipeline import SkyFilter
-from .evaluate import static_region
-from .labels import label_keypoints
+from sky_filter_ros.errors import DatasetError, SettingsError
+from sky_filter_ros.filter.features import to_bgr
+from sky_filter_ros.filter.fov import FieldOfView
+from sky_filter_ros.filter.pipeline import SkyFilter
+from sky_filter_training.evaluation.evaluate import static_region
+from sky_filter_training.evaluation.labels import label_keypoints
 
 METHODS = ("no_filter", "model", "dense_mask", "static_mask", "ground_truth_mask")
 RATIO_TEST = 0.8

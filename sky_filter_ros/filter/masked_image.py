@@ -17,7 +17,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .features import downsample
+from sky_filter_ros.filter.features import downsample
 
 FEATHER_PX = 3
 _SCALE = 8

@@ -14,7 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .errors import InputError
+from sky_filter_ros.errors import InputError
 
 # OpenCV names a Bayer pattern by the second row's first two pixels, ROS by the first row's:
 # ROS rggb is OpenCV's BayerBG (as in cv_bridge)

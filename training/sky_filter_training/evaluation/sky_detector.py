@@ -15,7 +15,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..fov import FieldOfView
+from sky_filter_ros.filter.fov import FieldOfView
 
 WORK_SIZE = 160  # the border search runs on a copy this many pixels wide (or in radius)
 

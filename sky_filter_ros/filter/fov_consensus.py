@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .fov import Circle, FieldOfView
+from sky_filter_ros.filter.fov import Circle, FieldOfView
 
 VOTES = 9  # detections per frame size, the first frame's included
 VOTE_EVERY = 30  # frames between detections (a second at 30 Hz)

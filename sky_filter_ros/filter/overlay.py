@@ -6,8 +6,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .features import to_bgr
-from .fov import FieldOfView
+from sky_filter_ros.filter.features import to_bgr
+from sky_filter_ros.filter.fov import FieldOfView
 
 SKY_BGR = (255, 0, 0)
 KEPT_BGR = (0, 0, 255)

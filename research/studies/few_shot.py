@@ -19,10 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from sky_filter_ros.errors import SettingsError
-from sky_filter_ros.evaluation import scoring as metrics
-
-from . import fit, samples
-from .samples import Samples
+from sky_filter_training import fit, samples
+from sky_filter_training.evaluation import scoring as metrics
+from sky_filter_training.samples import Samples
 
 #: ``frames`` value for every frame of the source's training groups
 ALL = -1

@@ -2,7 +2,7 @@
 
 Why: the training photos are sharp (most are datasets' downscaled frames), while a robot's
 frames are often soft: motion blur while it turns, a lens out of focus or soft towards its rim,
-a frame scaled up by a driver. The edge-sharpness columns (:mod:`sky_filter_ros.sharpness`)
+a frame scaled up by a driver. The edge-sharpness columns (:mod:`sky_filter_ros.filter.sharpness`)
 read softness as sky, so a blurred frame loses far more of its non-sky keypoints than a sharp
 one. ``sky-filter-train extract --degrade SPEC`` stores the features of degraded copies, to
 score a model on them (``sky-filter-train blur``) or to train on them (the ``random-blur``
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..errors import SettingsError
+from sky_filter_ros.errors import SettingsError
 
 KINDS = ("gauss", "motion", "random-blur")
 #: the training copies' ranges (``random-blur``): about what a robot's frames hold, from a

@@ -13,8 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .errors import SettingsError
-from .settings import check_fields, setting
+from sky_filter_ros.errors import SettingsError
+from sky_filter_ros.settings.spec import check_fields, setting
 
 # a corner-flood region that reaches well inside the fitted circle is dark content, not a lens
 # border (CamVid frames have dark road corners): measured on shared/data, these limits find the
@@ -32,7 +32,7 @@ class FovSettings:
     ``mode``: ``auto`` finds the image circle from the flat border colour: two circles side by
     side on a dual-fisheye frame (Ricoh Theta and alike), one on a fisheye frame, none on a
     perspective or equirectangular frame (the whole frame is used), on the first frame of a
-    size and then by a vote over more (:mod:`sky_filter_ros.fov_consensus`); ``circle`` takes
+    size and then by a vote over more (:mod:`sky_filter_ros.filter.fov_consensus`); ``circle`` takes
     centre and radius in pixels, ``dual`` a second circle as well; ``file`` reads a mask image
     (non-zero = inside); ``none`` uses the whole frame. Keypoints closer than ``margin`` pixels to
     a rim are dropped, because their ORB patch reaches over the rim and describes the lens edge,

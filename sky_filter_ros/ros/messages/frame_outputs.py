@@ -9,8 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from . import image_conversion, keypoint_cloud, masked_image, overlay
-from .pipeline import FilterResult
+from sky_filter_ros.filter import masked_image, overlay
+from sky_filter_ros.filter.pipeline import FilterResult
+from sky_filter_ros.ros.messages import image_conversion, keypoint_cloud
 
 
 @dataclass(frozen=True)

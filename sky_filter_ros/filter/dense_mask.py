@@ -21,11 +21,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .errors import IncompatibleModel
-from .features import CHANNELS, downsample
-from .fov import FieldOfView
-from .model import ModelFile, TreeEnsemble
-from .settings import check_fields, setting
+from sky_filter_ros.errors import IncompatibleModel
+from sky_filter_ros.filter.features import CHANNELS, downsample
+from sky_filter_ros.filter.fov import FieldOfView
+from sky_filter_ros.filter.model import ModelFile, TreeEnsemble
+from sky_filter_ros.settings.spec import check_fields, setting
 
 CELL_PX = 16
 CELL_SCHEMA = "sky-cells-1"
@@ -66,7 +66,7 @@ def grid_shape(height: int, width: int) -> tuple[int, int]:
 
 def quarter_of(bgr: np.ndarray) -> np.ndarray:
     """The quarter-size copy the features read: the keypoint features' own (two area halvings,
-    :func:`sky_filter_ros.features.feature_matrix`), so a frame makes it once for both."""
+    :func:`sky_filter_ros.filter.features.feature_matrix`), so a frame makes it once for both."""
     return downsample(downsample(bgr, 2), 2)
 
 

@@ -28,12 +28,12 @@ from typing import Any
 import joblib
 import numpy as np
 
-from .errors import ModelError
+from sky_filter_ros.errors import ModelError
 
 __all__ = ["ModelError", "ModelFile", "TreeEnsemble", "from_trees", "load", "save",
            "with_mask"]
 
-FILE_FORMAT = "sky_filter_ros.model"
+FILE_FORMAT = "sky_filter_ros.model"  # the file format's name, fixed (not the module path)
 FILE_FORMAT_VERSION = 1
 #: array-name prefix of the optional mask forest (a file without one is still format 1)
 MASK_PREFIX = "mask."
@@ -277,7 +277,7 @@ class ModelFile:
     @property
     def label_convention(self) -> str:
         """How its training masks were read: ``as-labelled``, or ``tree`` (the sky between
-        branches counted as tree; :func:`sky_filter_ros.evaluation.labels.tree_convention`)."""
+        branches counted as tree; :func:`sky_filter_training.evaluation.labels.tree_convention`)."""
         return str(self.metadata.get("training_data", {}).get("label_convention", "as-labelled"))
 
     @property
@@ -325,7 +325,7 @@ def save(path: str | os.PathLike[str], ensemble: TreeEnsemble, metadata: dict[st
     for them; :func:`load` recomputes them with the numpy traversal and refuses a file where
     they differ, so every load proves the arrays still mean what the estimator meant.
     ``mask``: the optional second forest that classifies grid cells for the dense sky mask
-    (:mod:`sky_filter_ros.dense_mask`), with its own metadata and self-check rows.
+    (:mod:`sky_filter_ros.filter.dense_mask`), with its own metadata and self-check rows.
     """
     meta = dict(metadata)
     meta.pop("mask", None)

@@ -25,11 +25,11 @@ from itertools import combinations
 
 import numpy as np
 
+from research.studies import few_shot
 from sky_filter_ros.errors import SettingsError
-from sky_filter_ros.evaluation import scoring as metrics
-
-from . import few_shot, fit, samples
-from .samples import Samples
+from sky_filter_training import fit, samples
+from sky_filter_training.evaluation import scoring as metrics
+from sky_filter_training.samples import Samples
 
 AXES = ("sources", "sources_fixed_rows", "frames")
 SHARES = (0.25, 0.5, 1.0)

@@ -22,12 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sky_filter_ros.evaluation import scoring as metrics
-
-from . import fit, samples
-from .convert import to_ensemble
-from .few_shot import add_scores
-from .samples import Samples
+from research.studies.few_shot import add_scores
+from sky_filter_training import fit, samples
+from sky_filter_training.convert import to_ensemble
+from sky_filter_training.evaluation import scoring as metrics
+from sky_filter_training.samples import Samples
 
 #: trees, depth (None: grown until leaves are pure or ``min_samples_leaf``), min_samples_leaf:
 #: the shipped forest's size, more of its trees, deeper ones, and scikit-learn's default forest

@@ -17,20 +17,33 @@ from typing import Any
 import cv2
 import numpy as np
 
-from . import dense_mask, features, model
-from .dense_mask import MaskSettings
-from .errors import IncompatibleModel, InputError, SettingsError
-from .features import Keypoints, OrbSettings
-from .fov import FieldOfView, FovSettings, detect_fov, fov_from_settings
-from .fov_consensus import VOTES, FovVote
-from .settings import check_fields, setting
+from sky_filter_ros.errors import IncompatibleModel, InputError, SettingsError
+from sky_filter_ros.filter import dense_mask, features, model
+from sky_filter_ros.filter.dense_mask import MaskSettings
+from sky_filter_ros.filter.features import Keypoints, OrbSettings
+from sky_filter_ros.filter.fov import FieldOfView, FovSettings, detect_fov, fov_from_settings
+from sky_filter_ros.filter.fov_consensus import VOTES, FovVote
+from sky_filter_ros.settings.spec import check_fields, setting
 
-DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "models" / "sky_filter_default.joblib"
+#: the models shipped with the package (package data beside the code: installed by colcon)
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+DEFAULT_MODEL_PATH = MODELS_DIR / "sky_filter_default.joblib"
 #: the shipped model for greyscale cameras (trained on the same images, greyed)
-MONO_MODEL_PATH = DEFAULT_MODEL_PATH.parent / "sky_filter_mono.joblib"
-#: trained also on blurred copies of the images (README "Blurred frames"): for a camera whose
-#: frames are often motion-blurred or soft
-BLUR_MODEL_PATH = DEFAULT_MODEL_PATH.parent / "sky_filter_blur.joblib"
+MONO_MODEL_PATH = MODELS_DIR / "sky_filter_mono.joblib"
+#: trained also on blurred copies of the images (docs/accuracy.md, blurred frames): for a
+#: camera whose frames are often motion-blurred or soft
+BLUR_MODEL_PATH = MODELS_DIR / "sky_filter_blur.joblib"
+#: the shipped models by the names the ``model`` parameter takes
+SHIPPED_MODELS = {"default": DEFAULT_MODEL_PATH, "mono": MONO_MODEL_PATH,
+                  "blur": BLUR_MODEL_PATH}
+
+
+def model_path_for(choice: str) -> Path:
+    """The model file a ``model`` choice names: a shipped model's name, else a path as given.
+
+    A robot picks a model by what its camera is (colour, greyscale, often blurred), not by
+    where pip or colcon put the files; a path still selects a model of one's own."""
+    return SHIPPED_MODELS.get(choice, Path(choice).expanduser())
 DEFAULT_MAX_IMAGE_PIXELS = 16_000_000
 
 
@@ -218,7 +231,7 @@ class SkyFilter:
     def field_of_view(self, bgr: np.ndarray) -> FieldOfView:
         """The field of view for frames of this size (one camera): set by the settings, or in
         auto mode detected on its first frame and settled by a vote over a few more
-        (:mod:`sky_filter_ros.fov_consensus`)."""
+        (:mod:`sky_filter_ros.filter.fov_consensus`)."""
         key = (int(bgr.shape[0]), int(bgr.shape[1]))
         with self._fov_lock:
             vote = self._fov_cache.get(key)

@@ -16,14 +16,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .. import dense_mask, overlay
-from ..features import as_mono, to_bgr
-from ..fov import FieldOfView, detect_fov
-from ..pipeline import SkyFilter
-from . import mask_scoring, scoring, sky_detector
-from .datasets import LabelledImage
-from .degrade import Degradation
-from .labels import label_keypoints, tree_convention
+from sky_filter_ros.filter import dense_mask, overlay
+from sky_filter_ros.filter.features import as_mono, to_bgr
+from sky_filter_ros.filter.fov import FieldOfView, detect_fov
+from sky_filter_ros.filter.pipeline import SkyFilter
+from sky_filter_training.evaluation import mask_scoring, scoring, sky_detector
+from sky_filter_training.evaluation.datasets import LabelledImage
+from sky_filter_training.evaluation.degrade import Degradation
+from sky_filter_training.evaluation.labels import label_keypoints, tree_convention
 
 STATIC_FRACTIONS = np.round(np.arange(0.05, 0.96, 0.05), 2)
 
@@ -229,7 +229,7 @@ def table(summary: dict) -> str:
 def evaluate_masks(sky_filter: SkyFilter, items: list[LabelledImage], mono: bool = False,
                    degradation: Degradation | None = None) -> dict[str, dict[str, float]]:
     """The filter's dense mask on every item, judged as a SLAM front end uses it
-    (:mod:`~sky_filter_ros.evaluation.mask_scoring`), per source and pooled. Each image is its
+    (:mod:`~sky_filter_training.evaluation.mask_scoring`), per source and pooled. Each image is its
     own camera here: its field of view is detected on it."""
     orb = sky_filter.settings.orb.create()
     counts = []

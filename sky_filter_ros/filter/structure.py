@@ -1,5 +1,5 @@
 """Per-frame maps that tell structure from sky, gathered at the keypoints: part of the one
-feature definition (:func:`sky_filter_ros.features.feature_matrix` calls :func:`columns`).
+feature definition (:func:`sky_filter_ros.filter.features.feature_matrix` calls :func:`columns`).
 
 Why these: a keypoint's colour alone cannot tell a white wall from a white sky, but sky is
 smooth and nearly free of corners except along its edge, while a facade is textured all around

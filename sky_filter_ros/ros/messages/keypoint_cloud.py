@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
-from .features import Keypoints
+from sky_filter_ros.errors import InputError
+from sky_filter_ros.filter.features import Keypoints
 
 # sensor_msgs/PointField datatype constants, by numpy base type
 INT32, FLOAT32, UINT8 = 5, 7, 2

@@ -1,0 +1,1 @@
+"""One module per study: its fits over seeds and its Markdown table."""
