@@ -1,11 +1,14 @@
-# Default parameters of the sky_filter node (loaded by launch/sky_filter.launch.py).
+# Default parameters of the sky_filter node (loaded by launch/sky_filter.launch.py); every
+# parameter is described in docs/topics-and-parameters.md.
 # sky_threshold is not set here: its default is the operating threshold recorded in the model
-# file. Set it to override (0..1; higher removes fewer keypoints).
+# file, and it follows the model when the model changes. Set it to override (0..1; higher
+# removes fewer keypoints). orb.patch_size and orb.score_type are read from the model file.
 # "/**": every node given this file, in any namespace. ROS 2 matches a section to the node's full
 # name, so a section keyed "sky_filter" would be ignored, silently, by /front/sky_filter.
 /**:
   ros__parameters:
-    model_path: ""            # empty = the model shipped with the package
+    model: auto               # auto (default for colour frames, mono for mono8/mono16), default,
+                              # mono, blur, or the path of a model file
     orb:
       n_features: 2000
       scale_factor: 1.2
@@ -13,8 +16,6 @@
       edge_threshold: 31
       first_level: 0
       fast_threshold: 20
-      patch_size: 31
-      score_type: harris
     fov:
       mode: auto              # auto | circle | dual | file | none
       center_x: 0.0           # circle / dual: the (first) lens circle, pixels
@@ -27,14 +28,14 @@
       margin: 8.0
     mask:
       threshold: 0.5          # a grid cell with mask P(sky) >= this is sky in ~/mask
-      dilate_px: 0            # grow the masked sky by this many pixels (see README: trade-off)
+      dilate_px: 0            # grow the masked sky by this many pixels (docs/masks.md)
       keypoint_votes: 4       # a cell with >= 4 keypoints, >= keypoint_share of them sky, is sky
       keypoint_share: 0.8
     publish_sky_keypoints: false
     publish_image_masked: false   # ~/image_masked, computed only while subscribed
     max_image_pixels: 16000000
     opencv_threads: 0         # 0 = OpenCV's default (a thread per core); 1 = one thread: a little
-                              # less CPU, a few ms more per frame (README: Speed)
+                              # less CPU, a few ms more per frame (docs/speed.md)
     qos:
       reliable: false         # false = sensor-data QoS (best effort)
       depth: 5

@@ -28,7 +28,7 @@ from sky_filter_ros.settings import parameters
 from sky_filter_ros.settings.spec import Spec
 
 #: short names kept for the two options people type most
-_ALIASES = {"model_path": ["--model"], "sky_threshold": ["--threshold"]}
+_ALIASES = {"sky_threshold": ["--threshold"]}
 
 
 def _parse_bool(text: str) -> bool:

@@ -270,7 +270,7 @@ def test_sigterm_shuts_down_cleanly(start_node):
 def test_broken_model_file_refuses_to_start(start_node, tmp_path):
     broken = tmp_path / "broken.joblib"
     broken.write_bytes(b"not a model")
-    node = start_node(["-p", f"model_path:={broken}"], ready=False)
+    node = start_node(["-p", f"model:={broken}"], ready=False)
     assert node.proc.wait(20) == 1
     assert "cannot start" in node.output() and "broken.joblib" in node.output()
 
@@ -289,7 +289,7 @@ def test_start_values_are_read_by_the_rules_of_every_settings_reader(ros, start_
         "sky_threshold": (ParameterType.PARAMETER_DOUBLE, 1.0),
         "fov.margin": (ParameterType.PARAMETER_DOUBLE, 12.0)}
     node.stop()
-    assert parameters.filter_settings(parameters.read_yaml(given), 0.5).fov.margin == 12.0
+    assert parameters.build_filter(parameters.read_yaml(given)).settings.fov.margin == 12.0
     # a misspelt name would leave the default running without a word from ROS 2: named, with
     # the parameter meant; a parameter of another node in a file for every node is not
     typos = tmp_path / "typos.yaml"
@@ -314,7 +314,7 @@ def test_start_values_are_read_by_the_rules_of_every_settings_reader(ros, start_
         assert "Traceback" not in node.output()
 
 
-def test_model_path_change_at_run_time(ros, start_node, fisheye_frames, tmp_path):
+def test_model_file_change_at_run_time(ros, start_node, fisheye_frames, tmp_path):
     import shutil
 
     from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH
@@ -332,14 +332,14 @@ def test_model_path_change_at_run_time(ros, start_node, fisheye_frames, tmp_path
     tampered.write_bytes(bytes(raw))
     for bad, why in ((broken, "truncated or corrupted"), (tampered, ""),
                      (tmp_path / "missing.joblib", "cannot read")):
-        r = set_parameters(ros, {"model_path": str(bad)})[0]
+        r = set_parameters(ros, {"model": str(bad)})[0]
         assert not r.successful and str(bad) in r.reason and why in r.reason, r.reason
     # the old model kept running
     same = keypoint_cloud.decode(sender.send(image_msg(image, 4001)))
     np.testing.assert_array_equal(same["x"], before["x"])
     good = tmp_path / "copy.joblib"
     shutil.copy(DEFAULT_MODEL_PATH, good)
-    assert set_parameters(ros, {"model_path": str(good)})[0].successful
+    assert set_parameters(ros, {"model": str(good)})[0].successful
     again = keypoint_cloud.decode(sender.send(image_msg(image, 4002)))
     np.testing.assert_array_equal(again["x"], before["x"])
 
@@ -376,7 +376,8 @@ def test_masks_masked_image_and_camera_info_over_dds(ros, start_node, fisheye_fr
 
     from sky_filter_ros.filter import masked_image
 
-    node = start_node()
+    # one model for every encoding below (auto would run the mono model on the grey ones)
+    node = start_node(["-p", "model:=default"])
     sender = FrameSender(ros)
     masks = Collector(ros, Image, f"{NODE}/mask")
     ignores = Collector(ros, Image, f"{NODE}/ignore_mask")
@@ -441,7 +442,7 @@ def test_mask_asked_of_a_model_without_mask_forest_is_counted(ros, start_node, f
     m = reference.model
     path = tmp_path / "keypoints_only.joblib"
     model.save(path, m.ensemble, m.metadata, m.checks["check_x"], m.checks["check_p"])
-    node = start_node(["-p", f"model_path:={path}"])
+    node = start_node(["-p", f"model:={path}"])
     sender = FrameSender(ros)
     Collector(ros, Image, f"{NODE}/mask")
     diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
@@ -459,7 +460,8 @@ def test_mask_asked_of_a_model_without_mask_forest_is_counted(ros, start_node, f
 
 def test_greyscale_frames_with_a_colour_model_are_warned_about_once(ros, start_node,
                                                                      fisheye_frames, reference):
-    node = start_node()
+    """A colour model chosen by name for a mono camera runs as chosen, with one warning."""
+    node = start_node(["-p", "model:=default"])
     sender = FrameSender(ros)
     assert sender.wait_connected(), node.output()
     grey = cv2.cvtColor(fisheye_frames[0][0], cv2.COLOR_BGR2GRAY)
@@ -467,8 +469,76 @@ def test_greyscale_frames_with_a_colour_model_are_warned_about_once(ros, start_n
         cloud = sender.send(image_msg(grey, sec, "mono8"))
         assert len(keypoint_cloud.decode(cloud)) == reference.process(grey).n_kept
     assert node.wait_for_line("greyscale frames, and model")
-    assert "sky_filter_mono.joblib" in node.output()
+    assert "set model to mono" in node.output()
     assert sum("greyscale frames, and model" in line for line in node.lines) == 1
+
+
+def test_auto_model_runs_the_mono_model_on_mono8_frames_and_says_so(ros, start_node,
+                                                                     fisheye_frames):
+    """``model: auto`` (the default) picks the mono model for mono8 input, with its threshold,
+    in the log, the parameter and /diagnostics; colour frames bring the default model back."""
+    from sky_filter_ros.filter.pipeline import MONO_MODEL_PATH, SkyFilter
+
+    mono = SkyFilter.load(MONO_MODEL_PATH)
+    node = start_node()
+    sender = FrameSender(ros)
+    diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
+    assert sender.wait_connected(), node.output()
+    grey = cv2.cvtColor(fisheye_frames[0][0], cv2.COLOR_BGR2GRAY)
+    cloud = keypoint_cloud.decode(sender.send(image_msg(grey, 6100, "mono8")))
+    assert len(cloud) == mono.process(grey).n_kept
+    assert node.wait_for_line("model auto: mono8 frames, so the mono model"), node.output()
+    assert "greyscale frames, and model" not in node.output()
+    threshold = get_parameters(ros, ["sky_threshold"])["sky_threshold"][1]
+    assert threshold == pytest.approx(mono.settings.sky_threshold)
+
+    def says_mono(msg) -> bool:
+        values = {kv.key: kv.value for s in msg.status for kv in s.values}
+        return values.get("model") == "auto: mono model for mono8 frames" and \
+            values.get("model_id") == mono.model.model_id
+    assert diagnostics.wait(says_mono, timeout=5.0) is not None, node.output()
+    colour = fisheye_frames[0][0]
+    sender.send(image_msg(colour, 6101))
+    assert node.wait_for_line("model auto: bgr8 frames, so the colour model"), node.output()
+
+
+def test_a_model_changed_at_run_time_brings_its_own_threshold(ros, start_node):
+    """The bug: started on the default model (0.50), set to the mono model (0.55), the node
+    kept 0.50. An unset threshold is the model's own and follows it; a set one stays."""
+    from sky_filter_ros.filter import model
+    from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH, MONO_MODEL_PATH
+
+    default_t = model.load(DEFAULT_MODEL_PATH).operating_threshold
+    mono_t = model.load(MONO_MODEL_PATH).operating_threshold
+    assert abs(default_t - mono_t) > 0.01  # the real models differ, or this proves nothing
+    node = start_node()
+    assert get_parameters(ros, ["sky_threshold"])["sky_threshold"][1] == pytest.approx(default_t)
+    assert set_parameters(ros, {"model": "mono"})[0].successful
+    assert get_parameters(ros, ["sky_threshold"])["sky_threshold"][1] == pytest.approx(mono_t)
+    assert node.wait_for_line(f"(threshold {mono_t:.2f}, the model's own)"), node.output()
+    assert set_parameters(ros, {"model": "default"})[0].successful
+    assert get_parameters(ros, ["sky_threshold"])["sky_threshold"][1] == pytest.approx(default_t)
+    # a value the user set stays through a model change
+    assert set_parameters(ros, {"sky_threshold": 0.7})[0].successful
+    assert set_parameters(ros, {"model": "mono"})[0].successful
+    assert get_parameters(ros, ["sky_threshold"])["sky_threshold"][1] == pytest.approx(0.7)
+    assert node.wait_for_line("(threshold 0.70, as set)"), node.output()
+    node.stop()
+    node = start_node(["-p", "sky_threshold:=0.6"])  # given at start: stays too
+    assert set_parameters(ros, {"model": "mono"})[0].successful
+    assert get_parameters(ros, ["sky_threshold"])["sky_threshold"][1] == pytest.approx(0.6)
+
+
+def test_settings_the_model_fixes_are_refused_with_the_reason(ros, start_node):
+    node = start_node()
+    r = set_parameters(ros, {"orb.patch_size": 15})[0]
+    assert not r.successful and "fixed by the model" in r.reason, r.reason
+    node.stop()
+    for args, reason in ((["-p", "orb.score_type:=fast"], "orb.score_type is fixed by the model"),
+                         (["-p", "model_path:=x.joblib"], "model_path is now 'model'")):
+        node = start_node(args, ready=False)
+        assert node.proc.wait(20) == 1, node.output()
+        assert reason in node.output(), node.output()
 
 
 def test_auto_field_of_view_is_voted_on_logged_and_doubted(ros, start_node):

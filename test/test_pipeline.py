@@ -431,3 +431,43 @@ def test_overlay_marks_each_keypoint_in_its_class_colour():
                         expected[min(max(int(round(y)) + dy, 0), 199),
                                  min(max(int(round(x)) + dx, 0), 299)] = colour
     np.testing.assert_array_equal(drawn, expected)
+
+
+def test_the_model_parameter_chooses_a_shipped_model_by_name_or_a_file_by_path(tmp_path):
+    import shutil
+
+    from sky_filter_ros.filter.pipeline import BLUR_MODEL_PATH, DEFAULT_MODEL_PATH, MONO_MODEL_PATH
+    from sky_filter_ros.settings import parameters
+
+    chosen = {c: parameters.build_filter({"model": c}).model_path
+              for c in ("default", "mono", "blur")}
+    assert chosen == {"default": str(DEFAULT_MODEL_PATH), "mono": str(MONO_MODEL_PATH),
+                      "blur": str(BLUR_MODEL_PATH)}
+    assert parameters.build_filter({}).model_path == str(DEFAULT_MODEL_PATH)  # auto, colour
+    assert parameters.build_filter({}, input_kind="mono").model_path == str(MONO_MODEL_PATH)
+    own = tmp_path / "mine.joblib"
+    shutil.copy(MONO_MODEL_PATH, own)
+    f = parameters.build_filter({"model": str(own)}, input_kind="colour")
+    assert f.model_path == str(own)
+    # each model's own threshold unless one is given
+    assert f.settings.sky_threshold == f.model.operating_threshold
+    assert parameters.build_filter({"model": "mono", "sky_threshold": 0.3}).settings \
+        .sky_threshold == 0.3
+    assert parameters.build_filter({"model": "mono", "sky_threshold": 0.3},
+                                   threshold_from_model=True).settings.sky_threshold == \
+        f.model.operating_threshold
+
+
+def test_orb_settings_the_features_need_come_from_the_model_and_are_refused_as_parameters():
+    from sky_filter_ros.settings import parameters
+
+    f = parameters.build_filter({})
+    trained = f.model.metadata["orb"]
+    assert (f.settings.orb.patch_size, f.settings.orb.score_type) == \
+        (trained["patch_size"], trained["score_type"])
+    assert "orb.patch_size" not in parameters.SPEC_BY_NAME
+    for name, value in (("orb.patch_size", 15), ("orb.score_type", "fast")):
+        with pytest.raises(SettingsError, match=f"{name} is fixed by the model"):
+            parameters.build_filter({name: value})
+    with pytest.raises(SettingsError, match="model_path is now 'model'"):
+        parameters.build_filter({"model_path": "x.joblib"})

@@ -87,9 +87,12 @@ class OrbSettings:
                                low=0, high=31)
     wta_k: int = setting(2, "ORB: points per descriptor comparison; 2 gives the descriptor bits "
                          "the model reads", low=2, high=2, parameter=False)
+    # the model's features read the descriptor bits (patch size) and the response (score
+    # type): the node takes both from the model file, they are no parameters
     score_type: str = setting("harris", "ORB: keypoint ranking score",
-                              choices=tuple(_SCORE_TYPES))
-    patch_size: int = setting(31, "ORB: descriptor patch size, pixels", low=2, high=255)
+                              choices=tuple(_SCORE_TYPES), parameter=False)
+    patch_size: int = setting(31, "ORB: descriptor patch size, pixels", low=2, high=255,
+                              parameter=False)
     fast_threshold: int = setting(20, "ORB: FAST corner threshold", low=0, high=255)
 
     def validate(self) -> None:

@@ -21,6 +21,15 @@ from sky_filter_ros.settings.spec import check_fields, setting
 # circle on every upward fisheye frame and on 91% of CamVid frames correctly find none
 FLAT_INSIDE_LIMIT = 0.02
 INNER_DISC = 0.8
+# a lens circle leaves a border: the frame's corners beyond it. Dark or flat corners of a
+# perspective frame (a car camera's bonnet and shadowed kerb, a bright sky in both top corners)
+# flood too, and the circle enclosing the rest is then nearly as wide as the frame, with almost
+# nothing of the frame outside it. Measured on shared/data and the KITTI drive of
+# shared/sequences: every lens circle leaves 11-30% of the frame outside; the false circles of
+# perspective frames leave at most 6%. And a lens border is what floods: at least half of the
+# flooded corners lie outside a lens circle (53-100% there).
+MIN_BORDER_SHARE = 0.08
+MIN_FLOOD_OUTSIDE = 0.5
 
 FOV_MODES = ("auto", "circle", "dual", "file", "none")
 
@@ -195,6 +204,11 @@ def _find_circle(image: np.ndarray) -> Circle | None:
     disc = np.zeros_like(inside)
     cv2.circle(disc, (int(round(cx)), int(round(cy))), max(int(INNER_DISC * r), 1), 1, -1)
     if outside[disc > 0].mean() > FLAT_INSIDE_LIMIT:  # flat areas well inside: not a lens rim
+        return None
+    yy, xx = np.mgrid[:sh, :sw]
+    beyond = np.hypot(xx - cx, yy - cy) > r - 1.5
+    if (beyond.mean() < MIN_BORDER_SHARE  # no border left: a perspective frame's dark corners
+            or (outside & beyond).sum() < MIN_FLOOD_OUTSIDE * outside.sum()):
         return None
     return Circle((cx + 0.5) * scale - 0.5, (cy + 0.5) * scale - 0.5, (r - 0.5) * scale)
 

@@ -35,7 +35,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 
 from sky_filter_ros.errors import InputError, ModelError, SettingsError
-from sky_filter_ros.filter.pipeline import MONO_MODEL_PATH, SkyFilter
+from sky_filter_ros.filter.pipeline import SkyFilter
 from sky_filter_ros.ros.messages import frame_outputs, image_conversion
 from sky_filter_ros.ros.node_stats import MISSED, NodeStats
 from sky_filter_ros.settings import parameters
@@ -45,6 +45,8 @@ _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEG
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
 MESSAGE_TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
 WARN_EVERY_S = 5.0
+#: encodings of greyscale frames, for which ``model: auto`` runs the mono model
+GREY_ENCODINGS = frozenset({"mono8", "mono16", "8UC1", "16UC1"})
 #: /diagnostics warns when more of the camera's recent frames than this never arrived
 MISSED_WARN_SHARE = 0.2
 
@@ -96,20 +98,35 @@ class SkyFilterNode(Node):
                 self.get_logger().warning(
                     f"parameters file {path}: its section {key!r} is not applied to this node "
                     f"{fqn} (ROS 2 matches the full name): key it '/**' or '{fqn}'")
-        model_path = self._declare(parameters.SPEC_BY_NAME["model_path"], "")
-        loaded = SkyFilter.load(model_path or None)  # raises ModelError: refuse to start
-        load_ms = (time.perf_counter() - started) * 1e3
-        default_threshold = float(loaded.settings.sky_threshold)
+        overrides = self._overrides()
+        for name in overrides:
+            reason = parameters.fixed_reason(name)
+            if reason:
+                raise SettingsError(f"parameter {reason}")
         for spec in parameters.SPECS:
-            if spec.name != "model_path":
-                self._declare(spec, default_threshold if spec.default is None else spec.default)
-        for name, close in parameters.misspelt(self._overrides()):
+            self._declare(spec, spec.default)
+        # a threshold nobody gave follows the model (its own operating point), also when the
+        # model changes at run time; one that was given stays
+        self._threshold_is_models = overrides.get("sky_threshold") is None
+        self._threshold_appended = False  # set by _pre_set: sky_threshold added for the model
+        self._fixed_appended = False  # set by _pre_set: the new model's fixed ORB settings
+        self._internal_set = False  # set while the node sets its own parameters
+        # what ``model: auto`` chooses for: the kind of the frames last seen (colour at start)
+        self._input_kind = "colour"
+        self._auto_reason = ""
+        for name, close in parameters.misspelt(overrides):
             self.get_logger().warning(
                 f"parameter {name!r} was given, but this node has no such parameter and ignores "
                 f"it" + (f": did you mean {close!r}?" if close else ""))
-        self.config = self._config(self._values(), loaded)  # SettingsError: refuse to start
+        self.config = self._config(self._values(), None, self._threshold_is_models)
+        load_ms = (time.perf_counter() - started) * 1e3  # the model is read by _config
+        for spec in parameters.SHOWN_FIXED:  # what the model fixes, shown, never set
+            self.declare_parameter(spec.name, parameters.fixed_values(self.config.filter.model)
+                                   [spec.name], _descriptor(spec))
+        if self._threshold_is_models:  # the parameter shows the threshold in use
+            self._set_own({"sky_threshold": self.config.filter.settings.sky_threshold})
         self._opencv_threads = parameters.apply_opencv_threads(self._values())
-        self.add_pre_set_parameters_callback(self._coerce_parameters)
+        self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.pub_keypoints = self.create_publisher(PointCloud2, "~/keypoints", 10)
@@ -176,6 +193,8 @@ class SkyFilterNode(Node):
             value = coerced(spec.type, override.value)
             return self.declare_parameter(spec.name, value, _descriptor(spec),
                                           ignore_override=True).value
+        if default is None:  # sky_threshold: the model's own, set once the model is read
+            default = 0.5
         try:
             return self.declare_parameter(spec.name, default, _descriptor(spec)).value
         except ParameterException as exc:
@@ -188,40 +207,111 @@ class SkyFilterNode(Node):
         overrides = getattr(self, "_parameter_overrides", None)
         return overrides if isinstance(overrides, dict) else {}
 
-    def _coerce_parameters(self, params: list[Parameter]) -> list[Parameter]:
-        """``ros2 param set /sky_filter fov.radius 640`` as at start: an integer for a double
-        parameter is set as that double, before rclpy checks the type against the descriptor."""
+    def _pre_set(self, params: list[Parameter]) -> list[Parameter]:
+        """Before a change is checked: ``ros2 param set /sky_filter fov.radius 640`` as at start
+        (an integer for a double parameter is set as that double, before rclpy checks the type
+        against the descriptor), and a new ``model`` brings its own threshold along while
+        nobody has set one (rclpy then reports the threshold in use)."""
         out = []
         for p in params:
             spec = parameters.SPEC_BY_NAME.get(p.name)
             value = p.value if spec is None else coerced(spec.type, p.value)
             out.append(p if value is p.value else Parameter(p.name, value=value))
+        names = {p.name for p in out}
+        self._threshold_appended = False
+        self._fixed_appended = False
+        if "model" not in names:
+            return out
+        choice = str(next(p.value for p in out if p.name == "model"))
+        try:
+            new = parameters.load_model(parameters.model_path(choice, self._input_kind))
+        except ModelError:
+            return out  # refused with its reason by _on_set_parameters
+        out.extend(Parameter(k, value=v) for k, v in parameters.fixed_values(new).items())
+        self._fixed_appended = True
+        if "sky_threshold" not in names and self._threshold_is_models:
+            out.append(Parameter("sky_threshold", value=float(new.operating_threshold)))
+            self._threshold_appended = True
         return out
+
+    def _set_own(self, values: dict[str, Any]) -> None:
+        """Set parameters of the node's own accord (the threshold that follows the model)."""
+        self._internal_set = True
+        try:
+            self.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+        finally:
+            self._internal_set = False
 
     def _values(self) -> dict[str, Any]:
         return {s.name: self.get_parameter(s.name).value for s in parameters.SPECS}
 
-    def _config(self, values: dict[str, Any], current: SkyFilter) -> NodeConfig:
+    def _config(self, values: dict[str, Any], current: SkyFilter | None,
+                threshold_from_model: bool) -> NodeConfig:
         """The configuration for these parameter values; raises, changing nothing, if invalid."""
-        return NodeConfig(parameters.build_filter(values, current),
+        return NodeConfig(parameters.build_filter(values, current, self._input_kind,
+                                                  threshold_from_model),
                           bool(values["publish_sky_keypoints"]),
                           bool(values["publish_image_masked"]))
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         values = self._values()
         for p in params:
+            fixed = parameters.fixed_reason(p.name)
+            if fixed and not (self._fixed_appended or self._internal_set):
+                return SetParametersResult(successful=False, reason=fixed)
+            if fixed:
+                continue  # the new model's own value, shown
             if p.name not in parameters.SPEC_BY_NAME:
-                return SetParametersResult(successful=False, reason=f"unknown parameter {p.name}")
+                reason = parameters.fixed_reason(p.name) or f"unknown parameter {p.name}"
+                return SetParametersResult(successful=False, reason=reason)
             values[p.name] = p.value
+        names = {p.name for p in params}
+        user_threshold = ("sky_threshold" in names and not self._threshold_appended
+                          and not self._internal_set)
+        from_model = self._threshold_is_models and not user_threshold
         try:
-            config = self._config(values, self.config.filter)
+            config = self._config(values, self.config.filter, from_model)
         except (SettingsError, ModelError) as exc:
             self.get_logger().warning(f"parameter change refused: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
         self.config = config  # one assignment: the next frame sees all of it
-        if any(p.name == "opencv_threads" for p in params):
+        if user_threshold:
+            self._threshold_is_models = False
+        if "model" in names:
+            f = config.filter
+            self.get_logger().info(
+                f"model {f.model.model_id} from {f.model_path} (threshold "
+                f"{f.settings.sky_threshold:.2f}"
+                f"{', the model' + chr(39) + 's own' if from_model else ', as set'})")
+        if "opencv_threads" in names:
             self._opencv_threads = parameters.apply_opencv_threads(values)
         return SetParametersResult(successful=True)
+
+    def _choose_for_input(self, grey: bool, what: str) -> None:
+        """``model: auto`` follows the frames: the mono model for greyscale ones (mono8,
+        mono16), the default for colour; said in the log and in /diagnostics. Runs on the
+        executor's thread, as parameter changes do, so it never races one."""
+        kind = "mono" if grey else "colour"
+        if kind == self._input_kind or self.get_parameter("model").value != "auto":
+            return
+        previous, self._input_kind = self._input_kind, kind
+        try:
+            self.config = self._config(self._values(), self.config.filter,
+                                       self._threshold_is_models)
+        except (SettingsError, ModelError) as exc:
+            self._input_kind = previous
+            self._warn_now_and_then("auto_model", f"model auto: cannot switch to the {kind} "
+                                    f"model for {what} frames: {exc}")
+            return
+        f = self.config.filter
+        self._auto_reason = f"{kind} model for {what} frames"
+        self.get_logger().info(
+            f"model auto: {what} frames, so the {kind} model {f.model.model_id} "
+            f"(threshold {f.settings.sky_threshold:.2f}); set the model parameter to choose")
+        shown: dict[str, Any] = parameters.fixed_values(f.model)
+        if self._threshold_is_models:
+            shown["sky_threshold"] = f.settings.sky_threshold
+        self._set_own(shown)
 
     # ---- input --------------------------------------------------------------------------
     def _offer(self, msg: Any, compressed: bool) -> None:
@@ -234,9 +324,13 @@ class SkyFilterNode(Node):
             self._cv.notify()
 
     def _on_image(self, msg: Image) -> None:
+        self._choose_for_input(msg.encoding in GREY_ENCODINGS, msg.encoding)
         self._offer(msg, False)
 
     def _on_compressed(self, msg: CompressedImage) -> None:
+        # image_transport writes the raw encoding first: "mono8; jpeg compressed mono8"
+        encoding = str(msg.format).split(";")[0].strip()
+        self._choose_for_input(encoding in GREY_ENCODINGS, encoding or "compressed")
         self._offer(msg, True)
 
     def _warn_now_and_then(self, key: str, message: str) -> None:
@@ -338,8 +432,8 @@ class SkyFilterNode(Node):
         self._warned_input = True
         self.get_logger().warning(
             f"greyscale frames, and model {f.model.model_id} was trained on colour images: it "
-            f"removes many more non-sky keypoints on them; for a mono camera set model_path to "
-            f"{MONO_MODEL_PATH}")
+            f"removes many more non-sky keypoints on them; for a mono camera set model to mono "
+            f"(or leave it auto)")
 
     def _mask_possible(self, f: SkyFilter) -> bool:
         """Whether this model can make masks; if not, count it and warn now and then (the
@@ -396,6 +490,10 @@ class SkyFilterNode(Node):
             "sky_threshold": f"{f.settings.sky_threshold:.3f}",
             "opencv_threads": str(self._opencv_threads),
             "model_id": f.model.model_id,
+            "model": (f"auto: {self._auto_reason or 'default model for colour frames'}"
+                      if self.get_parameter("model").value == "auto"
+                      else str(self.get_parameter("model").value)),
+            "sky_threshold_source": "model" if self._threshold_is_models else "set",
             "field_of_view": snap.last_fov or "none yet",
             "field_of_view_uncertain": self._fov_doubt or "no",
             "frames_dropped": str(snap.dropped_total),

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -21,16 +22,24 @@ from sky_filter_ros.filter import model
 from sky_filter_ros.filter.dense_mask import MaskSettings
 from sky_filter_ros.filter.features import OrbSettings
 from sky_filter_ros.filter.fov import FovSettings
-from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH, FilterSettings, SkyFilter
+from sky_filter_ros.filter.pipeline import (
+    DEFAULT_MODEL_PATH,
+    MONO_MODEL_PATH,
+    SHIPPED_MODELS,
+    FilterSettings,
+    SkyFilter,
+    model_path_for,
+)
 from sky_filter_ros.settings.spec import Spec, from_values, specs_of
 
 NODE_NAME = "sky_filter"
 
 _filter_specs = {s.name: s for s in specs_of(FilterSettings)}
 SPECS: tuple[Spec, ...] = (
-    Spec("model_path", "", str, "model file (.joblib); empty = the model shipped with the "
-         "package"),
-    # None: the default is the operating threshold recorded in the model file
+    Spec("model", "auto", str, "the model: auto (default for colour frames, mono for mono8 / "
+         "mono16 ones), " + ", ".join(SHIPPED_MODELS) + ", or the path of a model file"),
+    # None: the default is the operating threshold recorded in the model file, and it follows
+    # the model when the model changes until a value is set
     dataclasses.replace(_filter_specs["sky_threshold"], default=None),
     *specs_of(OrbSettings, "orb."),
     *specs_of(FovSettings, "fov."),
@@ -49,12 +58,70 @@ SPECS: tuple[Spec, ...] = (
          "instead of image; read at start", read_only=True),
 )
 SPEC_BY_NAME = {s.name: s for s in SPECS}
+#: ORB settings that define what the model's features mean: read from the model file (what it
+#: was trained with), never set, so a value that would make its features wrong cannot be given
+FIXED_BY_MODEL = ("orb.wta_k", "orb.patch_size", "orb.score_type")
+#: the node shows the ones a user may ask about as parameters holding the model's values; a
+#: change to them is refused with the reason
+SHOWN_FIXED: tuple[Spec, ...] = tuple(
+    dataclasses.replace(spec, description=spec.description + "; read from the model file, "
+                        "fixed (its features need it)")
+    for spec in specs_of(OrbSettings, "orb.", parameters_only=False)
+    if spec.name in ("orb.patch_size", "orb.score_type"))
+
+
+def fixed_values(model_file: model.ModelFile) -> dict[str, Any]:
+    """The values of :data:`SHOWN_FIXED` for this model (its training run's)."""
+    trained = model_file.metadata.get("orb", {})
+    return {spec.name: trained.get(spec.name[4:], spec.default) for spec in SHOWN_FIXED}
+
+
+#: parameters of an earlier release, refused with the name that replaced them (a value given
+#: under the old name would otherwise be ignored, and another model would run)
+RENAMED = {"model_path": "model"}
+
+
+def model_path(choice: str, input_kind: str = "colour") -> Path:
+    """The model file the ``model`` parameter selects for frames of ``input_kind`` (colour or
+    mono): ``auto`` is the shipped model for that kind of frame."""
+    if choice == "auto":
+        return MONO_MODEL_PATH if input_kind == "mono" else DEFAULT_MODEL_PATH
+    return model_path_for(choice)
+
+
+def load_model(path: str | Path) -> model.ModelFile:
+    """The model file at ``path``, read once for as long as the file stays the same (a
+    parameter change reads the new model's threshold before the change is applied)."""
+    resolved = Path(path).resolve()
+    try:
+        stat = resolved.stat()
+    except OSError:
+        return model.load(resolved)  # raises ModelError with the reason
+    return _load_cached(str(resolved), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=4)
+def _load_cached(path: str, mtime_ns: int, size: int) -> model.ModelFile:
+    return model.load(path)
+
+
+def fixed_reason(name: str) -> str | None:
+    """Why a parameter cannot be given, or None when it can."""
+    if name in FIXED_BY_MODEL:
+        return (f"{name} is fixed by the model: its features were computed with the value it "
+                "was trained with (read from the model file); train a model to change it")
+    if name in RENAMED:
+        return f"{name} is now {RENAMED[name]!r}: a shipped model's name or a model file's path"
+    return None
 
 
 def check_all(values: Mapping[str, Any]) -> str | None:
     """None when every value is a known parameter within its range, else the first reason."""
     for name, value in values.items():
         spec = SPEC_BY_NAME.get(name)
+        fixed = fixed_reason(name)
+        if fixed:
+            return fixed
         if spec is None:
             close = closest(name)
             return f"unknown parameter {name!r}" + (f" (did you mean {close!r}?)" if close else "")
@@ -66,40 +133,50 @@ def check_all(values: Mapping[str, Any]) -> str | None:
     return None
 
 
-def filter_settings(values: Mapping[str, Any], default_threshold: float) -> FilterSettings:
-    """FilterSettings from parameter values (missing ones take their defaults); SettingsError
-    naming the first value that is unknown, out of range or inconsistent."""
+def filter_settings(values: Mapping[str, Any], model_file: model.ModelFile,
+                    threshold_from_model: bool = False) -> FilterSettings:
+    """FilterSettings from parameter values for this model (missing ones take their defaults,
+    the ORB settings of :data:`FIXED_BY_MODEL` the model's own); SettingsError naming the
+    first value that is unknown, out of range or inconsistent.
+
+    ``threshold_from_model``: the model's operating threshold, whatever ``sky_threshold``
+    holds (a node whose threshold nobody set follows its model)."""
     reason = check_all(values)
     if reason:
         raise SettingsError(reason)
     flat = dict(values)
-    if flat.get("sky_threshold") is None:
-        flat["sky_threshold"] = float(default_threshold)
+    if threshold_from_model or flat.get("sky_threshold") is None:
+        flat["sky_threshold"] = float(model_file.operating_threshold)
+    trained = model_file.metadata.get("orb", {})
+    fixed = {name[4:]: trained[name[4:]] for name in FIXED_BY_MODEL if name[4:] in trained}
     settings = dataclasses.replace(from_values(FilterSettings, flat),
-                                   orb=from_values(OrbSettings, flat, "orb."),
+                                   orb=dataclasses.replace(from_values(OrbSettings, flat, "orb."),
+                                                           **fixed),
                                    fov=from_values(FovSettings, flat, "fov."),
                                    mask=from_values(MaskSettings, flat, "mask."))
     settings.validate()
     return settings
 
 
-def build_filter(values: Mapping[str, Any], current: SkyFilter | None = None) -> SkyFilter:
+def build_filter(values: Mapping[str, Any], current: SkyFilter | None = None,
+                 input_kind: str = "colour", threshold_from_model: bool = False) -> SkyFilter:
     """The SkyFilter for these parameter values: what the node and the command line both run.
 
-    The model file is loaded only when ``model_path`` names another file than ``current``'s;
-    otherwise ``current`` is reconfigured (and keeps its field-of-view cache). Raises
-    SettingsError or ModelError, and changes nothing, when the values cannot be used.
+    ``input_kind`` (colour, mono): the frames ``model: auto`` chooses for. The model file is
+    loaded only when ``model`` names another file than ``current``'s; otherwise ``current`` is
+    reconfigured (and keeps its field-of-view cache). Raises SettingsError or ModelError, and
+    changes nothing, when the values cannot be used.
     """
     reason = check_all(values)
     if reason:
         raise SettingsError(reason)
-    path = str(values.get("model_path") or DEFAULT_MODEL_PATH)
+    path = str(model_path(str(values.get("model") or "auto"), input_kind))
     if current is not None and path == current.model_path:
         model_file = current.model
     else:
-        model_file = model.load(path)
-    settings = filter_settings({k: v for k, v in values.items() if k != "model_path"},
-                               model_file.operating_threshold)
+        model_file = load_model(path)
+    settings = filter_settings({k: v for k, v in values.items() if k != "model"}, model_file,
+                               threshold_from_model)
     if current is not None:
         return current.reconfigure(settings, model_file=model_file, model_path=path)
     return SkyFilter(model_file, settings, path)
