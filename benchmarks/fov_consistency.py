@@ -1,7 +1,8 @@
 """How often the auto field of view goes wrong when one frame decides it, and when the vote over
 ``fov_consensus.VOTES`` frames does, on the real frames of shared/data.
 
-    .venv/bin/python benchmarks/fov_consistency.py [../shared/data] [--out docs/fov_consistency.txt]
+    .venv/bin/python benchmarks/fov_consistency.py [../shared/data] \
+        [--out docs/benchmarks/fov_consistency.txt]
 
 A node decides its camera's field of view from the frames it sees first. Here every run of
 ``VOTES`` consecutive frames of one sequence (one camera, one place; frames in name order)

@@ -26,7 +26,7 @@ def main() -> int:
             return 1
         scale = 420 / image.shape[0]
         panels.append(cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
-    out = ROOT / "docs" / "mask_example.jpg"
+    out = ROOT / "docs" / "images" / "mask_example.jpg"
     cv2.imwrite(str(out), np.hstack(panels), [cv2.IMWRITE_JPEG_QUALITY, 85])
     print(f"wrote {out}")
     return 0

@@ -103,8 +103,8 @@ def cmd_bag_export_frames(args: argparse.Namespace) -> int:
     print(f"{args.output}/images: {summary.text()}")
     if summary.written or summary.already_there:
         print(f"next: a sky mask of each as {args.output}/sky_masks/<the image's name>.png "
-              f"(255 = sky), then `sky-filter-train run <DATA> {args.output} ...` (README, "
-              f"\"Your own camera\") or `sky-filter evaluate {args.output}`")
+              f"(255 = sky), then `sky-filter-train run <DATA> {args.output} ...` "
+              f"(docs/training-your-own-camera.md) or `sky-filter evaluate {args.output}`")
     return 0
 
 
@@ -317,7 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="feed every frame as a greyscale camera gives it (mono8): what a "
                    "monochrome camera gets from the colour-trained model")
     p.add_argument("--degrade", help="blur every frame first: gauss:SIGMA, motion:LENGTH or "
-                   "random-blur (README: blurred frames); the masks stay as they are")
+                   "random-blur (docs/accuracy.md: blurred frames); the masks stay as they are")
     p.add_argument("--dense-mask", action="store_true",
                    help="also judge the dense mask (~/mask) as a SLAM front end uses it")
     _add_filter_options(p)

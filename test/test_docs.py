@@ -1,4 +1,5 @@
-"""The README documents exactly the parameters and topics the node declares."""
+"""The parameter reference (docs/topics-and-parameters.md) documents exactly the parameters and
+topics the node declares; the README stays a front door that links to every page."""
 
 from __future__ import annotations
 
@@ -9,12 +10,13 @@ from helpers import ROOT
 from sky_filter_ros.settings import parameters
 
 README = (ROOT / "README.md").read_text()
+REFERENCE = (ROOT / "docs" / "topics-and-parameters.md").read_text()
 
 
-def _section(title: str) -> str:
-    start = README.index(f"\n## {title}\n")
-    end = README.find("\n## ", start + 1)
-    return README[start:end if end > 0 else None]
+def _section(title: str, text: str = REFERENCE) -> str:
+    start = text.index(f"\n## {title}\n")
+    end = text.find("\n## ", start + 1)
+    return text[start:end if end > 0 else None]
 
 
 def _documented_parameters() -> set[str]:
@@ -29,6 +31,7 @@ def _documented_parameters() -> set[str]:
 def test_parameter_table_names_exactly_the_declared_parameters():
     declared = {s.name for s in parameters.SPECS}
     documented = _documented_parameters()
+    assert {"model", "sky_threshold", "mask.threshold"} <= documented
     assert documented - declared == set(), "documented but not declared"
     assert declared - documented == set(), "declared but not documented"
 
@@ -59,5 +62,26 @@ def test_every_topic_the_node_uses_is_documented():
 
 
 def test_no_placeholder_is_left():
-    for marker in ("MEASURED_", "TEST_MINUTES", "TBD"):
-        assert marker not in README, marker
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for marker in ("MEASURED_", "TEST_MINUTES", "TBD"):
+            assert marker not in page.read_text(), (page.name, marker)
+
+
+def test_the_readme_is_a_front_door_that_links_every_page():
+    assert len(README.splitlines()) <= 250
+    pages = {p.name for p in (ROOT / "docs").glob("*.md")}
+    assert len(pages) >= 6
+    linked = set(re.findall(r"\(docs/([\w-]+\.md)", README))
+    assert pages - linked == set(), "pages the README does not link"
+    assert (ROOT / "CHANGELOG.rst").exists()
+
+
+def test_every_local_link_of_the_docs_resolves():
+    broken = []
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+            if "://" in target:
+                continue
+            if not (page.parent / target).exists():
+                broken.append(f"{page.relative_to(ROOT)} -> {target}")
+    assert broken == []

@@ -7,16 +7,16 @@
 # over three seeds (`sky-filter-train fit --loso --loso-seeds 3`, on the store of the README's
 # training command), then times them all and the shipped model through the pipeline, in turn
 # in the same runs (`benchmarks/bench_pipeline.py --compare`).
-# Usage: scripts/cost_frontier.sh [STORE]  (default work/train_tree; about 45 minutes here)
-# Output: docs/cost_frontier/accuracy.md (a row per model, from each fit's report.json and the
-# shipped model's docs/model_report/report.json) and bench_pipeline.txt; the model files and
+# Usage: research/cost_frontier/run.sh [STORE]  (default work/train_tree; about 45 minutes here)
+# Output: research/results/cost_frontier/accuracy.md (a row per model, from each fit's report.json and the
+# shipped model's docs/reports/model_report/report.json) and bench_pipeline.txt; the model files and
 # their full reports go to work/cost_frontier/ (not committed: the figures are the study).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 store="${1:-work/train_tree}"
 models=work/cost_frontier
-out=docs/cost_frontier
+out=research/results/cost_frontier
 mkdir -p "$models" "$out"
 compare=()
 reports=()
@@ -32,7 +32,7 @@ for set in keypoint-pixel keypoint-pixel+sharpness no-quarter; do
     compare+=("$models/$name.joblib")
   done
 done
-.venv/bin/python scripts/cost_frontier_table.py "${reports[@]}" docs/model_report/report.json \
+.venv/bin/python research/cost_frontier/table.py "${reports[@]}" docs/reports/model_report/report.json \
   > "$out/accuracy.md"
 .venv/bin/python benchmarks/bench_pipeline.py --runs 3 --compare "${compare[@]}" \
   | tee "$out/bench_pipeline.txt"

@@ -1,7 +1,7 @@
 """The accuracy half of the cost frontier, read from the training reports that
-``scripts/cost_frontier.sh`` made (and the shipped model's): one row per model.
+``research/cost_frontier/run.sh`` made (and the shipped model's): one row per model.
 
-    .venv/bin/python scripts/cost_frontier_table.py REPORT.json [REPORT.json ...] > table.md
+    .venv/bin/python research/cost_frontier/table.py REPORT.json [REPORT.json ...] > table.md
 
 Left out: each source scored by fits without it, over the report's seeds (its "How far these
 figures move" section); grouped: the validation groups at threshold 0.5. ROC AUC is the mean

@@ -399,7 +399,7 @@ def export_frames(bag: str | Path, out: str | Path, count: int = 10, topic: str 
     """``count`` frames spread evenly over a bag's image topic, as PNG files to label.
 
     Why: a camera unlike the training data is best served by labelling a few of its own frames
-    (README, "Your own camera"), and a robot's frames are in bags. They go to
+    (docs/training-your-own-camera.md), and a robot's frames are in bags. They go to
     ``out/images/<name>_<index>.png`` (``name``: the bag's folder name; index: the frame's place
     in the topic, six digits), the layout training and ``sky-filter evaluate`` read, with the
     recording as the group. Each is decoded by the node's own conversion (Bayer, YUV, 16-bit,

@@ -426,7 +426,7 @@ class SkyFilterNode(Node):
 
     def _check_input(self, image: Any, f: SkyFilter) -> None:
         """Say once when greyscale frames meet a model trained on colour: it removes many more
-        non-sky keypoints on them (README, "Greyscale (mono) cameras")."""
+        non-sky keypoints on them (docs/accuracy.md: the mono model)."""
         if self._warned_input or image.ndim != 2 or f.model.input_kind != "colour":
             return
         self._warned_input = True
@@ -461,7 +461,7 @@ class SkyFilterNode(Node):
             self.get_logger().warning(
                 f"{snap.missed_share:.0%} of the camera's recent frames never reached this node "
                 "(gaps in their stamps): frames are lost on the way, most often to a camera "
-                "driver without the Fast DDS profile for large images (README: On a robot), "
+                "driver without the Fast DDS profile for large images (docs/robot-setup.md), "
                 "unless the camera's frame rate just dropped (a dark scene's exposure)")
 
     def _publish_diagnostics(self) -> None:

@@ -14,7 +14,7 @@ class StampGaps:
     from the stamps of those that did.
 
     Why: a frame lost between the camera driver and the node (from a camera driver without the
-    Fast DDS profile, 5-20% of 1280x966 frames at 30 Hz arrived here: README "On a robot")
+    Fast DDS profile, 5-20% of 1280x966 frames at 30 Hz arrived here: docs/robot-setup.md)
     never reaches a callback, so no counter of the node's can see it; the stamps of the frames
     that do arrive can. The camera's period is read off the shortest recent steps between
     stamps (a step of one period is the commonest unless most frames are lost:

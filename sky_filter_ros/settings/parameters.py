@@ -188,7 +188,7 @@ def apply_opencv_threads(values: Mapping[str, Any]) -> int:
     Why a parameter: OpenCV runs ORB and its image passes on a pool of one thread per core,
     which shortens a frame but on a robot competes with the vSLAM stack beside the node for the
     same cores; which matters more is the robot's call (the trade-off measured through the live
-    node: ``benchmarks/bench_node.py --opencv-threads``, README Speed). A process-wide setting,
+    node: ``benchmarks/bench_node.py --opencv-threads``, docs/speed.md). A process-wide setting,
     so the node and the bag tools apply it themselves, not the SkyFilter they build."""
     count = int(values.get("opencv_threads", SPEC_BY_NAME["opencv_threads"].default))
     cv2.setNumThreads(count if count > 0 else -1)  # OpenCV: below 0 is its default

@@ -385,11 +385,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--n-iter", type=int, default=8, help="random search candidates")
         p.add_argument("--forest", help="trees:depth:min_samples_leaf (depth none: unlimited): "
                        "fit this forest instead of searching, for a model of a camera whose "
-                       "frames are in training (README: your own camera); e.g. 32:14:2")
+                       "frames are in training (docs/training-your-own-camera.md); e.g. 32:14:2")
         p.add_argument("--copies", help="a store of the same images extracted with "
                        "--degrade random-blur: train on these blurred copies too (each fit on "
                        "the copies of its own training images), for a camera whose frames are "
-                       "often soft or motion-blurred (README: blurred frames)")
+                       "often soft or motion-blurred (docs/accuracy.md: blurred frames)")
         p.add_argument("--split", choices=["group", "random"], default="group")
         p.add_argument("--compare-random", action="store_true",
                        help="also fit on the random 80/20 split and report it side by side")
@@ -433,14 +433,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default=str(DEFAULT_MODEL_PATH),
                    help="the model file the report describes")
     p.add_argument("--out", default="sky_filter_ros/models/MODEL_CARD.md")
-    p.add_argument("--mask-report", default="docs/mask_report/mask_report.md",
+    p.add_argument("--mask-report", default="docs/reports/mask_report/mask_report.md",
                    help="the mask forest's report (sky-filter-train mask --report-dir)")
     p = sub.add_parser("mask", help="train the dense-mask forest and add it to a model file")
     data_args(p)
     p.add_argument("--model-in", default=str(DEFAULT_MODEL_PATH),
                    help="the keypoint model file the mask forest is added to")
     p.add_argument("--model-out", help="file to write (default: --model-in, replaced)")
-    p.add_argument("--report-dir", default="docs/mask_report")
+    p.add_argument("--report-dir", default="docs/reports/mask_report")
     p.add_argument("--n-iter", type=int, default=8, help="random search candidates")
     p.add_argument("--per-class", type=int, default=6000, help="cells per class per source")
     p.add_argument("--no-loso", action="store_true", help="skip the sources-left-out figures")

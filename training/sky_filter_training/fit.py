@@ -39,12 +39,12 @@ from sky_filter_training.samples import Samples
 #: the cheapest-within rule kept 9; but an average of so few trees varies with the seed and, on
 #: the sources left out of training, carried over less: from 24 trees the shipped features went
 #: from 0.844-0.860 to 0.857-0.865 left out (three seeds) and the lowest source from 0.749-0.764
-#: to 0.769-0.774 (the training report before and after; README "Accuracy": forest size).
+#: to 0.769-0.774 (the training report before and after; research/README.md: forest size).
 MIN_TREES = 24
 MAX_TREES = 32
 #: Deeper forests learn the training cameras: from depth 7 to 10, 14 and unlimited the grouped
 #: mean rises (0.917 -> 0.942) and the left-out one falls (0.861 -> 0.810; the forest-size study,
-#: README "Accuracy": seen cameras against unseen ones).
+#: research/README.md: seen cameras against unseen ones).
 MAX_DEPTH = 10
 PREDICT_BUDGET_MS = 10.0  # per 2000 keypoints, one core
 
@@ -214,7 +214,7 @@ def predict_ms_per_2000(ensemble: model.TreeEnsemble, x: np.ndarray, repeats: in
 #: with fewer than MIN_SOURCE_FOLDS sources the search falls back to groups) or ``groups``
 #: (recordings of the same cameras). Scored on sources, the search ranks the candidates by how
 #: they carry over to a camera it has not seen; on groups they score nearly alike, deep or
-#: shallow, so it cannot tell (the training report's search table, README "Accuracy").
+#: shallow, so it cannot tell (the training report's search table, research/README.md).
 SEARCH_FOLDS = ("sources", "groups")
 MIN_SOURCE_FOLDS = 3
 
@@ -246,7 +246,7 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
     the sky ones (:func:`~sky_filter_training.evaluation.scoring.target_threshold`) is kept.
 
     ``forest``: fit this forest (``max_features`` sqrt) instead of searching, for a model of a
-    camera whose frames are in training (README "Your own camera"); the threshold is chosen
+    camera whose frames are in training (docs/training-your-own-camera.md); the threshold is chosen
     as above.
     """
     x, y = samples.x[train_rows][:, columns], samples.label[train_rows]

@@ -452,10 +452,11 @@ def model_card(summary: dict) -> str:
         f"SHA-256 `{summary['sha256']}`. Operating threshold (the node's default "
         f"`sky_threshold`): {summary['operating_threshold']:.2f}.",
         f"- **ORB settings of training**: {summary['orb']}.",
-        "- **Made by**: the commands in the README (\"Training a model\"; \"Greyscale (mono) "
-        "cameras\" for the mono model, \"Blurred frames\" for the blur model); this card by "
+        "- **Made by**: the commands of docs/training-your-own-camera.md (`--mono` for the mono "
+        "model, `--copies` for the blur model); this card by "
         "`sky-filter-train card "
-        f"{summary.get('report_path', 'docs/model_report/report.json')}` from the report and "
+        f"{summary.get('report_path', 'docs/reports/model_report/report.json')}` from the report "
+        "and "
         "the file.",
         f"- **Input**: {summary.get('input', 'colour')} frames"
         + (" (colour input is greyed first)" if summary.get("input") == "mono" else "") + ".",
@@ -464,13 +465,14 @@ def model_card(summary: dict) -> str:
         f"{', '.join(summary['sources'])}; {_balancing_words(summary.get('balancing'))}. Label "
         f"convention: **{summary.get('label_convention', 'as-labelled')}**"
         + (" (every mask relabelled as CamVid and ADE20K label trees: the sky seen between "
-           "branches counts as tree; README, Accuracy)"
+           "branches counts as tree; docs/accuracy.md)"
            if summary.get("label_convention") == "tree" else " (the masks as they are)") + "."
         + (f" Trained also on blurred copies of its training images (`--copies`, "
            f"{summary['training_copies']}: {summary['training_copy_rows']} of the "
            f"{summary['balanced_training_rows']} balanced rows)."
            if summary.get("training_copies") else ""),
-        f"- **Terms of the data**: {summary.get('terms') or 'see the README'}. This model file "
+        f"- **Terms of the data**: {summary.get('terms') or 'see the README (data)'}. "
+        "This model file "
         "is made from them and is for research use.",
         f"- **Seen cameras** (grouped split, held-out groups "
         f"{', '.join(summary['validation_groups'])}; all keypoints, centre-pixel label, "
@@ -490,6 +492,7 @@ def model_card(summary: dict) -> str:
                      f"**{unseen['loso_mean']:.3f}** (lowest {unseen['loso_min']:.3f}){spread}; "
                      f"{held}.")
     mask = summary.get("mask") or {}
+    mask_report = summary.get("mask_report_path", "docs/reports/mask_report/mask_report.md")
     if mask:
         lines.append(f"- **Dense mask forest** (`~/mask`, cells of {mask['cell_px']} px, cell "
                      f"features `{mask['schema']}`): {mask['n_trees']} trees of depth "
@@ -497,11 +500,11 @@ def model_card(summary: dict) -> str:
                      "`sky-filter-train mask` on the same data and grouped split (validation "
                      f"groups {', '.join(mask['validation_groups'])}); its accuracy per source, "
                      "seen and left out: "
-                     f"`{summary.get('mask_report_path', 'docs/mask_report/mask_report.md')}`.")
+                     f"`{mask_report}`.")
     lines += [f"- Predict time {summary['predict_ms_per_2000']:.2f} ms per 2000 keypoints "
               "(numpy, one thread, measured when the model was trained; today's cost per "
-              "frame: the README's Speed section). Full report: "
-              f"`{Path(summary.get('report_path', 'docs/model_report/report.json')).parent}"
+              "frame: docs/speed.md). Full report: "
+              f"`{Path(summary.get('report_path', 'docs/reports/model_report/report.json')).parent}"
               "/report.md`.",
-              "- **Limits**: see the README's Accuracy section (where it still fails)."]
+              "- **Limits**: see docs/accuracy.md (where it still fails)."]
     return "\n".join(lines) + "\n"

@@ -144,7 +144,7 @@ def balance(samples: Samples, rows: np.ndarray, per_class: int | None = None,
     0 lets every source set the count: a few labelled frames of a user's own camera then weigh
     as much as each other source, which is what makes them count (``sky-filter-train few-shot
     --small-source-rows``: with 2,000, five upward fisheye frames bought 0.004 where they buy
-    0.036; README "Your own camera").
+    0.036; docs/training-your-own-camera.md).
     """
     rng = np.random.default_rng(seed)
     rows = np.asarray(rows)
@@ -178,7 +178,7 @@ class Balancing:
     ``equal_sources`` is the default because it is what carries over to a camera left out of
     training: with each source's own count the all-sky imager and the car camera, with the most
     rows of both classes, outweigh the sources with few sky keypoints, and the forests fit their
-    look (the README's Accuracy section gives the left-out figures of both recipes).
+    look (research/notes/accuracy-studies.md gives the left-out figures of both recipes).
     """
 
     per_class: int | None = None
