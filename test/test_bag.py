@@ -303,6 +303,7 @@ class _Jittery(SkyFilter):
             self.spans.append((start, time.monotonic()))
 
 
+@pytest.mark.slow  # a real training / a full data scan: left out by --fast
 def test_field_of_view_vote_is_the_same_with_threads(tmp_path):
     """The vote over a camera's first frames (fov_consensus) decides what later frames keep, so
     frames are processed in order until it settles: two threads detect on the same frames as

@@ -125,6 +125,7 @@ def test_auto_invents_no_circle_on_an_equirectangular_frame(sky_filter):
     assert len(r.points) > 500 and not r.fov.is_circle
 
 
+@pytest.mark.slow  # a real training / a full data scan: left out by --fast
 def test_no_image_of_the_shared_data_is_taken_for_dual(shared_data):
     """The single-circle and no-circle cases stay as they were: on every labelled image the
     field of view is exactly the single-circle logic's."""

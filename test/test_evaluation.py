@@ -84,6 +84,7 @@ def test_shen_wang_finds_a_flat_sky_above_texture():
                                   [True, True, False, False])
 
 
+@pytest.mark.slow  # a real training / a full data scan: left out by --fast
 def test_evaluate_cli_on_the_samples(tmp_path):
     run = subprocess.run([console_script("sky-filter"), "evaluate", str(SAMPLES), "--out",
                           str(tmp_path)], capture_output=True, text=True, timeout=300)

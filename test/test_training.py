@@ -211,6 +211,7 @@ def test_every_forest_the_search_proposes_is_at_least_the_floor_and_walks_the_fa
     assert drawn.min() >= fit.MIN_TREES and drawn.max() <= fit.MAX_TREES
 
 
+@pytest.mark.slow  # a real training / a full data scan: left out by --fast
 def test_tiny_end_to_end_run(tmp_path):
     out, model_path = tmp_path / "run", tmp_path / "tiny.joblib"
     (out / "report").mkdir(parents=True)
@@ -283,6 +284,7 @@ def test_tiny_end_to_end_run(tmp_path):
         SkyFilter(other, f.settings)
 
 
+@pytest.mark.slow  # a real training / a full data scan: left out by --fast
 def test_tiny_mask_run_adds_a_mask_forest_and_keeps_the_keypoint_model(tmp_path):
     from sky_filter_ros.filter import model
     from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH
@@ -314,6 +316,7 @@ def test_tiny_mask_run_adds_a_mask_forest_and_keeps_the_keypoint_model(tmp_path)
     assert f.has_mask and f.process(image, with_mask=True).usable.shape == image.shape[:2]
 
 
+@pytest.mark.slow  # a real training / a full data scan: left out by --fast
 @pytest.mark.parametrize("path", [None, BLUR_MODEL_PATH], ids=["default", "blur"])
 def test_shipped_model_reproduces_its_recorded_validation(shared_data, path):
     """The headline figure of a shipped colour model, recomputed through the node's pipeline."""
