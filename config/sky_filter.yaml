@@ -31,6 +31,10 @@
       dilate_px: 0            # grow the masked sky by this many pixels (docs/masks.md)
       keypoint_votes: 4       # a cell with >= 4 keypoints, >= keypoint_share of them sky, is sky
       keypoint_share: 0.8
+    camera:
+      orientation: unknown    # forward: the ground below camera.horizon_row is never sky
+      horizon_row: 0.5        # forward: the horizon's row, share of the frame height from the top
+      below_horizon: 0.05     # forward: never sky further than this share below the horizon
     publish_sky_keypoints: false
     publish_image_masked: false   # ~/image_masked, computed only while subscribed
     max_image_pixels: 16000000

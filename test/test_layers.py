@@ -104,6 +104,8 @@ def test_imports_point_only_toward_the_core():
                 top = name.split(".")[0]
                 if top in ROS_ONLY and layer != "ros":
                     wrong.append(f"{path.relative_to(ROOT)} imports {name} ({layer} layer)")
+                if top == "pyorbslam3":  # GPL-3.0: the SLAM benchmark's optional tool only
+                    wrong.append(f"{path.relative_to(ROOT)} imports {name}")
                 if top == "sklearn" and layer not in ("training", "research"):
                     wrong.append(f"{path.relative_to(ROOT)} imports {name} ({layer})")
             elif target not in ALLOWED[layer]:

@@ -471,3 +471,27 @@ def test_orb_settings_the_features_need_come_from_the_model_and_are_refused_as_p
             parameters.build_filter({name: value})
     with pytest.raises(SettingsError, match="model_path is now 'model'"):
         parameters.build_filter({"model_path": "x.joblib"})
+
+
+def test_a_forward_camera_never_calls_the_ground_sky():
+    """``camera.orientation: forward``: nothing below the horizon row is sky, keypoints and mask
+    alike; above it the decisions are the model's own, as with ``unknown``."""
+    from helpers import load_sample, sample_rows
+
+    from sky_filter_ros.settings import parameters
+
+    image = next(load_sample(r)[0] for r in sample_rows() if r["source"] == "camvid")
+    plain = parameters.build_filter({})
+    forward = parameters.build_filter({"camera.orientation": "forward",
+                                       "camera.horizon_row": 0.1, "camera.below_horizon": 0.0})
+    a, b = plain.process(image, with_mask=True), forward.process(image, with_mask=True)
+    ground = 0.1 * image.shape[0]
+    below = a.keypoints.points[:, 1] >= ground
+    assert a.is_sky[below].any()  # the model alone takes some of this car frame's ground for sky
+    assert not b.is_sky[below].any()
+    np.testing.assert_array_equal(a.is_sky[~below], b.is_sky[~below])
+    np.testing.assert_array_equal(a.sky_probability, b.sky_probability)
+    rows = int(np.ceil(ground / 16) * 16) + 16  # the first whole cell row below, and its ramp
+    assert (b.usable[rows:] == 255).all() and (a.usable[rows:] == 0).any()
+    with pytest.raises(SettingsError, match="camera.orientation"):
+        parameters.build_filter({"camera.orientation": "sideways"})

@@ -123,6 +123,40 @@ class FilterResult:
         return len(self.is_sky) - self.n_sky
 
 
+CAMERA_ORIENTATIONS = ("unknown", "forward", "up")
+
+
+@dataclass(frozen=True)
+class CameraSettings:
+    """What a robot knows of where its camera looks: the sky is above the horizon.
+
+    A forward camera (a car's, a ground robot's) sees the ground below the horizon; bright
+    asphalt and sunlit walls there are as bright and smooth as a grey sky, and the model alone
+    takes some of them for sky. With ``orientation: forward`` no keypoint or mask cell further
+    than ``below_horizon`` of the frame height below the horizon row is ever sky. ``up`` and
+    ``unknown`` apply no such rule (an upward fisheye sees sky everywhere inside its circle).
+    """
+
+    orientation: str = setting("unknown", "where the camera looks: forward (the ground is below "
+                               "camera.horizon_row: never sky there), up or unknown (no rule)",
+                               choices=CAMERA_ORIENTATIONS)
+    horizon_row: float = setting(0.5, "forward: the horizon's row as a share of the frame height "
+                                 "from the top (0.5: optical axis level, principal point at the "
+                                 "centre)", low=0.0, high=1.0)
+    below_horizon: float = setting(0.05, "forward: keypoints and mask cells more than this share "
+                                   "of the frame height below the horizon row are never sky",
+                                   low=0.0, high=1.0)
+
+    def validate(self) -> None:
+        check_fields(self)
+
+    def ground_from(self, height: int) -> float | None:
+        """The first image row that is ground, never sky; None: no rule."""
+        if self.orientation != "forward":
+            return None
+        return (self.horizon_row + self.below_horizon) * height
+
+
 @dataclass(frozen=True)
 class FilterSettings:
     """Everything a SkyFilter needs besides its model: one immutable value, swapped whole."""
@@ -135,11 +169,13 @@ class FilterSettings:
     max_image_pixels: int = setting(DEFAULT_MAX_IMAGE_PIXELS, "larger images are refused and "
                                     "counted", low=1, high=200_000_000)
     mask: MaskSettings = MaskSettings()
+    camera: CameraSettings = CameraSettings()
 
     def validate(self) -> None:
         self.orb.validate()
         self.fov.validate()
         self.mask.validate()
+        self.camera.validate()
         check_fields(self)
 
 
@@ -226,6 +262,10 @@ class SkyFilter:
         cell_p = dense_mask.sky_probability(self._mask_forest, bgr, keypoints.points, cells,
                                             quarter)
         cell_p = dense_mask.keypoint_votes(cell_p, keypoints.points, is_sky, self.settings.mask)
+        ground = self.settings.camera.ground_from(height)
+        if ground is not None:  # cells whose centre lies below the horizon: never sky
+            centres = (np.arange(cell_p.shape[0]) + 0.5) * dense_mask.CELL_PX
+            cell_p = np.where((centres >= ground)[:, None], np.float32(0), cell_p)
         return dense_mask.usable_mask(cell_p, (height, width), self.settings.mask, inside)
 
     def field_of_view(self, bgr: np.ndarray) -> FieldOfView:
@@ -310,6 +350,9 @@ class SkyFilter:
         kept: dict[str, np.ndarray] = {}
         p = self.classify(bgr, keypoints, fov, timings, kept, grey)
         is_sky = p >= self.settings.sky_threshold
+        ground = self.settings.camera.ground_from(bgr.shape[0])
+        if ground is not None:  # below the horizon of a forward camera: never sky
+            is_sky &= keypoints.points[:, 1] < ground
         usable = None
         if with_mask:
             t3 = time.perf_counter()

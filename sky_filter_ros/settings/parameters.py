@@ -26,6 +26,7 @@ from sky_filter_ros.filter.pipeline import (
     DEFAULT_MODEL_PATH,
     MONO_MODEL_PATH,
     SHIPPED_MODELS,
+    CameraSettings,
     FilterSettings,
     SkyFilter,
     model_path_for,
@@ -44,6 +45,7 @@ SPECS: tuple[Spec, ...] = (
     *specs_of(OrbSettings, "orb."),
     *specs_of(FovSettings, "fov."),
     *specs_of(MaskSettings, "mask."),
+    *specs_of(CameraSettings, "camera."),
     Spec("publish_sky_keypoints", False, bool, "also publish the removed keypoints on "
          "~/sky_keypoints"),
     Spec("publish_image_masked", False, bool, "publish ~/image_masked (the input with sky and "
@@ -153,7 +155,8 @@ def filter_settings(values: Mapping[str, Any], model_file: model.ModelFile,
                                    orb=dataclasses.replace(from_values(OrbSettings, flat, "orb."),
                                                            **fixed),
                                    fov=from_values(FovSettings, flat, "fov."),
-                                   mask=from_values(MaskSettings, flat, "mask."))
+                                   mask=from_values(MaskSettings, flat, "mask."),
+                                   camera=from_values(CameraSettings, flat, "camera."))
     settings.validate()
     return settings
 

@@ -1,0 +1,62 @@
+"""The SLAM route, end to end: the node's masked image of real car frames into a real
+ORB-SLAM3 (the optional ``pyorbslam3``, which .ci/run installs), which must initialise and
+track. Not a figure (those come from ``scripts/slam_eval.sh``): a check that the route works.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from helpers import ROOT, SHARED_DATA
+
+KITTI = SHARED_DATA.parent / "sequences" / "kitti_residential_grey"
+
+pytestmark = pytest.mark.slow
+#: ORB-SLAM3 on these frames often loses track after a few seconds (docs/slam.md: the
+#: benchmark's figures); what must hold is that it initialises and tracks for a while
+TRACKS = 0.25
+
+
+def _needs_orb_slam3() -> None:
+    if importlib.util.find_spec("pyorbslam3") is None:
+        if os.environ.get("CI"):
+            pytest.fail("pyorbslam3 is not installed: .ci/run installs "
+                        "benchmarks/requirements-slam.txt")
+        pytest.skip("pyorbslam3 is not installed (pip install -r benchmarks/requirements-slam.txt)")
+
+
+def test_orb_slam3_initialises_and_tracks_on_the_masked_frames(tmp_path):
+    _needs_orb_slam3()
+    if not (KITTI / "images").is_dir():
+        pytest.skip(f"the KITTI drive is not at {KITTI} (CI has ../shared)")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from slam import conditions, report, vocabulary
+    from slam.sequence import Sequence
+
+    seq = Sequence.open(KITTI, 0, 60)
+    # a vocabulary of the drive's own first frames: seconds to build, and a quantiser only
+    vocab = vocabulary.ensure(tmp_path / "vocabulary.txt", seq.images[:60])
+    masked = conditions.prepare_masked(seq, tmp_path)
+    assert 0.02 < masked.summary()["masked_share_median"] < 0.6  # a mask, not all or nothing
+    stamps = tmp_path / "stamps.txt"
+    stamps.write_text("\n".join(f"{t:.6f}" for t in seq.stamps))
+    settings = seq.orb_slam3_settings(tmp_path / "orb_slam3.yaml")
+    runs = []
+    for attempt in range(3):  # ORB-SLAM3 is not deterministic: one good run of three
+        out = tmp_path / f"run{attempt}.json"
+        done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "slam" / "one_run.py"),
+                               str(masked.frames), str(stamps), str(vocab), str(settings),
+                               str(out)], capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-2000:]
+        runs.append(report.run_metrics(json.loads(out.read_text()), seq.groundtruth))
+        assert runs[-1]["initialised_at_frame"] is not None and \
+            runs[-1]["initialised_at_frame"] < 10, runs
+        if runs[-1]["tracked_share"] >= TRACKS:
+            break
+    best = max(runs, key=lambda r: r["tracked_share"])
+    assert best["tracked_share"] >= TRACKS, runs
