@@ -120,7 +120,9 @@ def main(argv: list[str] | None = None) -> int:
         returned = live.masked_frames(seq, work / "masked_live", args.domain_id)
         prepared.append(conditions.Prepared("masked_live", work / "masked_live"))
         stamps["masked_live"] = returned
-        print(f"live node: {len(returned)} of {len(seq.images)} frames came back", flush=True)
+        same = conditions.identical_frames(work / "masked_live", work / "masked", returned)
+        print(f"live node: {len(returned)} of {len(seq.images)} frames came back, {same} "
+              "identical to the offline masked frames", flush=True)
     for c in prepared:
         (work / f"{c.name}.stamps").write_text(
             "\n".join(f"{seq.stamps[i]:.6f}" for i in stamps[c.name]))
@@ -159,6 +161,9 @@ def main(argv: list[str] | None = None) -> int:
             results[c.name])}
         if c.name == "masked_live":
             summary["conditions"][c.name]["frames_returned"] = len(stamps[c.name])
+            summary["conditions"][c.name]["frames_identical_to_offline"] = \
+                conditions.identical_frames(work / "masked_live", work / "masked",
+                                            stamps[c.name])
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     (out / "summary.md").write_text(report.markdown(summary))
     report.plot(summary, run_files, seq.groundtruth, out / "trajectories.png")

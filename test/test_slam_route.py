@@ -17,9 +17,9 @@ from helpers import ROOT, SHARED_DATA
 KITTI = SHARED_DATA.parent / "sequences" / "kitti_residential_grey"
 
 pytestmark = pytest.mark.slow
-#: ORB-SLAM3 on these frames often loses track after a few seconds (docs/slam.md: the
-#: benchmark's figures); what must hold is that it initialises and tracks for a while
-TRACKS = 0.25
+#: here ORB-SLAM3 tracked 58 of the 60 masked frames in every run, ATE 0.13 m over 25 m: a
+#: broken route (a black or all-masked image, a lost stamp) tracks far less
+TRACKS = 0.8
 
 
 def _needs_orb_slam3() -> None:
@@ -60,3 +60,4 @@ def test_orb_slam3_initialises_and_tracks_on_the_masked_frames(tmp_path):
             break
     best = max(runs, key=lambda r: r["tracked_share"])
     assert best["tracked_share"] >= TRACKS, runs
+    assert best["ate_rmse_m"] is not None and best["ate_rmse_m"] < 1.0, runs

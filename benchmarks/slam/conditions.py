@@ -111,3 +111,13 @@ def figure(seq: Sequence, masks: Path, path: Path, indices: list[int]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), picture)
     return path
+
+
+def identical_frames(a: Path, b: Path, indices: list[int]) -> int:
+    """How many of these frames are the same, pixel for pixel, in two condition folders."""
+    same = 0
+    for i in indices:
+        x = cv2.imread(str(a / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+        y = cv2.imread(str(b / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+        same += x is not None and y is not None and np.array_equal(x, y)
+    return same

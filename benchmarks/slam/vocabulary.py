@@ -21,10 +21,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-K, LEVELS = 10, 5
-#: descriptors per image and in all: every ORB descriptor of the 846 photos of shared/data
-#: (a subsample of 600 per image gave a vocabulary on which ORB-SLAM3 lost the KITTI drive in
-#: every run); about three minutes here
+K, LEVELS = 10, 6
+#: six levels, as the official vocabulary: ORB-SLAM3 groups the features it matches by their
+#: node four levels above the words, so with five levels all fell into ten groups and its
+#: matching between keyframes starved (on the KITTI drive every raw run lost track within
+#: 4 s; with six, 3 of 3 tracked 248 of 249 frames)
+#: descriptors per image and in all: every ORB descriptor of the 846 photos of shared/data;
+#: about five minutes here, a 100 MB file
 PER_IMAGE, MOST = 2000, 1_200_000
 
 
