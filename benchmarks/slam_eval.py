@@ -118,7 +118,9 @@ def main(argv: list[str] | None = None) -> int:
         from slam import live
 
         returned = live.masked_frames(seq, work / "masked_live", args.domain_id)
-        prepared.append(conditions.Prepared("masked_live", work / "masked_live"))
+        # the node's frames: what their mask took is the offline masked condition's
+        prepared.append(conditions.Prepared("masked_live", work / "masked_live",
+                                            prepared[1].masked_share, {"route": "live node"}))
         stamps["masked_live"] = returned
         same = conditions.identical_frames(work / "masked_live", work / "masked", returned)
         print(f"live node: {len(returned)} of {len(seq.images)} frames came back, {same} "

@@ -61,3 +61,31 @@ def test_orb_slam3_initialises_and_tracks_on_the_masked_frames(tmp_path):
     best = max(runs, key=lambda r: r["tracked_share"])
     assert best["tracked_share"] >= TRACKS, runs
     assert best["ate_rmse_m"] is not None and best["ate_rmse_m"] < 1.0, runs
+
+
+def test_slam_eval_writes_its_summary_table_and_figures(tmp_path):
+    """The benchmark's command on a short stretch: every output the docs cite, in the layout
+    that ``summary.json`` promises (a run list and medians per condition)."""
+    _needs_orb_slam3()
+    if not (KITTI / "images").is_dir():
+        pytest.skip(f"the KITTI drive is not at {KITTI} (CI has ../shared)")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from slam import vocabulary
+    from slam.sequence import Sequence
+
+    vocab = vocabulary.ensure(tmp_path / "vocabulary.txt",
+                              Sequence.open(KITTI, 0, 40).images)
+    out = tmp_path / "out"
+    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "slam_eval.py"), str(KITTI),
+                          "--runs", "1", "--count", "40", "--out", str(out), "--vocabulary",
+                          str(vocab)], capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["conditions"]) == {"raw", "masked", "static"}
+    for name, c in summary["conditions"].items():
+        assert len(c["runs"]) == 1 and 0 <= c["tracked_share_median"] <= 1, name
+        assert "ate_rmse_m_median" in c
+    assert summary["conditions"]["static"]["masked_share_median"] == pytest.approx(
+        summary["conditions"]["masked"]["masked_share_median"], abs=0.01)
+    for name in ("summary.md", "trajectories.png", "masks.png"):
+        assert (out / name).stat().st_size > 0, name
