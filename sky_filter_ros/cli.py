@@ -59,13 +59,14 @@ def _add_filter_options(p: argparse.ArgumentParser) -> None:
                            help=spec.description + (f" [{accepted}]" if accepted else ""))
 
 
-def filter_from_args(args: argparse.Namespace) -> SkyFilter:
-    """The SkyFilter of --params and the parameter options, built as the node builds its own."""
+def filter_from_args(args: argparse.Namespace, input_kind: str = "colour") -> SkyFilter:
+    """The SkyFilter of --params and the parameter options, built as the node builds its own
+    (``input_kind``: the frames ``model: auto`` chooses for)."""
     values = parameters.read_yaml(args.params) if args.params else {}
     for key, value in vars(args).items():
         if key.startswith("p:") and value is not None:
             values[key[2:]] = value
-    sky_filter = parameters.build_filter(values)
+    sky_filter = parameters.build_filter(values, input_kind=input_kind)
     parameters.apply_opencv_threads(values)
     return sky_filter
 
@@ -79,7 +80,9 @@ def cmd_bag_process(args: argparse.Namespace) -> int:
                                  overwrite=args.overwrite, progress=not args.quiet,
                                  jobs=args.jobs, masks=args.masks,
                                  image_masked=args.image_masked)
-    summary = bag.process(args.input, args.output, filter_from_args(args), options)
+    # model: auto as the node runs it: the mono model for a bag of greyscale frames
+    sky_filter = filter_from_args(args, bag.input_kind(args.input, args.topic))
+    summary = bag.process(args.input, args.output, sky_filter, options)
     print(f"wrote {args.output}: {summary.text()}")
     return 0
 

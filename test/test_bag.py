@@ -433,3 +433,21 @@ def test_what_rosbags_cannot_read_is_one_line_from_every_bag_command(tmp_path, c
         err = capsys.readouterr().err
         assert err.startswith(f"sky-filter: error: cannot read the bag {target}"), err
     assert not (tmp_path / "out").exists() and not (tmp_path / "frames").exists()
+
+
+def test_a_bag_of_greyscale_frames_is_processed_with_the_mono_model(tmp_path):
+    """``model: auto`` offline as on the node: mono8 frames get the mono model (and its
+    threshold), colour frames the default one."""
+    from sky_filter_ros.filter.pipeline import MONO_MODEL_PATH
+
+    greys = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for _, im, _ in sample_bag.sample_images()]
+    bag_in = sample_bag.write(tmp_path / "in", images=greys, encoding="mono8")
+    assert bag.input_kind(bag_in) == "mono"
+    assert bag.input_kind(sample_bag.write(tmp_path / "colour")) == "colour"
+    run = subprocess.run([console_script("sky-filter"), "bag", "process", str(bag_in),
+                          str(tmp_path / "out"), "--quiet", "--jobs", "1"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    clouds = read_topic(tmp_path / "out", "/sky_filter/keypoints", PointCloud2)
+    mono = SkyFilter.load(MONO_MODEL_PATH)
+    assert [c.width for _, c in clouds] == [mono.process(g).n_kept for g in greys]

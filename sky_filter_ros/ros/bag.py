@@ -379,6 +379,14 @@ def frames(bag: str | Path, topic: str | None = None) -> Iterator[tuple[int, Any
                 _is_compressed(source)
 
 
+def input_kind(bag: str | Path, topic: str | None = None) -> str:
+    """What ``model: auto`` chooses by for this bag, as the live node would on its first
+    frame: mono for a greyscale encoding, else colour (also for an empty topic)."""
+    for _, msg, compressed in frames(bag, topic):
+        return image_conversion.input_kind(msg, compressed)
+    return "colour"
+
+
 @dataclass
 class ExportSummary:
     written: list[Path] = field(default_factory=list)

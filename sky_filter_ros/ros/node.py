@@ -28,7 +28,6 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -36,6 +35,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, Poi
 
 from sky_filter_ros.errors import InputError, ModelError, SettingsError
 from sky_filter_ros.filter.pipeline import SkyFilter
+from sky_filter_ros.ros import rclpy_compat
 from sky_filter_ros.ros.messages import frame_outputs, image_conversion
 from sky_filter_ros.ros.node_stats import MISSED, NodeStats
 from sky_filter_ros.settings import parameters
@@ -45,8 +45,6 @@ _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEG
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
 MESSAGE_TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
 WARN_EVERY_S = 5.0
-#: encodings of greyscale frames, for which ``model: auto`` runs the mono model
-GREY_ENCODINGS = frozenset({"mono8", "mono16", "8UC1", "16UC1"})
 #: /diagnostics warns when more of the camera's recent frames than this never arrived
 MISSED_WARN_SHARE = 0.2
 
@@ -202,10 +200,8 @@ class SkyFilterNode(Node):
 
     def _overrides(self) -> dict[str, Parameter]:
         """The values given for parameters at start (command line, parameter files), declared
-        or not. rclpy keeps them in ``Node._parameter_overrides`` (Foxy to Kilted) and offers no
-        public way to read them; an rclpy without it gives none, and rclpy's own checks apply."""
-        overrides = getattr(self, "_parameter_overrides", None)
-        return overrides if isinstance(overrides, dict) else {}
+        or not: read through the one adapter of private rclpy API."""
+        return rclpy_compat.parameter_overrides(self)
 
     def _pre_set(self, params: list[Parameter]) -> list[Parameter]:
         """Before a change is checked: ``ros2 param set /sky_filter fov.radius 640`` as at start
@@ -287,11 +283,10 @@ class SkyFilterNode(Node):
             self._opencv_threads = parameters.apply_opencv_threads(values)
         return SetParametersResult(successful=True)
 
-    def _choose_for_input(self, grey: bool, what: str) -> None:
+    def _choose_for_input(self, kind: str, what: str) -> None:
         """``model: auto`` follows the frames: the mono model for greyscale ones (mono8,
         mono16), the default for colour; said in the log and in /diagnostics. Runs on the
         executor's thread, as parameter changes do, so it never races one."""
-        kind = "mono" if grey else "colour"
         if kind == self._input_kind or self.get_parameter("model").value != "auto":
             return
         previous, self._input_kind = self._input_kind, kind
@@ -324,13 +319,12 @@ class SkyFilterNode(Node):
             self._cv.notify()
 
     def _on_image(self, msg: Image) -> None:
-        self._choose_for_input(msg.encoding in GREY_ENCODINGS, msg.encoding)
+        self._choose_for_input(image_conversion.input_kind(msg, False), msg.encoding)
         self._offer(msg, False)
 
     def _on_compressed(self, msg: CompressedImage) -> None:
-        # image_transport writes the raw encoding first: "mono8; jpeg compressed mono8"
-        encoding = str(msg.format).split(";")[0].strip()
-        self._choose_for_input(encoding in GREY_ENCODINGS, encoding or "compressed")
+        self._choose_for_input(image_conversion.input_kind(msg, True),
+                               image_conversion.frame_encoding(msg, True) or "compressed")
         self._offer(msg, True)
 
     def _warn_now_and_then(self, key: str, message: str) -> None:
@@ -521,7 +515,7 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except _rclpy.RCLError:
+    except rclpy_compat.RCLError:
         # SIGINT / SIGTERM shut the context down while spin was making its next wait set
         # (rclpy's signal handler runs apart from the executor): a clean stop, not a crash
         if rclpy.ok():

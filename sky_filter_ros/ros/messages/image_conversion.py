@@ -51,6 +51,21 @@ _LAYOUT: dict[str, tuple[int, int]] = {
 _LAYOUT.update({k: (_LAYOUT[v][0], 2) for k, v in _EIGHT_BIT.items()})
 _SHARED_SAMPLES = frozenset({*_BAYER, *_YUV})  # neighbouring pixels share colour samples
 ENCODINGS = tuple(sorted(_LAYOUT))
+#: encodings of greyscale frames: ``model: auto`` runs the mono model on them
+GREY_ENCODINGS = frozenset({"mono8", "mono16", "8UC1", "16UC1"})
+
+
+def frame_encoding(msg: Any, compressed: bool) -> str:
+    """The raw encoding a frame message declares: an Image's ``encoding``; a CompressedImage's
+    format as image_transport writes it ("mono8; jpeg compressed mono8"), else ""."""
+    if not compressed:
+        return str(msg.encoding)
+    return str(msg.format).split(";")[0].strip() if ";" in str(msg.format) else ""
+
+
+def input_kind(msg: Any, compressed: bool) -> str:
+    """mono for a frame of a greyscale encoding, else colour: what ``model: auto`` chooses by."""
+    return "mono" if frame_encoding(msg, compressed) in GREY_ENCODINGS else "colour"
 
 
 def _rows(encoding: str, height: int, width: int) -> int:
