@@ -231,7 +231,7 @@ def test_tiny_end_to_end_run(tmp_path):
     assert "Grouped validation" in report and (out / "report" / "curves.png").exists()
     # leave-one-source-out: every source scored by a model fitted without it
     assert "## A camera it has never seen: leave-one-source-out" in report
-    assert "| colour | 36 | rf |" in report and (out / "report" / "tradeoff_loso.png").exists()
+    assert (out / "report" / "tradeoff_loso.png").exists()
     assert list((out / "report").glob("failure_*.jpg")) and not stale.exists()
     assert list((out / "report").glob("missed_*.jpg")) and not stale_missed.exists()
     summary = json.loads((out / "report" / "report.json").read_text())
@@ -245,6 +245,11 @@ def test_tiny_end_to_end_run(tmp_path):
         summary["unseen_camera"]["loso"]["camvid"]["all"]["balanced_accuracy"])
     assert "### How far these figures move with the random seed (2 seeds: 0, 1)" in report
     assert "### How few frames decide a source's figure" in report
+    compared = {(r["features"], r["n_features"], r["model"]): r
+                for r in summary["unseen_camera"]["comparison"]}
+    colour = compared[("colour", 36, "rf")]  # the compared set, grouped and left out
+    assert 0 <= colour["grouped_min"] <= colour["grouped_mean"] <= 1
+    assert 0 <= colour["loso_min"] <= colour["loso_mean"] <= 1
     for row in summary["unseen_camera"]["comparison"]:  # every compared set over both seeds
         assert len(row["loso_mean_over_seeds"]) == 2
         assert row["loso_mean_over_seeds"][0] == pytest.approx(row["loso_mean"])
