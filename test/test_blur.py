@@ -134,9 +134,12 @@ def test_the_study_trains_copies_of_training_images_only_and_scores_unseen_image
         assert p.scores.balanced_accuracy == (0.0 if wrong else 1.0)
     assert {(p.recipe, p.frames) for p in points} == {
         (r, f) for r in (blur.SHARP, blur.WITH_COPIES) for f in (blur.SHARP, "gauss:1")}
-    table = blur.markdown(points, 0.5)
-    assert "| sharp | gauss:1 | 0.750 (0.000) | 0.750 (0.000; 0.750-0.750) | " in table
-    assert "| sharp + blurred | sharp | 1.000 (1.000) | 1.000 (1.000; 1.000-1.000) | " in table
+    figures = blur.summary(points)  # the report's rows, as figures
+    for recipe, frames, mean in ((blur.SHARP, "gauss:1", 0.75),
+                                 (blur.WITH_COPIES, blur.SHARP, 1.0)):
+        for setting in ("grouped", "left_out"):
+            per_source = figures[recipe][frames][setting]
+            assert np.mean([np.mean(v["balanced_accuracy"]) for v in per_source.values()]) == mean
 
 
 def test_copies_of_images_the_store_lacks_are_refused():

@@ -126,8 +126,9 @@ def test_k_frames_come_from_the_training_groups_only(tmp_path):
                           seeds=2)
     assert len(trials) == len(set(store.sources)) * 2 * 2
     assert {t.seed for t in trials} == {0, 1}
-    table = few_shot.markdown(trials, 0.5)
-    assert "| camvid | all | 1 |" in table and "| camvid | 0 | 0 |" in table
+    figures = few_shot.summary(trials)  # what the report's table shows, as figures
+    assert figures["camvid"]["all"]["images"] == [1.0, 1.0]  # its one training image, each seed
+    assert figures["camvid"]["0"]["images"] == [0.0, 0.0]  # left out: none of its images
 
 
 def test_few_shot_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):

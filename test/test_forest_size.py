@@ -52,11 +52,13 @@ def test_each_forest_is_scored_on_the_validation_groups_and_on_every_left_out_so
         assert p.scores.balanced_accuracy == (0.0 if p.source == "d" else 1.0)
     # one split on the one feature: a root and two leaves per tree
     assert costs[small].nodes == 2 * 3 and costs[small].classify_ms > 0
-    table = forest_size.markdown(points, costs, 0.5)
-    assert "| 2 trees, depth 2, leaf 1 | 6 |" in table
-    assert "| 0.750 (0.000) | 0.750 (0.750-0.750; 0.000) | " in table
-    assert "| 2 trees, depth 2, leaf 1 | 1.000 / 1.000 (AUC 1.000) | 1.000 / 1.000 (AUC 1.000) " \
-           "| 1.000 / 1.000 (AUC 1.000) | 0.000 / 0.000 (AUC 0.000) |" in table
+    figures = forest_size.summary(points, costs)
+    assert figures[small.label]["cost"]["nodes"] == 6
+    assert figures[small.label]["grouped"]["d"]["balanced_accuracy"] == [0.0]
+    for setting in ("grouped", "left_out"):  # the report's means: three sources right, d wrong
+        per_source = figures[small.label][setting]
+        assert np.mean([np.mean(per_source[s]["balanced_accuracy"]) for s in "abcd"]) == 0.75
+        assert per_source["a"]["roc_auc"][0] == 1.0 and per_source["d"]["roc_auc"][0] == 0.0
 
 
 def test_forest_size_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):

@@ -67,7 +67,9 @@ def test_every_fit_trains_on_its_subset_and_scores_the_left_out_source(monkeypat
     for title in ("## More cameras\n", "## More cameras, no more rows\n",
                   "## More frames of the same cameras\n"):
         assert title in table
-    assert "| d | 0.000 (0.000-0.000) | 0.000 (0.000-0.000) | 0.000 (0.000-0.000) |" in table
+    figures = learning_curve.summary(points)  # d is always wrong, on every axis and point
+    assert {v for axis in figures.values() for x in axis["d"].values()
+            for v in x["balanced_accuracy"]} == {0.0}
     assert table.count("A guide beyond the data") == 2  # the two axes of sources
 
 
