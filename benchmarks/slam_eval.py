@@ -36,7 +36,7 @@ from slam.sequence import Sequence  # noqa: E402
 
 ONE_RUN = ROOT / "benchmarks" / "slam" / "one_run.py"
 #: the settings a user would tune, swept with --sweep (one at a time, beside the defaults)
-SWEEP = {"mask.threshold": (0.65, 0.8), "mask.dilate_px": (8,)}
+SWEEP = {"mask.threshold": (0.65, 0.8), "mask.dilate_px": (8,), "sky_threshold": (0.7,)}
 
 
 def _vocabulary(args: argparse.Namespace) -> Path:
@@ -94,7 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--first", type=int, default=0)
     p.add_argument("--count", type=int, default=0, help="frames (0: all)")
     p.add_argument("--sweep", action="store_true", help="also the masked condition with "
-                   "mask.threshold 0.65 / 0.8 and mask.dilate_px 8")
+                   "mask.threshold 0.65 / 0.8, mask.dilate_px 8 and sky_threshold 0.7 (the "
+                   "keypoint decisions vote on the mask's cells)")
     p.add_argument("--condition", action="append", default=[], metavar="NAME:KEY=VALUE,...",
                    help="one more masked condition with these node parameters, e.g. "
                    "forward:camera.orientation=forward")

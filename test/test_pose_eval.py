@@ -82,8 +82,10 @@ def test_cli_on_a_folder_of_static_all_sky_frames(tmp_path):
                           "--static-camera", "--out", str(out)],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
-    assert "| no_filter | 1 | " in run.stdout and "camera equidistant" in run.stdout
+    assert "camera equidistant" in run.stdout
     assert "ground_truth_mask" not in run.stdout  # no masks in a plain folder
     rows = (out / "pairs.csv").read_text().splitlines()
     assert rows[0].startswith("first,second,method") and len(rows) == 5  # 4 methods, 1 pair
+    methods = [r.split(",")[2] for r in rows[1:]]
+    assert methods.count("no_filter") == 1 and "ground_truth_mask" not in methods
     assert (out / "summary.md").exists() and (out / "rotation_error_cdf.png").exists()
