@@ -22,7 +22,7 @@ echo "opencv-python-headless==4.6.0.66" >> "$venv/requirements-robot.txt"
   test/test_image_conversion.py test/test_masks.py test/test_fov_consensus.py
 code='
 import hashlib, json, sys, cv2, numpy as np, sklearn
-from sky_filter_ros import masked_image
+from sky_filter_ros.filter import masked_image
 from sky_filter_ros.ros.sample_bag import sample_images
 from sky_filter_ros.filter.pipeline import BLUR_MODEL_PATH, MONO_MODEL_PATH, SkyFilter
 out = {}
