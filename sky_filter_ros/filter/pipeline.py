@@ -44,6 +44,8 @@ def model_path_for(choice: str) -> Path:
     A robot picks a model by what its camera is (colour, greyscale, often blurred), not by
     where pip or colcon put the files; a path still selects a model of one's own."""
     return SHIPPED_MODELS.get(choice, Path(choice).expanduser())
+
+
 DEFAULT_MAX_IMAGE_PIXELS = 16_000_000
 
 

@@ -258,8 +258,7 @@ class SkyFilterNode(Node):
             if fixed:
                 continue  # the new model's own value, shown
             if p.name not in parameters.SPEC_BY_NAME:
-                reason = parameters.fixed_reason(p.name) or f"unknown parameter {p.name}"
-                return SetParametersResult(successful=False, reason=reason)
+                return SetParametersResult(successful=False, reason=f"unknown parameter {p.name}")
             values[p.name] = p.value
         names = {p.name for p in params}
         user_threshold = ("sky_threshold" in names and not self._threshold_appended
