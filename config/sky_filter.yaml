@@ -27,14 +27,16 @@
       mask_file: ""
       margin: 8.0
     mask:
-      threshold: 0.5          # a grid cell with mask P(sky) >= this is sky in ~/mask
+      threshold: 0.75         # a grid cell with mask P(sky) >= this is sky in ~/mask
       dilate_px: 0            # grow the masked sky by this many pixels (docs/masks.md)
-      keypoint_votes: 4       # a cell with >= 4 keypoints, >= keypoint_share of them sky, is sky
+      keypoint_votes: 0       # 0: the cell forest alone (the same mask on every route, no ORB for
+                              # it); N: a cell with >= N keypoints, >= keypoint_share sky, is sky
       keypoint_share: 0.8
     camera:
       orientation: unknown    # forward: the ground below camera.horizon_row is never sky
       horizon_row: 0.5        # forward: the horizon's row, share of the frame height from the top
       below_horizon: 0.05     # forward: never sky further than this share below the horizon
+      horizon_from_camera_info: true  # forward: the horizon at camera_info's cy when it arrives
     publish_sky_keypoints: false
     publish_image_masked: false   # ~/image_masked, computed only while subscribed
     max_image_pixels: 16000000

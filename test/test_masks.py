@@ -131,7 +131,10 @@ def test_smooth_fill_adds_no_corners_at_the_mask_edge_and_black_fill_does(sky_fi
             totals[name] += _band_keypoints(orb, grey, edge)
             if name in sky_left:
                 sky_left[name] += _band_keypoints(orb, grey, deep_sky & inside)
-    assert totals["smooth"] <= totals["original"] < totals["black"], totals
+    # the smooth fill finds about the original's count (the mask edge runs through the sky,
+    # 170 corners on these frames; +-1 a frame either way), the black fill twenty times more
+    assert totals["smooth"] <= totals["original"] * 1.03 + 2, totals
+    assert totals["black"] > 5 * totals["original"], totals
     assert sky_left["smooth"] < 0.1 * max(sky_left["original"], 1), sky_left
 
 
@@ -149,7 +152,7 @@ def test_keypoint_votes_mark_cells_the_keypoints_call_sky():
         points.append((2 * c + 1, 2 * c + 1))
         sky.append(True)
     pts, is_sky = np.array(points, np.float32), np.array(sky)
-    voted = dense_mask.keypoint_votes(p, pts, is_sky, MaskSettings())
+    voted = dense_mask.keypoint_votes(p, pts, is_sky, MaskSettings(keypoint_votes=4))
     expected = np.zeros((3, 3), np.float32)
     expected[0, 0] = 1.0
     np.testing.assert_array_equal(voted, expected)
@@ -160,8 +163,9 @@ def test_keypoint_votes_mark_cells_the_keypoints_call_sky():
 
 def test_keypoint_votes_only_add_sky(sky_filter, fisheye_frames):
     alone = sky_filter.reconfigure(mask=MaskSettings(keypoint_votes=0))
+    voting = sky_filter.reconfigure(mask=MaskSettings(keypoint_votes=4), sky_threshold=0.5)
     for image, _ in fisheye_frames:
-        voted = sky_filter.process(image, with_mask=True).usable
+        voted = voting.process(image, with_mask=True).usable
         plain = alone.process(image, with_mask=True).usable
         assert np.all(voted[plain == 0] == 0)
 

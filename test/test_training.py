@@ -367,17 +367,21 @@ def test_worst_frames_share_counts_each_kind_of_error_per_frame():
     assert everything["non_sky_removed"] == 1.0 and everything["sky_kept"] == 1.0
 
 
-def test_target_threshold_meets_both_targets_on_the_worst_source():
-    """Two sources; at 0.6 the worst source keeps 9/10 non-sky and removes 4/5 sky (both
-    targets exactly), at 0.5 it keeps only 8/10, at 0.65 it removes only 3/5."""
-    label = np.array([0] * 10 + [1] * 5 + [0] * 10 + [1] * 5, bool)
-    a = np.array([0.1] * 8 + [0.55, 0.62] + [0.95] * 3 + [0.62, 0.3])  # source a
-    b = np.array([0.1] * 10 + [0.9] * 5)  # source b: easy
-    source = np.array(["a"] * 15 + ["b"] * 15)
-    t = scoring.target_threshold(label, np.concatenate([a, b]), source)
-    assert t == 0.6
-    sc = scoring.scores(label[:15], a, t)
-    assert sc.non_sky_kept == pytest.approx(0.9) and sc.sky_recall == pytest.approx(0.8)
+def test_no_harm_threshold_keeps_95_percent_of_non_sky_on_the_worst_source():
+    """Source a's non-sky probabilities are 0.00..0.99 (one each): it keeps 95% of them from
+    0.95 on; source b keeps all from 0.5 on. The rule takes the lowest threshold at which both
+    keep 95%: 0.95; when no threshold does, the highest of the worst source's best."""
+    a_non_sky = np.round(np.arange(100) / 100.0, 2)
+    label = np.array([False] * 100 + [True] * 5 + [False] * 10 + [True] * 5)
+    p = np.concatenate([a_non_sky, [0.99] * 5, [0.1] * 10, [0.9] * 5])
+    source = np.array(["a"] * 105 + ["b"] * 15)
+    t = scoring.no_harm_threshold(label, p, source)
+    assert t == 0.95
+    assert scoring.scores(label[:105], p[:105], t).non_sky_kept == pytest.approx(0.95)
+    assert scoring.scores(label[:105], p[:105], 0.94).non_sky_kept < 0.95
+    # a source whose non-sky keypoints are all certain sky: no threshold keeps 95%
+    hopeless = scoring.no_harm_threshold(np.zeros(10, bool), np.ones(10), np.array(["c"] * 10))
+    assert hopeless == scoring.THRESHOLD_CEILING  # all keep none: the least harm, the highest
 
 
 def test_the_mask_judged_in_training_is_the_mask_the_node_makes():

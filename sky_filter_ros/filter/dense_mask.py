@@ -4,7 +4,7 @@ that take a mask instead of keypoints (the node's ``~/mask`` and ``~/ignore_mask
 Why a grid and a second forest: the keypoint model only decides at ORB keypoints, and a mask
 needs a decision at every pixel. Classifying every pixel costs far too much; the frame is cut
 into CELL_PX x CELL_PX cells (80 x 60 at 1280x966), each cell gets features that exist anywhere
-(its colour, its texture, its context, how many of the frame's keypoints lie near it) and a
+(its colour, its texture, its context, how many corners lie near it) and a
 small forest stored in the same model file gives P(sky) per cell. The cleaned cell map is
 interpolated to full resolution, so the mask edge runs smoothly between cell centres instead of
 along cell borders. Both training and the node call :func:`cell_features`: one definition.
@@ -28,30 +28,36 @@ from sky_filter_ros.filter.model import ModelFile, TreeEnsemble
 from sky_filter_ros.settings.spec import check_fields, setting
 
 CELL_PX = 16
-CELL_SCHEMA = "sky-cells-1"
+CELL_SCHEMA = "sky-cells-2"
+#: the corners the density columns count: FAST on the quarter-size grey copy, the mask's own,
+#: so that a mask needs no ORB pass (a SLAM that detects its own features reads only the mask;
+#: ``sky-cells-1`` counted the frame's ORB keypoints)
+CORNER_THRESHOLD = 20
 
 #: The columns of a cell, in order (the mask forest records the names it was trained on):
 #: its own B, G, R, H, S, V, grey spread and gradient, the same over the 3x3 cells around it,
-#: then the wide gradient, colour contrasts and the keypoint density.
+#: then the wide gradient, colour contrasts and the corner density.
 CELL_FEATURE_NAMES: tuple[str, ...] = tuple(
     [f"{where}_{c}" for where in ("cell", "context")
      for c in (*CHANNELS, "grey_std", "grad")]
     + ["wide_grad", "cell_blue_minus_red", "context_blue_minus_red", "context_v_over_image_v",
-       "kp_density_near", "kp_density_wide"])
+       "corner_density_near", "corner_density_wide"])
 
 
 @dataclass(frozen=True)
 class MaskSettings:
     """How the cell probabilities become the published mask."""
 
-    threshold: float = setting(0.5, "a cell with mask P(sky) >= this is sky in ~/mask",
+    threshold: float = setting(0.75, "a cell with mask P(sky) >= this is sky in ~/mask",
                                low=0.0, high=1.0)
     dilate_px: int = setting(0, "grow the sky region of ~/mask by this many pixels (excludes "
                              "keypoints whose patch reaches into sky; costs non-sky keypoints "
                              "along the skyline)", low=0, high=64)
-    keypoint_votes: int = setting(4, "a cell holding at least this many keypoints, of which "
+    keypoint_votes: int = setting(0, "a cell holding at least this many keypoints, of which "
                                   "mask.keypoint_share or more were classified sky, is sky in "
-                                  "~/mask; 0 = the cell forest alone", low=0, high=100)
+                                  "~/mask; 0 (the default) = the cell forest alone, the same mask "
+                                  "on every output route and no ORB pass for it", low=0,
+                                  high=100)
     keypoint_share: float = setting(0.8, "share of a cell's keypoints classified sky that makes "
                                     "it sky (with mask.keypoint_votes)", low=0.5, high=1.0)
 
@@ -70,12 +76,22 @@ def quarter_of(bgr: np.ndarray) -> np.ndarray:
     return downsample(downsample(bgr, 2), 2)
 
 
-def cell_features(bgr: np.ndarray, points: np.ndarray,
-                  quarter: np.ndarray | None = None) -> np.ndarray:
+def corners(grey_quarter: np.ndarray) -> np.ndarray:
+    """(N, 2) float32 full-frame (x, y) of the FAST corners of the quarter-size grey copy."""
+    found = _FAST.detect(grey_quarter)
+    if not found:
+        return np.zeros((0, 2), np.float32)
+    return np.array([k.pt for k in found], np.float32) * 4.0
+
+
+_FAST = cv2.FastFeatureDetector_create(CORNER_THRESHOLD, True)
+
+
+def cell_features(bgr: np.ndarray, quarter: np.ndarray | None = None) -> np.ndarray:
     """The (rows * cols, len(CELL_FEATURE_NAMES)) float32 features of every cell, row-major.
 
-    ``points``: the frame's ORB keypoints (x, y), which the keypoint path found anyway;
-    ``quarter``: :func:`quarter_of` ``bgr`` when the caller has it already.
+    ``quarter``: :func:`quarter_of` ``bgr`` when the caller has it already. Reads nothing of
+    the keypoint path, so the mask costs the same whether keypoints are wanted or not.
     """
     if quarter is None:
         quarter = quarter_of(bgr)
@@ -85,7 +101,8 @@ def cell_features(bgr: np.ndarray, points: np.ndarray,
     cell = cv2.resize(quarter, (cols, rows), interpolation=cv2.INTER_AREA)
     cell_f = cell.astype(np.float32)
     hsv = cv2.cvtColor(cell, cv2.COLOR_BGR2HSV).astype(np.float32)
-    grey = cv2.cvtColor(quarter, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    grey8 = cv2.cvtColor(quarter, cv2.COLOR_BGR2GRAY)
+    grey = grey8.astype(np.float32)
     grad_q = np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0)) + np.abs(cv2.Sobel(grey, cv2.CV_32F, 0, 1))
     # one area resize for the three planes
     stats = cv2.resize(cv2.merge([grey, grey * grey, grad_q]), (cols, rows),
@@ -100,7 +117,7 @@ def cell_features(bgr: np.ndarray, points: np.ndarray,
     context_grad = cv2.blur(grad, (3, 3), borderType=cv2.BORDER_REFLECT)
     wide_grad = cv2.blur(grad, (7, 7), borderType=cv2.BORDER_REFLECT)
     image_v = float(hsv[:, :, 2].mean()) + 1.0
-    pts = np.asarray(points, np.float32).reshape(-1, 2)
+    pts = corners(grey8)
     xs = np.clip((pts[:, 0] / CELL_PX).astype(np.intp), 0, cols - 1)
     ys = np.clip((pts[:, 1] / CELL_PX).astype(np.intp), 0, rows - 1)
     counts = np.bincount(ys * cols + xs, minlength=rows * cols).reshape(rows, cols)
@@ -168,7 +185,7 @@ def _clean(sky: np.ndarray) -> np.ndarray:
     return _drop_small(_drop_small(sky, 1), 0)
 
 
-def sky_probability(forest: TreeEnsemble, bgr: np.ndarray, points: np.ndarray,
+def sky_probability(forest: TreeEnsemble, bgr: np.ndarray,
                     cells_inside: np.ndarray | None = None,
                     quarter: np.ndarray | None = None) -> np.ndarray:
     """P(sky) per cell as a (rows, cols) float32 map.
@@ -178,7 +195,7 @@ def sky_probability(forest: TreeEnsemble, bgr: np.ndarray, points: np.ndarray,
     third of its cells), and are masked anyway.
     """
     rows, cols = grid_shape(*bgr.shape[:2])
-    x = cell_features(bgr, points, quarter)
+    x = cell_features(bgr, quarter)
     if cells_inside is None:
         return forest.predict_proba(x).reshape(rows, cols)
     p = np.ones(rows * cols, np.float32)
@@ -220,16 +237,31 @@ def cells_inside(fov_mask: np.ndarray | None) -> np.ndarray | None:
     return cv2.resize(m, (cols, rows), interpolation=cv2.INTER_AREA).ravel() > 0
 
 
+def _touching_top(sky: np.ndarray) -> np.ndarray:
+    """``sky`` (0/1 cells) with only the sky regions that reach the top row kept."""
+    n, labels = cv2.connectedComponents(sky, connectivity=8)
+    if n <= 1:
+        return sky
+    keep = np.zeros(n, bool)
+    keep[np.unique(labels[0])] = True
+    keep[0] = False
+    return keep[labels].astype(np.uint8)
+
+
 def usable_mask(cell_p: np.ndarray, shape: tuple[int, int], settings: MaskSettings,
-                fov_mask: np.ndarray | None) -> np.ndarray:
+                fov_mask: np.ndarray | None, top_connected: bool = False) -> np.ndarray:
     """The mono8 mask (255 = usable, 0 = sky or outside the field of view) at ``shape``.
 
     ``fov_mask``: uint8 255 inside the field of view at ``shape`` (None: the whole frame).
+    ``top_connected``: an upright camera's sky reaches the top of the frame; a bright region
+    enclosed below the skyline (a sunlit wall between roofs and windows) is not sky.
     """
     height, width = shape
     rows, cols = cell_p.shape
     raw = (cell_p >= settings.threshold).astype(np.uint8)
     cleaned = _clean(raw)
+    if top_connected:
+        cleaned = _touching_top(cleaned)
     # the probability is interpolated, not the decision, so the edge falls between cell centres
     # where P(sky) crosses the threshold; cells the cleaning flipped are pinned to their side
     p = np.where(cleaned == raw, cell_p, cleaned.astype(np.float32))

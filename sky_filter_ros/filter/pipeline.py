@@ -148,15 +148,25 @@ class CameraSettings:
     below_horizon: float = setting(0.05, "forward: keypoints and mask cells more than this share "
                                    "of the frame height below the horizon row are never sky",
                                    low=0.0, high=1.0)
+    horizon_from_camera_info: bool = setting(
+        True, "forward: take the horizon row from the principal point (cy) of the camera_info "
+        "beside the images when one arrives (a level camera's horizon passes through it), "
+        "instead of camera.horizon_row")
 
     def validate(self) -> None:
         check_fields(self)
 
-    def ground_from(self, height: int) -> float | None:
-        """The first image row that is ground, never sky; None: no rule."""
+    def ground_from(self, height: int, principal_row: float | None = None) -> float | None:
+        """The first image row that is ground, never sky; None: no rule. ``principal_row``:
+        the calibration's cy in pixels of frames of this height, used as the horizon when
+        ``horizon_from_camera_info``."""
         if self.orientation != "forward":
             return None
-        return (self.horizon_row + self.below_horizon) * height
+        horizon = self.horizon_row * height
+        if self.horizon_from_camera_info and principal_row is not None \
+                and 0.0 < principal_row < height:
+            horizon = principal_row
+        return horizon + self.below_horizon * height
 
 
 @dataclass(frozen=True)
@@ -244,7 +254,8 @@ class SkyFilter:
         return self._mask_problem
 
     def usable_mask(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
-                    is_sky: np.ndarray, quarter: np.ndarray | None = None) -> np.ndarray:
+                    is_sky: np.ndarray, quarter: np.ndarray | None = None,
+                    principal_row: float | None = None) -> np.ndarray:
         """The dense mask of one frame: 255 = usable, 0 = sky or outside the field of view.
 
         ``is_sky``: the keypoint decisions (they vote on their cells); ``quarter``: the
@@ -261,14 +272,14 @@ class SkyFilter:
                 inside = dense_mask.fov_mask(fov, height, width)
                 self._fov_masks[key] = (inside, dense_mask.cells_inside(inside))
             inside, cells = self._fov_masks[key]
-        cell_p = dense_mask.sky_probability(self._mask_forest, bgr, keypoints.points, cells,
-                                            quarter)
+        cell_p = dense_mask.sky_probability(self._mask_forest, bgr, cells, quarter)
         cell_p = dense_mask.keypoint_votes(cell_p, keypoints.points, is_sky, self.settings.mask)
-        ground = self.settings.camera.ground_from(height)
+        ground = self.settings.camera.ground_from(height, principal_row)
         if ground is not None:  # cells whose centre lies below the horizon: never sky
             centres = (np.arange(cell_p.shape[0]) + 0.5) * dense_mask.CELL_PX
             cell_p = np.where((centres >= ground)[:, None], np.float32(0), cell_p)
-        return dense_mask.usable_mask(cell_p, (height, width), self.settings.mask, inside)
+        return dense_mask.usable_mask(cell_p, (height, width), self.settings.mask, inside,
+                                      top_connected=ground is not None)
 
     def field_of_view(self, bgr: np.ndarray) -> FieldOfView:
         """The field of view for frames of this size (one camera): set by the settings, or in
@@ -319,15 +330,20 @@ class SkyFilter:
         return p
 
     def process(self, image: np.ndarray, fov: FieldOfView | None = None,
-                with_mask: bool = False) -> FilterResult:
+                with_mask: bool = False, with_keypoints: bool = True,
+                principal_row: float | None = None) -> FilterResult:
         """Keypoints, sky probabilities and decisions for one uint8 image (mono or BGR).
 
         ``with_mask``: also the dense mask (IncompatibleModel when the model file has no mask
-        forest).
+        forest). ``with_keypoints=False`` (with ``with_mask``): the mask alone, with no ORB
+        pass and no keypoint classified, for a SLAM that detects its own features and reads
+        only the mask or the masked image; the result then holds no keypoints, and the mask
+        is the cell forest's alone (no keypoint votes).
 
         ``fov``: this image's field of view; by default the one of its frame size
         (:meth:`field_of_view`, as a node sees one camera). Training detects it on every image,
-        since a folder mixes cameras.
+        since a folder mixes cameras. ``principal_row``: the camera's cy for this frame size
+        (from its camera_info), the horizon of a forward camera.
         """
         if isinstance(image, np.ndarray) and image.size > self.settings.max_image_pixels * 3:
             raise InputError("too_large", f"image of {image.shape} exceeds max_image_pixels")
@@ -345,6 +361,8 @@ class SkyFilter:
             grey, bgr = features.mono_planes(bgr)  # what a model of mono cameras was trained on
         fov = fov or self.field_of_view(bgr)
         t1 = time.perf_counter()
+        if not with_keypoints and with_mask:
+            return self._mask_only(bgr, fov, timings, t0, t1, principal_row)
         if grey is None:
             grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)  # ORB's input; the features read it too
         keypoints = features.detect(self._orb, bgr, fov, grey)
@@ -352,15 +370,28 @@ class SkyFilter:
         kept: dict[str, np.ndarray] = {}
         p = self.classify(bgr, keypoints, fov, timings, kept, grey)
         is_sky = p >= self.settings.sky_threshold
-        ground = self.settings.camera.ground_from(bgr.shape[0])
+        ground = self.settings.camera.ground_from(bgr.shape[0], principal_row)
         if ground is not None:  # below the horizon of a forward camera: never sky
             is_sky &= keypoints.points[:, 1] < ground
         usable = None
         if with_mask:
             t3 = time.perf_counter()
-            usable = self.usable_mask(bgr, keypoints, fov, is_sky, kept.get("quarter"))
+            usable = self.usable_mask(bgr, keypoints, fov, is_sky, kept.get("quarter"),
+                                      principal_row)
             timings["mask"] = (time.perf_counter() - t3) * 1e3
         timings["fov"] = (t1 - t0) * 1e3
         timings["orb"] = (t2 - t1) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return FilterResult(keypoints, p, is_sky, fov, timings, usable)
+
+    def _mask_only(self, bgr: np.ndarray, fov: FieldOfView, timings: dict[str, float],
+                   t0: float, t1: float, principal_row: float | None) -> FilterResult:
+        """The mask route: the cell forest on the quarter-size copy, nothing of ORB."""
+        none = features.Keypoints.empty()
+        usable = self.usable_mask(bgr, none, fov, np.zeros(0, bool),
+                                  principal_row=principal_row)
+        timings["fov"] = (t1 - t0) * 1e3
+        timings["mask"] = (time.perf_counter() - t1) * 1e3
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        return FilterResult(none, np.zeros(0, np.float32), np.zeros(0, bool), fov, timings,
+                            usable)

@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
@@ -47,6 +48,11 @@ MESSAGE_TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
 WARN_EVERY_S = 5.0
 #: /diagnostics warns when more of the camera's recent frames than this never arrived
 MISSED_WARN_SHARE = 0.2
+
+
+def _share(value: float) -> str:
+    """A share for /diagnostics: three decimals, or ``none yet``."""
+    return "none yet" if value != value else f"{value:.3f}"  # NaN: nothing measured yet
 
 
 def _descriptor(spec: Spec) -> ParameterDescriptor:
@@ -153,7 +159,9 @@ class SkyFilterNode(Node):
         self._camera = images.topic_name  # resolved: the camera topic after remapping
         # relayed as received (its header is the camera's), so consumers of ~/image_masked find
         # the calibration beside it
-        self.create_subscription(CameraInfo, "camera_info", self.pub_info.publish, qos)
+        self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)
+        #: the latest calibration's (height, cy): a forward camera's horizon row
+        self._principal: tuple[int, float] | None = None
 
         self.stats = NodeStats()
         self._last_warning: dict[str, float] = {}
@@ -326,6 +334,21 @@ class SkyFilterNode(Node):
                                image_conversion.frame_encoding(msg, True) or "compressed")
         self._offer(msg, True)
 
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        """Relay the calibration, and keep its principal point row for a forward camera's
+        horizon (``camera.horizon_from_camera_info``); a K without focal length is none."""
+        self.pub_info.publish(msg)
+        fy, cy = float(msg.k[4]), float(msg.k[5])
+        self._principal = (int(msg.height), cy) if fy > 0 and msg.height > 0 else None
+
+    def _principal_row(self, height: int) -> float | None:
+        """cy for frames of this height (scaled from a calibration of another size: a
+        binned or resized stream), None without a calibration."""
+        principal = self._principal  # one read: the executor thread replaces it
+        if principal is None:
+            return None
+        return principal[1] * height / principal[0]
+
     def _warn_now_and_then(self, key: str, message: str) -> None:
         """Warn about ``key`` at most once per WARN_EVERY_S (a bad stream repeats every frame)."""
         now = time.monotonic()
@@ -364,22 +387,32 @@ class SkyFilterNode(Node):
         want_masked = (config.publish_image_masked
                        and self.pub_masked.get_subscription_count() > 0)
         with_mask = (want_mask or want_ignore or want_masked) and self._mask_possible(f)
+        want_debug = self.pub_debug.get_subscription_count() > 0
+        want_keypoints = self.pub_keypoints.get_subscription_count() > 0
+        want_sky = config.publish_sky and self.pub_sky.get_subscription_count() > 0
+        # pay only for what is read: with only mask readers, no ORB pass and no keypoint
+        # classified (a frame nobody reads at all still runs the keypoint route, so that
+        # /diagnostics shows the filter at work)
+        with_keypoints = want_keypoints or want_sky or want_debug or not with_mask
         try:
             image, pixels, encoding = image_conversion.decode_message(
                 msg, compressed, f.settings.max_image_pixels)
             self._check_input(image, f)
-            result = f.process(image, with_mask=with_mask)
+            result = f.process(image, with_mask=with_mask, with_keypoints=with_keypoints,
+                               principal_row=self._principal_row(image.shape[0]))
         except InputError as exc:
             self._reject(exc.kind, str(exc))
             return
         except SettingsError as exc:  # e.g. an fov.mask_file of another size than the frames
             self._reject("bad_settings", str(exc))
             return
-        cloud, sky = frame_outputs.keypoint_clouds(MESSAGE_TYPES, msg.header, result,
-                                                   config.publish_sky)
-        self.pub_keypoints.publish(cloud)
-        if sky is not None:
-            self.pub_sky.publish(sky)
+        if want_keypoints or want_sky:
+            cloud, sky = frame_outputs.keypoint_clouds(MESSAGE_TYPES, msg.header, result,
+                                                       want_sky, want_keypoints)
+            if cloud is not None:
+                self.pub_keypoints.publish(cloud)
+            if sky is not None:
+                self.pub_sky.publish(sky)
         if result.usable is not None:
             mask, ignore = frame_outputs.mask_images(MESSAGE_TYPES, msg.header, result.usable,
                                                      want_mask, want_ignore)
@@ -392,12 +425,14 @@ class SkyFilterNode(Node):
                     MESSAGE_TYPES, msg.header, pixels, encoding, image, result.usable))
                 self.stats.add("masked_images")
         ms = (time.perf_counter() - t0) * 1e3
-        if self.pub_debug.get_subscription_count() > 0:  # drawn only when someone looks
+        if want_debug:  # drawn only when someone looks
             self.pub_debug.publish(frame_outputs.debug_image(MESSAGE_TYPES, msg.header, image,
                                                              result, ms))
             self.stats.add("debug_images")
         fov = result.fov.describe()
-        self.stats.frame_done(ms, result.n_kept, result.n_sky, fov)
+        mask_share = (None if result.usable is None
+                      else 1.0 - cv2.countNonZero(result.usable) / result.usable.size)
+        self.stats.frame_done(ms, result.n_kept, result.n_sky, fov, with_keypoints, mask_share)
         self._log_fov(f, image.shape[1], image.shape[0], fov)
         self._maybe_log()
 
@@ -480,6 +515,8 @@ class SkyFilterNode(Node):
             "processing_ms_p95": f"{snap.time_percentile(95):.2f}",
             "keypoints_kept_last": str(snap.last_kept),
             "keypoints_removed_last": str(snap.last_removed),
+            "keypoints_removed_share_recent": _share(snap.removed_share),
+            "mask_unusable_share_last": _share(snap.last_mask_share),
             "sky_threshold": f"{f.settings.sky_threshold:.3f}",
             "opencv_threads": str(self._opencv_threads),
             "model_id": f.model.model_id,

@@ -34,6 +34,11 @@ class StatsSnapshot:
     last_removed: int
     last_fov: str  # the field of view of the last processed frame, as FieldOfView.describe()
     missed_share: float  # of the camera's recent frames, the share that never arrived
+    #: of the recent frames' keypoints, the share removed as sky (NaN before any): what a
+    #: robot's monitor watches for harm, since on most cameras sky is rare
+    removed_share: float = float("nan")
+    #: the share of the last mask's pixels not usable (sky or outside the view); NaN: none yet
+    last_mask_share: float = float("nan")
 
     @property
     def dropped_total(self) -> int:
@@ -62,6 +67,8 @@ class NodeStats:
         self._stamps: deque[float] = deque(maxlen=window)
         self._last_kept = self._last_removed = 0
         self._last_fov = ""
+        self._recent: deque[tuple[int, int]] = deque(maxlen=window)  # (kept, removed)
+        self._last_mask_share = float("nan")
 
     def add(self, key: str, n: int = 1) -> int:
         """Add ``n`` to a counter; returns its new value."""
@@ -79,14 +86,25 @@ class NodeStats:
         """Count one frame dropped for ``kind``; returns how many so far."""
         return self.add(DROPPED_PREFIX + kind)
 
-    def frame_done(self, ms: float, kept: int, removed: int, fov: str = "") -> None:
+    def frame_done(self, ms: float, kept: int, removed: int, fov: str = "",
+                   with_keypoints: bool = True, mask_share: float | None = None) -> None:
+        """One frame processed; ``with_keypoints=False``: by the mask route, which classifies
+        no keypoint (counted in ``mask_only_frames``; the keypoint figures stay the last
+        keypoint frame's)."""
         with self._lock:
             self._counts["processed"] += 1
-            self._counts["kept_total"] += kept
-            self._counts["removed_total"] += removed
             self._times_ms.append(ms)
             self._stamps.append(time.monotonic())
-            self._last_kept, self._last_removed, self._last_fov = kept, removed, fov
+            self._last_fov = fov
+            if mask_share is not None:
+                self._last_mask_share = mask_share
+            if not with_keypoints:
+                self._counts["mask_only_frames"] += 1
+                return
+            self._counts["kept_total"] += kept
+            self._counts["removed_total"] += removed
+            self._last_kept, self._last_removed = kept, removed
+            self._recent.append((kept, removed))
 
     def snapshot(self) -> StatsSnapshot:
         with self._lock:
@@ -94,6 +112,9 @@ class NodeStats:
             rate = 0.0
             if len(stamps) >= 2 and stamps[-1] > stamps[0]:
                 rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+            kept = sum(k for k, _ in self._recent)
+            removed = sum(r for _, r in self._recent)
+            share = removed / (kept + removed) if kept + removed else float("nan")
             return StatsSnapshot(dict(self._counts), tuple(self._times_ms), rate,
                                  self._last_kept, self._last_removed, self._last_fov,
-                                 self._gaps.recent_share())
+                                 self._gaps.recent_share(), share, self._last_mask_share)

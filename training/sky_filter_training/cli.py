@@ -225,6 +225,10 @@ def _over_seeds(spread: dict | None) -> dict:
     return {"loso_mean_over_seeds": spread["loso_mean"], "loso_min_over_seeds": spread["loso_min"]}
 
 
+#: in --out: the left-out sources' probabilities of the last run with --loso
+LOSO_FILE = "loso_probabilities.npz"
+
+
 def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figures,
                    balancing: samples.Balancing, pool: samples.TrainingPool) -> dict:
     """LOSO of the shipped feature set (with its failure gallery), and grouped + LOSO of the
@@ -237,6 +241,7 @@ def _unseen_camera(args, store, names, columns, grouped, out, report_dir, figure
                     seed=args.seed, jobs=args.jobs, folds_by=args.search_folds, forest=forest,
                     pool=pool)
     mean, low = loso.mean_and_min(held)
+    loso.save(out / LOSO_FILE, held)
     lab = store.label[np.concatenate([h.rows for h in held])]
     prob = np.concatenate([h.probability for h in held])
     src = store.source[np.concatenate([h.rows for h in held])]
@@ -342,7 +347,8 @@ def cmd_mask(args) -> int:
 
 def _balancing(args) -> samples.Balancing:
     return samples.Balancing(per_class=args.per_class, per_source=not args.global_balance,
-                             equal_sources=args.source_balance == "equal")
+                             equal_sources=args.source_balance == "equal",
+                             small_source_rows=args.small_source_rows)
 
 
 def _orb_args(args) -> dict:
@@ -402,6 +408,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="equal: every source gives as many rows per class as the source "
                        "with the fewest examples of a class (the default: what carries over to "
                        "unseen cameras); own: each source as many as its own smaller class")
+        p.add_argument("--small-source-rows", type=int, default=0,
+                       help="with equal balancing: a source with fewer rows of a class than "
+                       "this gives all it has and does not set the equal count (sea_sky has "
+                       "138 sky keypoints in all; the shipped models use 1000)")
         p.add_argument("--search-folds", choices=list(fit.SEARCH_FOLDS), default="sources",
                        help="what the search's folds and the threshold's out-of-fold "
                        "predictions hold out: whole sources (the default; groups when there "

@@ -180,6 +180,10 @@ class FitResult:
     operating_threshold: float
     fit_seconds: float
     search_results: list[dict] = field(default_factory=list)
+    #: the rows the threshold was judged on and their out-of-fold P(sky): what another
+    #: threshold rule (or the frame-level sky check) would have chosen, without refitting
+    threshold_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, np.intp))
+    oof_probability: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
 
 
 def fixed_fit(samples: Samples, rows: np.ndarray, columns: np.ndarray, kind: str,
@@ -241,9 +245,10 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
 
     The operating threshold is chosen the way the model is judged: per fold, a model fitted on
     the other folds' balanced rows scores all keypoints of the held-out sources or groups
-    (``threshold_rows``: the unbalanced training part; default ``train_rows``), and the threshold
-    whose worst source comes closest to keeping 90% of the non-sky keypoints and removing 80% of
-    the sky ones (:func:`~sky_filter_training.evaluation.scoring.target_threshold`) is kept.
+    (``threshold_rows``: the unbalanced training part; default ``train_rows``), and the lowest
+    threshold at which every held-out source keeps 95% of its non-sky keypoints
+    (:func:`~sky_filter_training.evaluation.scoring.no_harm_threshold`) is kept: with folds by
+    sources, each source is then judged as a camera the fold's model never saw.
 
     ``forest``: fit this forest (``max_features`` sqrt) instead of searching, for a model of a
     camera whose frames are in training (docs/training-your-own-camera.md); the threshold is chosen
@@ -277,12 +282,12 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
         held_out = np.isin(judged_groups, np.unique(groups[va]))
         m = estimator.__class__(**{**estimator.get_params(), **best}).fit(x[tr], y[tr])
         oof[held_out] = m.predict_proba(samples.x[judged[held_out]][:, columns])[:, 1]
-    threshold = metrics.target_threshold(samples.label[judged], oof, samples.source[judged])
+    threshold = metrics.no_harm_threshold(samples.label[judged], oof, samples.source[judged])
     final = estimator.__class__(**{**estimator.get_params(), **best}).fit(x, y)
     seconds = time.perf_counter() - t0
     return FitResult(final, to_ensemble(final), {k: (v.item() if hasattr(v, "item") else v)
                                                  for k, v in best.items()},
-                     threshold, seconds, results)
+                     threshold, seconds, results, judged, oof)
 
 
 def write_model(path, result: FitResult, feature_names: list[str], orb: OrbSettings,

@@ -8,7 +8,8 @@ and places with training; this does not.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,9 @@ class HeldOut:
     rows: np.ndarray  # the source's rows in the store
     probability: np.ndarray  # P(sky) for those rows
     scores: dict[str, metrics.Scores]  # "all" and "outside_boundary_band", at the threshold
+    #: the other sources' rows and out-of-fold P(sky) the threshold was chosen on
+    oof_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, np.intp))
+    oof_probability: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
 
     def as_dict(self) -> dict[str, Any]:
         return {"threshold": self.threshold,
@@ -67,8 +71,31 @@ def run(store: Samples, columns: np.ndarray, kind: str = "rf", n_iter: int = 8,
                                     folds_by=folds_by, forest=forest)
         p = result.ensemble.predict_proba(store.x[test][:, columns])
         out.append(HeldOut(held, result.operating_threshold, test, p,
-                           held_out_scores(store, test, p, result.operating_threshold)))
+                           held_out_scores(store, test, p, result.operating_threshold),
+                           result.threshold_rows, result.oof_probability))
     return out
+
+
+def save(path: Path, held_out: list[HeldOut]) -> None:
+    """Every left-out source's rows, P(sky) and threshold, and the out-of-fold P(sky) its
+    threshold was chosen on: what the no-harm study and the frame-level check are judged on
+    (``sky-filter-train no-harm``) without fitting again."""
+    arrays: dict[str, np.ndarray] = {}
+    for h in held_out:
+        arrays.update({f"{h.source}/rows": h.rows, f"{h.source}/probability": h.probability,
+                       f"{h.source}/threshold": np.array(h.threshold),
+                       f"{h.source}/oof_rows": h.oof_rows,
+                       f"{h.source}/oof_probability": h.oof_probability})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **arrays)
+
+
+def load(path: Path) -> list[HeldOut]:
+    """The left-out sources :func:`save` wrote (their scores left empty)."""
+    with np.load(path) as d:
+        sources = sorted({k.split("/")[0] for k in d.files})
+        return [HeldOut(s, float(d[f"{s}/threshold"]), d[f"{s}/rows"], d[f"{s}/probability"],
+                        {}, d[f"{s}/oof_rows"], d[f"{s}/oof_probability"]) for s in sources]
 
 
 def mean_and_min(held_out: list[HeldOut], subset: str = "all") -> tuple[float, float]:

@@ -105,8 +105,8 @@ def extract(items: list[datasets.LabelledImage], orb_settings: OrbSettings,
     frames = []
     for n, item in enumerate(items):
         bgr, sky, void = _load(item, mono)
-        fov, keypoints = _fov_and_keypoints(bgr, orb)
-        x = dense_mask.cell_features(bgr, keypoints.points)
+        fov, _ = _fov_and_keypoints(bgr, orb)
+        x = dense_mask.cell_features(bgr)
         h, w = bgr.shape[:2]
         inside = fov.inside(dense_mask.cell_centres(h, w))
         void_frac = dense_mask.cell_fraction(void) if void is not None else 0.0
@@ -170,31 +170,60 @@ def fit(x: np.ndarray, y: np.ndarray, groups: np.ndarray, n_iter: int, seed: int
 def judge(frames: list[Frame], forest: model.TreeEnsemble, orb_settings: OrbSettings,
           dilations: tuple[int, ...], settings: MaskSettings,
           keypoint_judge: KeypointJudge | None, gallery: list | None = None,
-          mono: bool = False) -> dict[int, list[tuple[str, dict[str, float]]]]:
-    """Per dilation, the mask_scoring counts of every frame (neither the forest nor the
-    keypoint judge has seen them; without a judge, the cell forest alone)."""
+          mono: bool = False, thresholds: tuple[float, ...] = ()
+          ) -> dict[int | str, list[tuple[str, dict[str, float]]]]:
+    """Per dilation (and per ``mask.threshold`` of ``thresholds``, undilated, keyed
+    ``t0.60``), the mask_scoring counts of every frame (neither the forest nor the keypoint
+    judge has seen them; without a judge, the cell forest alone)."""
     orb = orb_settings.create()
-    out: dict[int, list[tuple[str, dict[str, float]]]] = {d: [] for d in dilations}
+    keys: list[int | str] = [*dilations, *(threshold_key(t) for t in thresholds)]
+    out: dict[int | str, list[tuple[str, dict[str, float]]]] = {k: [] for k in keys}
     for f in frames:
         bgr, sky, void = _load(f.item, mono)
         h, w = bgr.shape[:2]
         fov, keypoints = _fov_and_keypoints(bgr, orb)
         points = keypoints.points
         inside = dense_mask.fov_mask(fov, h, w)
-        cell_p = dense_mask.sky_probability(forest, bgr, points, dense_mask.cells_inside(inside))
+        cell_p = dense_mask.sky_probability(forest, bgr, dense_mask.cells_inside(inside))
         if keypoint_judge is not None:
             cell_p = dense_mask.keypoint_votes(cell_p, points, keypoint_judge.is_sky(
                 bgr, keypoints, fov), settings)
         masks = [dense_mask.usable_mask(cell_p, (h, w), replace(settings, dilate_px=d), inside)
                  for d in dilations]
+        masks += [dense_mask.usable_mask(cell_p, (h, w), replace(settings, threshold=t,
+                                                                  dilate_px=0), inside)
+                  for t in thresholds]
         scored = mask_scoring.score_masks(orb, bgr, sky, void, inside, masks)
-        for d, usable, counts in zip(dilations, masks, scored, strict=True):
+        for d, usable, counts in zip(keys, masks, scored, strict=True):
             out[d].append((f.item.source, counts))
             if gallery is not None and d == 0:
                 union = counts["iou_union"]
                 iou = counts["iou_intersection"] / union if union else 1.0
                 gallery.append((f.item.source, iou, f.item.image_id, bgr, sky, usable))
     return out
+
+
+#: the mask.threshold values of the no-harm trade-off, judged undilated
+THRESHOLDS = (0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9)
+#: the no-harm rule of the mask: the lowest mask.threshold at which every source left out of
+#: training keeps this share of its non-sky keypoints (found with the mask as without it)
+NO_HARM_NON_SKY_FOUND = 0.95
+
+
+def threshold_key(t: float) -> str:
+    return f"t{t:.2f}"
+
+
+def no_harm_threshold(left_out: dict[str, dict[str, dict[str, Any]]],
+                      thresholds: tuple[float, ...] = THRESHOLDS) -> float:
+    """The lowest of ``thresholds`` whose every source (not the pooled row) finds at least
+    NO_HARM_NON_SKY_FOUND of its non-sky keypoints, left out; the highest when none does."""
+    for t in thresholds:
+        block = left_out[threshold_key(t)]
+        if all(r["non_sky_found_all"] >= NO_HARM_NON_SKY_FOUND
+               for source, r in block.items() if source != "pooled"):
+            return t
+    return thresholds[-1]
 
 
 def _worst_frames_figure(path: Path, gallery: list, per_source: int = 2) -> None:
@@ -268,23 +297,25 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
                            "leave_one_source_out": bool(fold_judges)},
         "grouped": {str(d): mask_scoring.summarise(c)
                     for d, c in judge(val, forest, orb_settings, dilations, settings,
-                                      grouped_judge, mono=mono).items()},
+                                      grouped_judge, mono=mono, thresholds=THRESHOLDS).items()},
     }
     if loso:
-        held: dict[int, list] = {d: [] for d in dilations}
+        variants: list[int | str] = [*dilations, *map(threshold_key, THRESHOLDS)]
+        held: dict[int | str, list] = {d: [] for d in variants}
         for source in sorted({f.item.source for f in frames}):
             others = [f for f in frames if f.item.source != source]
             xs, ys, gs = training_rows(others, per_class, seed)
             fold, _ = fit(xs, ys, gs, n_iter, seed, jobs, params)
             counts = judge([f for f in frames if f.item.source == source], to_ensemble(fold),
                            orb_settings, dilations, settings, fold_judges.get(source), gallery,
-                           mono)
-            for d in dilations:
+                           mono, THRESHOLDS)
+            for d in held:
                 held[d].extend(counts[d])
             if progress:
                 print(f"  left out {source}", file=sys.stderr)
         summary["leave_one_source_out"] = {str(d): mask_scoring.summarise(held[d])
-                                           for d in dilations}
+                                           for d in held}
+        summary["no_harm_threshold"] = no_harm_threshold(summary["leave_one_source_out"])
         _worst_frames_figure(report_dir / "mask_worst_frames.jpg", gallery)
     rng = np.random.default_rng(seed)
     check_x = x[rng.choice(len(x), min(64, len(x)), replace=False)]
@@ -354,12 +385,31 @@ def markdown(summary: dict[str, Any]) -> str:
                   "| dilate_px | source | band: sky share | band: non-sky found | "
                   "outside: sky share | outside: non-sky found |", "|---|---|---|---|---|---|"]
         for d, block in summary[key].items():
+            if d.startswith("t"):
+                continue
             for source, r in block.items():
                 lines.append(f"| {d} | {source} | {_pct(r['sky_share_in_band'])} | "
                              f"{_pct(r['non_sky_found_in_band'])} | "
                              f"{_pct(r['sky_share_outside_band'])} | "
                              f"{_pct(r['non_sky_found_outside_band'])} |")
         lines.append("")
+    for key in ("grouped", "leave_one_source_out"):
+        rows = {d: b for d, b in summary.get(key, {}).items() if d.startswith("t")}
+        if not rows:
+            continue
+        lines += [f"## Trade-off over mask.threshold ({key.replace('_', ' ')}, dilate_px 0): "
+                  "non-sky found / sky share, all keypoints", "",
+                  "| mask.threshold | " + " | ".join(s for s in next(iter(rows.values()))) + " |",
+                  "|---|" + "---|" * len(next(iter(rows.values())))]
+        for d, block in rows.items():
+            lines.append(f"| {d[1:]} | " + " | ".join(
+                f"{_pct(r['non_sky_found_all'])} / {_pct(r['sky_share_all'])}"
+                for r in block.values()) + " |")
+        lines.append("")
+    if "no_harm_threshold" in summary:
+        lines += [f"No-harm `mask.threshold` (the lowest at which every source left out finds "
+                  f"{_pct(NO_HARM_NON_SKY_FOUND)} of its non-sky keypoints): "
+                  f"**{summary['no_harm_threshold']:.2f}**.", ""]
     if "leave_one_source_out" in summary:
         lines += ["Worst frames per source (sky IoU, sources left out; image | truth | mask, sky "
                   "shaded blue): `mask_worst_frames.jpg`.", ""]

@@ -387,7 +387,7 @@ def tradeoff_figure(path: Path, label: np.ndarray, probability: np.ndarray,
         for t, x, y in zip(thresholds, removed, kept, strict=True):
             if t in (0.5, 0.7, 0.9):
                 ax.annotate(f"{t:.1f}", (x, y), fontsize=7)
-    ax.axhline(metrics.NON_SKY_KEPT_TARGET, color="grey", lw=0.8, ls="--")
+    ax.axhline(metrics.NO_HARM_NON_SKY_KEPT, color="grey", lw=0.8, ls="--")
     ax.axvline(metrics.SKY_REMOVED_TARGET, color="grey", lw=0.8, ls="--")
     ax.set_xlabel("sky keypoints removed")
     ax.set_ylabel("non-sky keypoints kept")

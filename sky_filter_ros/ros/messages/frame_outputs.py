@@ -22,11 +22,14 @@ class MessageTypes:
 
 
 def keypoint_clouds(types: MessageTypes, header: Any, result: FilterResult,
-                    with_sky: bool) -> tuple[Any, Any | None]:
-    """(non-sky cloud, sky cloud or None), both with the input header."""
+                    with_sky: bool, with_kept: bool = True) -> tuple[Any | None, Any | None]:
+    """(non-sky cloud, sky cloud), each with the input header, or None where not wanted."""
     kept = ~result.is_sky
-    cloud = keypoint_cloud.fill_cloud(types.point_cloud2(), types.point_field, header,
-                                      result.keypoints.subset(kept), result.sky_probability[kept])
+    cloud = None
+    if with_kept:
+        cloud = keypoint_cloud.fill_cloud(types.point_cloud2(), types.point_field, header,
+                                          result.keypoints.subset(kept),
+                                          result.sky_probability[kept])
     sky = None
     if with_sky:
         sky = keypoint_cloud.fill_cloud(types.point_cloud2(), types.point_field, header,

@@ -143,13 +143,12 @@ def summarise(scores: list[ImageScore], fractions: dict[str, float]) -> dict:
 
 def threshold_trade_off(scores: list[ImageScore]) -> dict:
     """Per source, the model's sky removed / non-sky kept over ``sky_threshold``, and the
-    threshold that comes closest to keeping 90% of the non-sky keypoints and removing 80% of the
-    sky ones (the rule that chose the shipped default): what to set for a camera whose frames a
-    user has labelled."""
+    lowest threshold that keeps 95% of its non-sky keypoints (the no-harm rule that chose the
+    shipped default): what to set for a camera whose frames a user has labelled."""
     label = np.concatenate([s.label for s in scores])
     probability = np.concatenate([s.probability for s in scores])
     source = np.concatenate([np.full(len(s.label), s.source) for s in scores])
-    suggested = {str(src): scoring.target_threshold(label[source == src],
+    suggested = {str(src): scoring.no_harm_threshold(label[source == src],
                                                     probability[source == src],
                                                     source[source == src])
                  for src in np.unique(source)}
@@ -158,10 +157,10 @@ def threshold_trade_off(scores: list[ImageScore]) -> dict:
             "suggested_sky_threshold": suggested}
 
 
-#: the sky_threshold values of the trade-off: 0.3 and 0.4, then the target rule's candidates
-#: (0.05 steps from its floor, 0.5, to 0.95; it suggests none below the floor)
+#: the sky_threshold values of the trade-off table: 0.3 and 0.4, then 0.05 steps from the
+#: rule's floor, 0.5, to 0.95, and 0.99 (the rule suggests none below the floor)
 TRADE_OFF_THRESHOLDS = (0.3, 0.4, *(float(t) for t in np.round(np.arange(
-    scoring.THRESHOLD_FLOOR, 0.951, 0.05), 2)))
+    scoring.THRESHOLD_FLOOR, 0.951, 0.05), 2)), 0.99)
 
 
 def trade_off_table(summary: dict) -> str:
@@ -174,8 +173,8 @@ def trade_off_table(summary: dict) -> str:
             mark = "  <- suggested" if float(t) == suggested else ""
             lines.append(f"{'':{len(source)}s}  {t:>13s}  {r['sky_recall']:11.3f}  "
                          f"{r['non_sky_kept']:12.3f}  {r['balanced_accuracy']:7.3f}{mark}")
-        lines.append(f"suggested sky_threshold for {source}: {suggested:.2f} (closest to keeping "
-                     "90% of its non-sky keypoints and removing 80% of its sky ones)")
+        lines.append(f"suggested sky_threshold for {source}: {suggested:.2f} (the lowest that "
+                     "keeps 95% of its non-sky keypoints)")
     return "\n".join(lines)
 
 

@@ -121,29 +121,47 @@ def breakdown_dict(b: dict[str, SubsetScores]) -> dict[str, Any]:
 THRESHOLD_FLOOR = 0.5
 
 
-#: What the operating threshold aims for on every source: a vSLAM front end needs its non-sky
-#: keypoints more than it needs the sky ones gone.
-NON_SKY_KEPT_TARGET = 0.90
-SKY_REMOVED_TARGET = 0.80
+#: Do no harm: a vSLAM front end loses more from a good corner thrown away than from a sky
+#: corner kept (RANSAC absorbs a few per cent of outliers; a facade corner removed is gone), and
+#: on most cameras sky is rare. The operating threshold keeps at least this share of the
+#: non-sky keypoints on every source it is judged on, and removes as much sky as that allows.
+NO_HARM_NON_SKY_KEPT = 0.95
+#: what the sky removed is compared with in the reports (not a constraint of the rule)
+SKY_REMOVED_TARGET = 0.70
+THRESHOLD_STEP = 0.01
+THRESHOLD_CEILING = 0.99
 
 
-def target_threshold(label: np.ndarray, probability: np.ndarray, source: np.ndarray,
-                     floor: float = THRESHOLD_FLOOR) -> float:
-    """The threshold in [floor, 0.95] (0.05 steps) whose worst source comes closest to both
-    targets: it maximises, over sources, the lowest of non-sky kept / NON_SKY_KEPT_TARGET and
-    sky removed / SKY_REMOVED_TARGET."""
-    candidates = np.round(np.arange(floor, 0.951, 0.05), 2)
+def threshold_candidates(floor: float = THRESHOLD_FLOOR) -> np.ndarray:
+    """The thresholds the rule chooses from: ``floor`` to 0.99 in steps of 0.01."""
+    return np.round(np.arange(floor, THRESHOLD_CEILING + 1e-9, THRESHOLD_STEP), 2)
 
-    def worst(t: float) -> float:
-        ratios = []
-        for s in np.unique(source):
-            sc = scores(label[source == s], probability[source == s], t)
-            for value, target in ((sc.non_sky_kept, NON_SKY_KEPT_TARGET),
-                                  (sc.sky_recall, SKY_REMOVED_TARGET)):
-                if not np.isnan(value):
-                    ratios.append(value / target)
-        return min(ratios) if ratios else 0.0
-    return float(max(candidates, key=worst))
+
+def non_sky_kept_curve(label: np.ndarray, probability: np.ndarray,
+                       thresholds: np.ndarray) -> np.ndarray:
+    """Share of the non-sky keypoints kept (p < t) at each threshold; NaN without any."""
+    p = np.sort(np.asarray(probability)[~np.asarray(label, bool)])
+    if len(p) == 0:
+        return np.full(len(thresholds), np.nan)
+    return np.searchsorted(p, thresholds, side="left") / len(p)
+
+
+def no_harm_threshold(label: np.ndarray, probability: np.ndarray, source: np.ndarray,
+                      kept: float = NO_HARM_NON_SKY_KEPT,
+                      floor: float = THRESHOLD_FLOOR) -> float:
+    """The lowest threshold of :func:`threshold_candidates` at which every source keeps at
+    least ``kept`` of its non-sky keypoints: the most sky removed that does no harm there.
+    When no threshold does, the highest at which the worst source keeps the most (the
+    least harm)."""
+    candidates = threshold_candidates(floor)
+    curves = [non_sky_kept_curve(label[source == s], probability[source == s], candidates)
+              for s in np.unique(source)]
+    curves = [c for c in curves if not np.isnan(c).all()]
+    if not curves:
+        return float(candidates[0])
+    worst = np.min(np.stack(curves), axis=0)
+    ok = np.flatnonzero(worst >= kept)
+    return float(candidates[ok[0]] if len(ok) else candidates[np.flatnonzero(worst == worst.max())[-1]])
 
 
 def threshold_table(label: np.ndarray, probability: np.ndarray, source: np.ndarray,

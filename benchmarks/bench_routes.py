@@ -1,0 +1,220 @@
+"""What each output route costs in the live node over DDS, as a ratio to ORB alone.
+
+    .venv/bin/python benchmarks/bench_routes.py [--data ../shared/data] [--seconds 12]
+        [--rates 10 30] [--routes mask image_masked keypoints all] [--out FILE.json]
+
+Most vSLAM stacks detect their own features and read only ``~/mask`` or ``~/image_masked``;
+the node computes only what its subscribers read (docs/speed.md). For each route (the topics
+a consumer of that kind subscribes to) and each frame rate, this starts ``sky_filter_node`` as
+its own process on a private domain with the Fast DDS profile, publishes real frames of every
+source of ``--data`` (four per source, resized to 1280x966, colour) and measures:
+
+- **node CPU per frame**: the node process's user + system time over the frames it processed
+  (its own count, from /diagnostics), every thread;
+- **latency**: from publishing a frame to receiving the route's output for it (matched by
+  stamp), p50 and p95, on this process's clock;
+- **ORB alone**: CPU time of ``ORB_create(2000).detectAndCompute`` on the same frames' grey
+  planes, measured in this process just before each node run (same machine load), with the
+  node's OpenCV threading.
+
+Ratios are node CPU per frame over ORB CPU per frame. Without ``--data`` (no ``../shared``),
+the committed samples stand in.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sky_filter_ros.ros import local_dds, sample_bag
+from sky_filter_ros.ros.messages import image_conversion
+
+DOMAIN = 100 + os.getpid() % 50
+local_dds.apply(DOMAIN)
+
+import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: E402
+from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
+
+SIZE = (1280, 966)
+#: what a consumer of each kind subscribes to
+ROUTES = {
+    "mask": [("~/mask", Image)],
+    "image_masked": [("~/image_masked", Image)],
+    "keypoints": [("~/keypoints", PointCloud2)],
+    "all": [("~/mask", Image), ("~/image_masked", Image), ("~/keypoints", PointCloud2)],
+}
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (every thread), from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def frames_of(data: Path | None, per_source: int = 4) -> list[tuple[str, np.ndarray]]:
+    """(source, 1280x966 BGR) frames: ``per_source`` of every source folder of ``data``."""
+    out = []
+    if data is not None and data.is_dir():
+        for source in sorted(p for p in data.iterdir() if (p / "images").is_dir()):
+            paths = sorted((source / "images").iterdir())
+            for path in paths[:: max(len(paths) // per_source, 1)][:per_source]:
+                image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+                if image is not None:
+                    out.append((source.name, cv2.resize(image, SIZE, interpolation=cv2.INTER_AREA)))
+    if not out:
+        out = [("samples", cv2.resize(im, SIZE)) for _, im, _ in sample_bag.sample_images()]
+    return out
+
+
+def orb_cpu_ms(frames: list[tuple[str, np.ndarray]], repeats: int = 2) -> float:
+    """CPU ms per frame of ORB alone (2000 features) on the frames' grey planes."""
+    orb = cv2.ORB_create(2000)
+    greys = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for _, im in frames]
+    orb.detectAndCompute(greys[0], None)
+    start = resource.getrusage(resource.RUSAGE_SELF)
+    for _ in range(repeats):
+        for g in greys:
+            orb.detectAndCompute(g, None)
+    end = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = (end.ru_utime - start.ru_utime) + (end.ru_stime - start.ru_stime)
+    return cpu * 1e3 / (repeats * len(greys))
+
+
+class Receiver:
+    """Arrival times of one route's outputs, by the stamp of the frame they answer."""
+
+    def __init__(self) -> None:
+        self.arrived: dict[int, float] = {}
+        self._lock = threading.Lock()
+
+    def __call__(self, msg) -> None:
+        now = time.monotonic()
+        key = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        with self._lock:
+            self.arrived.setdefault(key, now)
+
+
+def run_route(route: str, rate: float, seconds: float, frames: list,
+              node_bin: str) -> dict[str, float]:
+    env = local_dds.environment(DOMAIN)
+    proc = subprocess.Popen([node_bin, "--ros-args", "-p", "publish_image_masked:=true"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    threading.Thread(target=lambda: [lines.append(x.rstrip()) for x in proc.stdout],
+                     daemon=True).start()
+    node = rclpy.create_node(f"bench_routes_{route}_{int(rate)}")
+    pub = node.create_publisher(Image, "image", qos_profile_sensor_data)
+    receivers = []
+    for topic, kind in ROUTES[route]:
+        r = Receiver()
+        receivers.append(r)
+        node.create_subscription(kind, "/sky_filter/" + topic[2:], r, QoSProfile(depth=50))
+    diag: list[DiagnosticArray] = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    started = time.monotonic()
+    while not any("ready in" in x for x in lines) and time.monotonic() - started < 60:
+        time.sleep(0.02)
+    while pub.get_subscription_count() == 0 and time.monotonic() - started < 60:
+        time.sleep(0.05)
+    messages = [image_conversion.fill_image(Image(), im, "bgr8") for _, im in frames]
+    # warm-up: the field-of-view vote and the first frames' allocations are not the route
+    for msg in messages[:5]:
+        msg.header.stamp = node.get_clock().now().to_msg()
+        pub.publish(msg)
+        time.sleep(0.2)
+    time.sleep(2.0)
+
+    def processed() -> int:
+        values = {kv.key: kv.value for m in diag[-1:] for s in m.status for kv in s.values}
+        return int(values.get("processed", 0))
+
+    before_frames = processed()
+    cpu_start = cpu_seconds(proc.pid)
+    sent_at: dict[int, float] = {}
+    sent, t0 = 0, time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        msg = messages[sent % len(messages)]
+        msg.header.stamp = node.get_clock().now().to_msg()
+        key = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        sent_at[key] = time.monotonic()
+        pub.publish(msg)
+        sent += 1
+        time.sleep(max(0.0, t0 + sent / rate - time.monotonic()))
+    time.sleep(1.2)  # the last frames' outputs, and a diagnostics tick
+    cpu = cpu_seconds(proc.pid) - cpu_start
+    done = processed() - before_frames
+    latencies = []
+    for key, t in sent_at.items():
+        got = [r.arrived.get(key) for r in receivers]
+        if all(g is not None for g in got):
+            latencies.append((max(got) - t) * 1e3)  # type: ignore[type-var]
+    proc.terminate()
+    proc.wait(10)
+    executor.shutdown()
+    spinner.join(5)
+    node.destroy_node()
+    lat = np.array(latencies) if latencies else np.full(1, np.nan)
+    return {"sent": sent, "processed": done, "answered": len(latencies),
+            "node_cpu_ms_per_frame": cpu * 1e3 / max(done, 1),
+            "latency_ms_p50": float(np.percentile(lat, 50)),
+            "latency_ms_p95": float(np.percentile(lat, 95))}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    root = Path(__file__).resolve().parent.parent
+    parser.add_argument("--data", type=Path, default=root.parent / "shared" / "data")
+    parser.add_argument("--seconds", type=float, default=12.0)
+    parser.add_argument("--rates", type=float, nargs="+", default=[10.0, 30.0])
+    parser.add_argument("--routes", nargs="+", choices=list(ROUTES), default=list(ROUTES))
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args(argv)
+    frames = frames_of(args.data)
+    sources = sorted({s for s, _ in frames})
+    print(f"{len(frames)} frames of {SIZE[0]}x{SIZE[1]} from {', '.join(sources)}")
+    node_bin = str(Path(sys.executable).parent / "sky_filter_node")
+    rclpy.init()
+    rows = []
+    try:
+        for rate in args.rates:
+            for route in args.routes:
+                orb = orb_cpu_ms(frames)
+                r = run_route(route, rate, args.seconds, frames, node_bin)
+                r.update(route=route, rate_hz=rate, orb_cpu_ms_per_frame=orb,
+                         ratio_to_orb=r["node_cpu_ms_per_frame"] / orb)
+                rows.append(r)
+                print(f"{route:13s} {rate:4.0f} Hz: node {r['node_cpu_ms_per_frame']:6.1f} ms CPU "
+                      f"a frame = {r['ratio_to_orb']:.2f}x ORB alone ({orb:.1f} ms); latency "
+                      f"p50 {r['latency_ms_p50']:.1f} / p95 {r['latency_ms_p95']:.1f} ms; "
+                      f"processed {r['processed']} of {r['sent']}, answered {r['answered']}",
+                      flush=True)
+    finally:
+        rclpy.try_shutdown()
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps({"frames": len(frames), "sources": sources,
+                                        "size": list(SIZE), "cpu_count": os.cpu_count(),
+                                        "rows": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
