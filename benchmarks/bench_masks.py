@@ -5,9 +5,11 @@ the masked image, on real frames of every source.
         [--json out.json]
 
 Cost: frames as in bench_pipeline.py (evenly spaced per source, resized to 1280x966), one
-thread; the mask's cost is the time ``SkyFilter.process(with_mask=True)`` spends on top of the
-keypoint path (its ``mask`` timing: cell features, the cell forest, the full-size mask), plus
-building the two mono8 messages; the masked image's cost is ``masked_image.apply``.
+thread: ORB alone (``detectAndCompute`` on the grey frame); the mask route (what the node runs
+when only masks are read: ``process(with_mask=True, with_keypoints=False)``, no ORB); the
+keypoint path, and the mask's cost on top of it (its ``mask`` timing: cell features, the cell
+forest, the full-size mask), plus building the two mono8 messages; the masked image's cost is
+``masked_image.apply``.
 
 Quality: every labelled image of ../shared/data (each at its own size; ``--quality-limit N``
 per source for a quick run), with the shipped model's mask. On the original image, on the
@@ -46,11 +48,19 @@ TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
 
 def cost(frames: list[np.ndarray], repeats: int) -> dict[str, float]:
     f = SkyFilter.load()
+    orb = f.settings.orb.create()
     times: dict[str, list[float]] = defaultdict(list)
     for image in frames:
         settle_fov(f, image)
         f.process(image, with_mask=True)  # the FoV's mask is made once per field of view
+        grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         for _ in range(repeats):
+            t0 = time.perf_counter()
+            orb.detectAndCompute(grey, None)
+            times["orb_alone"].append((time.perf_counter() - t0) * 1e3)
+            t0 = time.perf_counter()
+            f.process(image, with_mask=True, with_keypoints=False)
+            times["mask_route"].append((time.perf_counter() - t0) * 1e3)
             t0 = time.perf_counter()
             f.process(image)
             times["keypoint_path"].append((time.perf_counter() - t0) * 1e3)
@@ -133,15 +143,16 @@ def main() -> int:
     args = ap.parse_args()
     report: dict[str, object] = {"cost_ms_1280x966": {}, "quality": {}}
     print("cost at 1280x966, one thread, median ms per frame")
-    print(f"{'source':18} {'keypoint path':>14} {'mask':>6} {'mask msgs':>10} "
-          f"{'masked image':>13}")
+    print(f"{'source':18} {'ORB alone':>10} {'mask route':>11} {'keypoint path':>14} "
+          f"{'+ mask':>7} {'mask msgs':>10} {'masked image':>13}")
     for source in SOURCES:
         frames, _ = load_frames(source, args.frames)
         frames = [cv2.resize(im, (1280, 966), interpolation=cv2.INTER_AREA) for im in frames]
         c = cost(frames, args.repeats)
         report["cost_ms_1280x966"][source] = c  # type: ignore[index]
-        print(f"{source:18} {c['keypoint_path']:14.1f} {c['mask']:6.2f} "
-              f"{c['mask_messages']:10.2f} {c['masked_image']:13.1f}")
+        print(f"{source:18} {c['orb_alone']:10.1f} {c['mask_route']:11.2f} "
+              f"{c['keypoint_path']:14.1f} {c['mask']:7.2f} {c['mask_messages']:10.2f} "
+              f"{c['masked_image']:13.1f}")
     if not args.no_quality:
         q = quality(args.quality_limit)
         report["quality"] = q

@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parent.parent
 TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
 
 
-SOURCES = ("fisheye_gnss_sky", "wsiseg_allsky", "camvid", "ade20k")
+SOURCES = ("fisheye_gnss_sky", "wsiseg_allsky", "camvid", "sea_sky", "ade20k")
 
 
 def load_frames(source: str, limit: int) -> tuple[list[np.ndarray], str]:

@@ -36,7 +36,7 @@ from slam.sequence import Sequence  # noqa: E402
 
 ONE_RUN = ROOT / "benchmarks" / "slam" / "one_run.py"
 #: the settings a user would tune, swept with --sweep (one at a time, beside the defaults)
-SWEEP = {"mask.threshold": (0.65, 0.8), "mask.dilate_px": (8,), "sky_threshold": (0.7,)}
+SWEEP = {"mask.threshold": (0.5, 0.75), "mask.dilate_px": (8,)}
 
 
 def _vocabulary(args: argparse.Namespace) -> Path:

@@ -27,7 +27,7 @@
       mask_file: ""
       margin: 8.0
     mask:
-      threshold: 0.75         # a grid cell with mask P(sky) >= this is sky in ~/mask
+      threshold: 0.9          # a grid cell with mask P(sky) >= this is sky in ~/mask (no harm)
       dilate_px: 0            # grow the masked sky by this many pixels (docs/masks.md)
       keypoint_votes: 0       # 0: the cell forest alone (the same mask on every route, no ORB for
                               # it); N: a cell with >= N keypoints, >= keypoint_share sky, is sky

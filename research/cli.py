@@ -18,7 +18,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from research.studies import blur, few_shot, forest_size, learning_curve  # noqa: E402
+from research.studies import blur, few_shot, forest_size, learning_curve, no_harm  # noqa: E402
 from sky_filter_ros.errors import (
     SettingsError,  # noqa: E402
     SkyFilterError,  # noqa: E402
@@ -165,6 +165,21 @@ def cmd_blur(args) -> int:
     return 0
 
 
+def cmd_no_harm(args) -> int:
+    """The left-out trade-off and the frame-level rules, from a run's saved probabilities."""
+    from sky_filter_training import loso
+
+    out = Path(args.out)
+    store = samples.load_store(out)
+    held = loso.load(Path(args.loso) if args.loso else out / train_cli.LOSO_FILE)
+    trade, rules = no_harm.trade_off(store, held), no_harm.frame_rules(store, held)
+    text = (f"# Do no harm: {out}\n\nLeft-out probabilities of `sky-filter-train run --loso` "
+            f"({len(store.image_ids)} images, sources {', '.join(h.source for h in held)}).\n\n"
+            + no_harm.markdown(trade, rules))
+    _write_study(args, "no_harm.md", text, {"trade_off": trade, "frame_rules": rules})
+    return 0
+
+
 def _study_parser(sub, name: str, words: str, report_name: str) -> argparse.ArgumentParser:
     """A study of the training data: a sample store read with a model file's recipe, over
     seeds, into a Markdown report; the options every study has."""
@@ -211,6 +226,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stores of the same images extracted with --degrade (gauss:1, ...)")
     p.add_argument("--copies", help="a store of the same images extracted with --degrade "
                    "random-blur: also train on these copies beside the sharp rows")
+    p = sub.add_parser("no-harm", help="what each source left out keeps and loses over the "
+                       "threshold, and what frame-level rules would buy (no fitting)")
+    p.add_argument("--out", required=True, help="the sample store (the --out of run --loso)")
+    p.add_argument("--loso", help="the saved left-out probabilities (default "
+                   "OUT/loso_probabilities.npz)")
+    p.add_argument("--report", help="Markdown file to write (and .json beside it)")
     return parser
 
 
@@ -225,6 +246,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_forest_size(args)
         if args.command == "blur":
             return cmd_blur(args)
+        if args.command == "no-harm":
+            return cmd_no_harm(args)
     except (SkyFilterError, OSError) as exc:
         print(f"research: error: {exc}", file=sys.stderr)
         return 2

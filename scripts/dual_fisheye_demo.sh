@@ -13,5 +13,10 @@ for image in "$frames"/*; do
   .venv/bin/sky-filter demo --images "$image" --out "out/dual/$name" --rate 4 | grep "^frame 0:" \
     | sed "s|^frame 0|$name|"
   .venv/bin/python -c "import sys, cv2; from sky_filter_ros.filter.fov import detect_fov; \
-print('   field of view:', detect_fov(cv2.imread(sys.argv[1])).describe())" "$image"
+from sky_filter_ros.filter.dense_mask import fov_mask; image = cv2.imread(sys.argv[1]); \
+fov = detect_fov(image); inside = fov_mask(fov, *image.shape[:2]); \
+mask = cv2.imread(sys.argv[2], cv2.IMREAD_GRAYSCALE); \
+view = (inside > 0) if inside is not None else (mask >= 0); \
+print('   field of view:', fov.describe(), '| mask: %.1f%% of the view masked as sky' \
+      % (100.0 * ((mask == 0) & view).sum() / view.sum()))" "$image" "out/dual/$name/mask_00.png"
 done

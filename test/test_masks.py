@@ -30,12 +30,12 @@ def test_mask_shape_values_and_field_of_view(sky_filter, fisheye_frames):
         inside = dense_mask.fov_mask(result.fov, *image.shape[:2])
         assert inside is not None  # an upward fisheye frame: the lens circle was found
         assert not usable[inside == 0].any()  # nothing outside the lens is usable
-        # a property of a working mask on these frames: most true sky is masked, most of the
-        # ground is kept
+        # a property of a working no-harm mask on these frames: the ground is kept (99.97% or
+        # more of its pixels here) and more than half of the true sky is masked (58-83%)
         valid = inside > 0
         masked_sky = np.mean(usable[sky & valid] == 0)
         kept_ground = np.mean(usable[~sky & valid] == 255)
-        assert masked_sky > 0.6 and kept_ground > 0.6, (masked_sky, kept_ground)
+        assert masked_sky > 0.5 and kept_ground > 0.99, (masked_sky, kept_ground)
         # the keypoint path is the same with or without the mask
         plain = sky_filter.process(image)
         np.testing.assert_array_equal(plain.sky_probability, result.sky_probability)

@@ -435,6 +435,60 @@ def test_masks_masked_image_and_camera_info_over_dds(ros, start_node, fisheye_fr
     assert relayed.header.frame_id == "fisheye_optical" and relayed.width == image.shape[1]
 
 
+def test_only_mask_readers_get_the_mask_route_and_the_camera_info_horizon(ros, start_node,
+                                                                         reference):
+    """Pay only for what is read: with ~/mask its only reader, the node classifies no keypoint
+    (/diagnostics counts mask_only_frames, publishes no cloud) and the mask is the pipeline's;
+    a forward camera's horizon follows the camera_info's principal point."""
+    from sensor_msgs.msg import CameraInfo, PointCloud2
+
+    from sky_filter_ros.filter.pipeline import CameraSettings
+
+    node = start_node(["-p", "model:=default", "-p", "camera.orientation:=forward"])
+    pub = ros.create_publisher(Image, "/test/image", 5)
+    info_pub = ros.create_publisher(CameraInfo, "/test/camera_info", 5)
+    masks = Collector(ros, Image, f"{NODE}/mask")
+    diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
+    # a forward car camera's frame (CamVid), where the horizon decides part of the mask
+    image = next(load_sample(r)[0] for r in sample_rows() if r["stem"] == "0001TP_006690")
+    height = image.shape[0]
+    forward = reference.reconfigure(camera=CameraSettings(orientation="forward"))
+
+    def mask_for(sec: int):
+        for _ in range(100):
+            pub.publish(image_msg(image, sec))
+            got = masks.wait(lambda m: m.header.stamp.sec == sec, timeout=0.3)
+            if got is not None:
+                return image_conversion.image_to_array(got)
+        raise AssertionError(f"no mask for {sec}:\n{node.output()}")
+
+    np.testing.assert_array_equal(mask_for(5000), forward.process(image, with_mask=True).usable)
+    info = CameraInfo(width=image.shape[1], height=height)
+    info.k = [300.0, 0.0, image.shape[1] / 2, 0.0, 300.0, 0.25 * height, 0.0, 0.0, 1.0]
+    expected = forward.process(image, with_mask=True, principal_row=0.25 * height).usable
+    for sec in range(5001, 5040):
+        info_pub.publish(info)
+        got = mask_for(sec)
+        if np.array_equal(got, expected):
+            break
+    np.testing.assert_array_equal(got, expected)
+    assert (expected == 0).sum() < (forward.process(image, with_mask=True).usable == 0).sum()
+
+    def values(m):
+        return {kv.key: kv.value for st in m.status for kv in st.values}
+
+    diag = diagnostics.wait(lambda m: int(values(m).get("mask_only_frames", 0)) >= 2, 10.0)
+    assert diag is not None, node.output()
+    assert values(diag)["mask_unusable_share_last"] != "none yet"
+    assert values(diag)["keypoints_removed_share_recent"] == "none yet"  # none classified
+    clouds = Collector(ros, PointCloud2, f"{NODE}/keypoints")  # a keypoint reader arrives
+    for sec in range(5100, 5200):
+        pub.publish(image_msg(image, sec))
+        if clouds.wait(lambda m: True, timeout=0.3) is not None:
+            break
+    assert clouds.find(lambda m: True) is not None, node.output()
+
+
 def test_mask_asked_of_a_model_without_mask_forest_is_counted(ros, start_node, fisheye_frames,
                                                               reference, tmp_path):
     from sky_filter_ros.filter import model

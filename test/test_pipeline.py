@@ -9,6 +9,7 @@ from helpers import as_learnt
 
 import sky_filter_ros.filter.features as features
 from sky_filter_ros.errors import IncompatibleModel, InputError, SettingsError
+from sky_filter_ros.filter import dense_mask
 from sky_filter_ros.filter.features import OrbSettings
 from sky_filter_ros.filter.fov import FovSettings, detect_fov
 from sky_filter_ros.filter.pipeline import SkyFilter
@@ -81,16 +82,22 @@ def test_threshold_is_monotonic(sky_filter, fisheye_frames):
 
 
 def test_sky_keypoints_are_found_on_labelled_frames(sky_filter, fisheye_frames):
+    """At the shipped no-harm operating point every frame keeps nearly all of its non-sky
+    keypoints and still removes some of its sky ones; a lower threshold removes more sky (the
+    trade a user with labelled frames of the camera makes, docs/accuracy.md)."""
+    removed_total, sky_total = 0, 0
+    lower = sky_filter.reconfigure(sky_threshold=0.6)
     for image, sky in fisheye_frames:
         r = sky_filter.process(image)
         sky = as_learnt(sky, sky_filter.model)  # the shipped model follows the tree convention
         labels = sky[r.points[:, 1].astype(int), r.points[:, 0].astype(int)]
-        # per class, as the model is judged: these frames are 1-10% sky, so plain agreement
-        # would only say how many non-sky keypoints are kept. Shipped model: sky removed
-        # 0.93-1.00, non-sky kept 0.77-0.92, balanced accuracy 0.87-0.96 on the four frames.
-        sky_removed, non_sky_kept = r.is_sky[labels].mean(), (~r.is_sky[~labels]).mean()
-        assert sky_removed >= 0.85 and non_sky_kept >= 0.75
-        assert (sky_removed + non_sky_kept) / 2 >= 0.85
+        # shipped model at its threshold (0.92): non-sky kept 0.999-1.000 on the four frames,
+        # sky removed 0.09-0.19
+        assert (~r.is_sky[~labels]).mean() >= 0.98
+        removed_total += int(r.is_sky[labels].sum())
+        sky_total += int(labels.sum())
+        assert lower.process(image).is_sky[labels].sum() >= r.is_sky[labels].sum()
+    assert removed_total >= 0.05 * sky_total, (removed_total, sky_total)
 
 
 def test_mono_image_is_accepted(sky_filter, fisheye_frames):
@@ -495,3 +502,35 @@ def test_a_forward_camera_never_calls_the_ground_sky():
     assert (b.usable[rows:] == 255).all() and (a.usable[rows:] == 0).any()
     with pytest.raises(SettingsError, match="camera.orientation"):
         parameters.build_filter({"camera.orientation": "sideways"})
+
+
+def test_mask_only_route_runs_no_orb_and_gives_the_same_mask(sky_filter, fisheye_frames):
+    """With only a mask wanted, no keypoint is detected or classified, and the mask is the
+    one the keypoint route makes (the default mask is the cell forest alone)."""
+    for image, _ in fisheye_frames:
+        full = sky_filter.process(image, with_mask=True)
+        alone = sky_filter.process(image, with_mask=True, with_keypoints=False)
+        assert len(full.points) > 1000 and len(alone.points) == 0 and "orb" not in alone.timings_ms
+        np.testing.assert_array_equal(alone.usable, full.usable)
+
+
+def test_forward_camera_horizon_from_the_principal_point(sky_filter, fisheye_frames):
+    """camera.orientation forward: nothing below the horizon (+ below_horizon) is sky, and the
+    horizon is the calibration's cy when one is given (camera.horizon_from_camera_info)."""
+    from sky_filter_ros.filter.pipeline import CameraSettings
+
+    image, _ = fisheye_frames[2]
+    height = image.shape[0]
+    forward = sky_filter.reconfigure(camera=CameraSettings(orientation="forward"))
+    for cy in (None, 0.25 * height):
+        r = forward.process(image, with_mask=True, principal_row=cy)
+        ground = (0.5 if cy is None else 0.25) * height + 0.05 * height
+        assert not r.is_sky[r.points[:, 1] >= ground].any()
+        inside = dense_mask.fov_mask(r.fov, *image.shape[:2])
+        below = slice(int(ground) + dense_mask.CELL_PX, None)
+        assert (r.usable[below][inside[below] > 0] == 255).all()
+    no_info = forward.reconfigure(camera=CameraSettings(orientation="forward",
+                                                        horizon_from_camera_info=False))
+    a = no_info.process(image, with_mask=True, principal_row=0.25 * height).usable
+    b = forward.process(image, with_mask=True).usable
+    np.testing.assert_array_equal(a, b)

@@ -72,7 +72,9 @@ def prepare_masked(seq: Sequence, out: Path, name: str = "masked",
     prepared = Prepared(name, folder, settings={"model": sky_filter.model.model_id, **values})
     for i in range(len(seq.images)):
         image = first if i == 0 else seq.read(i)
-        usable = sky_filter.process(image, with_mask=True).usable
+        # the calibration's cy, as the node has it from the camera_info beside the images
+        usable = sky_filter.process(image, with_mask=True, with_keypoints=False,
+                                    principal_row=float(seq.camera_matrix[1, 2])).usable
         assert usable is not None  # the shipped models carry a mask forest
         prepared.masked_share.append(float((usable == 0).mean()))
         if keep_masks is not None:

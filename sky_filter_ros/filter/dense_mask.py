@@ -48,7 +48,7 @@ CELL_FEATURE_NAMES: tuple[str, ...] = tuple(
 class MaskSettings:
     """How the cell probabilities become the published mask."""
 
-    threshold: float = setting(0.75, "a cell with mask P(sky) >= this is sky in ~/mask",
+    threshold: float = setting(0.9, "a cell with mask P(sky) >= this is sky in ~/mask",
                                low=0.0, high=1.0)
     dilate_px: int = setting(0, "grow the sky region of ~/mask by this many pixels (excludes "
                              "keypoints whose patch reaches into sky; costs non-sky keypoints "

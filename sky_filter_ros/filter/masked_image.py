@@ -20,7 +20,9 @@ import numpy as np
 
 from sky_filter_ros.filter.features import downsample
 
-FEATHER_PX = 3
+#: the ramp from image to fill on the masked side, in pixels: wide enough that a mask edge
+#: running through textured sky (the no-harm mask stops short of the skyline) adds no corners
+FEATHER_PX = 12
 _SCALE = 8
 _SIGMA_CELLS = 2.0
 
@@ -53,41 +55,40 @@ def _smooth_fill(image: np.ndarray, masked8: np.ndarray) -> np.ndarray:
     return cv2.resize(fill, (width, height), interpolation=cv2.INTER_LINEAR)
 
 
-def _smoothstep(t: float) -> float:
-    return t * t * (3.0 - 2.0 * t)
+def _ramp_lut(feather: int) -> np.ndarray:
+    """The fill's weight by depth into the masked region (1 = the pixel next to a kept one),
+    a smoothstep rising over ``feather`` pixels; from ``feather`` on the fill alone."""
+    t = np.minimum(np.arange(256, dtype=np.float32) / max(feather, 1), 1.0)
+    return (t * t * (3.0 - 2.0 * t)).astype(np.float32)
 
 
-#: the fill's weight at each depth into the masked region (1 = the pixel next to a kept one),
-#: rising over FEATHER_PX pixels; from FEATHER_PX on the fill alone
-_RAMP = tuple(_smoothstep(min(level / FEATHER_PX, 1.0)) for level in range(1, FEATHER_PX))
+_ALPHA = _ramp_lut(FEATHER_PX)
 
 
 def apply(image: np.ndarray, usable: np.ndarray) -> np.ndarray:
     """``image`` (HxW or HxWxC, uint8 or uint16) with pixels where ``usable`` == 0 filled.
 
-    The fill is copied onto every masked pixel, then the FEATHER_PX - 1 rings of masked
-    pixels next to the kept region (depth by repeated 3x3 cross erosion) are blended back
-    towards the image: only those thin rings are blended, the rest is a masked copy."""
+    The fill is copied onto every masked pixel, then the masked pixels less than FEATHER_PX
+    from the kept region (city-block distance, one distance transform) are blended back
+    towards the image: only that thin ring is blended, the rest is a masked copy."""
     masked8 = cv2.compare(usable, 0, cv2.CMP_EQ)
     if not cv2.countNonZero(masked8):
         return image.copy()
     fill = _smooth_fill(image, masked8)
     out = image.copy()
     cv2.copyTo(fill, masked8, out)
-    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
-    outer = masked8
-    for alpha in _RAMP:
-        inner = cv2.erode(outer, cross, borderType=cv2.BORDER_REPLICATE)
-        found = cv2.findNonZero(cv2.bitwise_xor(outer, inner))  # far faster than numpy's
-        if found is not None:
-            ring = found[:, 0, 1].astype(np.intp) * image.shape[1] + found[:, 0, 0]
-            channels = image.shape[2] if image.ndim == 3 else 1
-            src = image.reshape(-1, channels)[ring].astype(np.float32)
-            filled = fill.reshape(-1, channels)[ring].astype(np.float32)
-            mixed = np.rint(src + alpha * (filled - src))
-            info = np.iinfo(image.dtype)
-            out.reshape(-1, channels)[ring] = np.clip(mixed, info.min, info.max)
-        outer = inner
+    depth = cv2.distanceTransform(masked8, cv2.DIST_L1, 3)
+    ring = cv2.findNonZero(cv2.inRange(depth, 0.5, FEATHER_PX - 0.5))  # far faster than numpy
+    if ring is None:
+        return out
+    index = ring[:, 0, 1].astype(np.intp) * image.shape[1] + ring[:, 0, 0]
+    alpha = _ALPHA[depth.ravel()[index].astype(np.intp)]
+    channels = image.shape[2] if image.ndim == 3 else 1
+    src = image.reshape(-1, channels)[index].astype(np.float32)
+    filled = fill.reshape(-1, channels)[index].astype(np.float32)
+    mixed = np.rint(src + alpha[:, None] * (filled - src))
+    info = np.iinfo(image.dtype)
+    out.reshape(-1, channels)[index] = np.clip(mixed, info.min, info.max)
     return out
 
 

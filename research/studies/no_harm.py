@@ -1,0 +1,104 @@
+"""Do no harm: what each source left out of training keeps and loses over the threshold, and
+what frame-level rules on top of the keypoint decisions would buy.
+
+Reads the left-out probabilities that ``sky-filter-train run --loso`` saves
+(``OUT/loso_probabilities.npz``): every source scored by a model fitted without it, with the
+threshold chosen without it. No fitting here.
+
+Frame-level rules tried (each only turns sky calls back into kept keypoints):
+- ``strong K@T``: a frame keeps all its keypoints unless at least K of them have P(sky) >= T
+  (a frame with real sky has some keypoints the model is sure of);
+- ``call share S``: a frame keeps all unless at least a share S of its keypoints are called
+  sky (an indoor frame's false calls are few and scattered).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from sky_filter_training import loso
+from sky_filter_training.samples import Samples
+
+THRESHOLDS = (0.5, 0.6, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95)
+RULES = (("strong", 5, 0.9), ("strong", 10, 0.9), ("strong", 5, 0.95), ("share", 0.02, 0.0),
+         ("share", 0.05, 0.0))
+KEEP = 0.95
+
+
+def _kept_removed(label: np.ndarray, called: np.ndarray) -> tuple[float, float]:
+    return float(1 - called[~label].mean()), float(called[label].mean())
+
+
+def trade_off(store: Samples, held: list[loso.HeldOut]) -> dict[str, Any]:
+    """Per left-out source: non-sky kept / sky removed at each threshold, at its own left-out
+    threshold, and at the threshold that would keep exactly 95% (an oracle no user has)."""
+    out: dict[str, Any] = {}
+    for h in held:
+        label, p = store.label[h.rows], h.probability
+        non_sky = np.sort(p[~label])
+        oracle = float(non_sky[int(np.ceil(KEEP * len(non_sky))) - 1]) if len(non_sky) else 1.0
+        out[h.source] = {
+            "threshold": h.threshold,
+            "at_threshold": _kept_removed(label, p >= h.threshold),
+            "oracle_threshold": oracle,
+            "at_oracle": _kept_removed(label, p > oracle),
+            "curve": {f"{t:.2f}": _kept_removed(label, p >= t) for t in THRESHOLDS},
+        }
+    return out
+
+
+def frame_rules(store: Samples, held: list[loso.HeldOut]) -> dict[str, Any]:
+    """Per rule and threshold, per source: non-sky kept / sky removed with the rule applied."""
+    p = np.zeros(len(store), np.float32)
+    for h in held:
+        p[h.rows] = h.probability
+    image, n_images = store.image, len(store.image_ids)
+    keypoints = np.bincount(image, minlength=n_images)
+    out: dict[str, Any] = {}
+    for t in (0.6, 0.7, 0.8):
+        called = p >= t
+        variants = {"none": called}
+        for kind, k, t_hi in RULES:
+            if kind == "strong":
+                strong = np.bincount(image, weights=p >= t_hi, minlength=n_images)
+                variants[f"strong {k}@{t_hi}"] = called & (strong >= k)[image]
+            else:
+                share = np.bincount(image, weights=called, minlength=n_images) / \
+                    np.maximum(keypoints, 1)
+                variants[f"call share {k}"] = called & (share >= k)[image]
+        for name, c in variants.items():
+            out.setdefault(f"{t:.2f}", {})[name] = {
+                s: _kept_removed(store.label[store.source == s], c[store.source == s])
+                for s in sorted(set(store.sources))}
+    return out
+
+
+def markdown(trade: dict[str, Any], rules: dict[str, Any]) -> str:
+    sources = list(trade)
+    lines = ["## Each source left out: non-sky kept / sky removed over the threshold", "",
+             "| source | " + " | ".join(f"{t:.2f}" for t in THRESHOLDS)
+             + " | its left-out threshold | the 95%-keeping threshold (oracle) |",
+             "|---|" + "---|" * (len(THRESHOLDS) + 2)]
+    for s in sources:
+        r = trade[s]
+        lines.append(f"| {s} | " + " | ".join(f"{a:.3f} / {b:.3f}" for a, b in
+                                                r["curve"].values())
+                     + f" | {r['threshold']:.2f}: {r['at_threshold'][0]:.3f} / "
+                     f"{r['at_threshold'][1]:.3f} | {r['oracle_threshold']:.2f}: "
+                     f"{r['at_oracle'][0]:.3f} / {r['at_oracle'][1]:.3f} |")
+    oracle_mean = np.mean([trade[s]["at_oracle"][1] for s in sources])
+    lines += ["", f"Mean sky removed at each source's own 95%-keeping threshold (an oracle): "
+              f"{oracle_mean:.3f}.", "",
+              "## Frame-level rules on top (non-sky kept / sky removed, per source)", "",
+              "| threshold | rule | " + " | ".join(sources) + " | lowest kept | mean removed |",
+              "|---|---|" + "---|" * (len(sources) + 2)]
+    for t, block in rules.items():
+        for name, per in block.items():
+            kept = [per[s][0] for s in sources]
+            removed = [per[s][1] for s in sources]
+            lines.append(f"| {t} | {name} | " + " | ".join(
+                f"{per[s][0]:.3f} / {per[s][1]:.3f}" for s in sources)
+                + f" | {min(kept):.3f} | {np.mean(removed):.3f} |")
+    return "\n".join(lines) + "\n"
