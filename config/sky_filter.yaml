@@ -1,8 +1,9 @@
 # Default parameters of the sky_filter node (loaded by launch/sky_filter.launch.py); every
 # parameter is described in docs/topics-and-parameters.md.
-# sky_threshold is not set here: its default is the operating threshold recorded in the model
-# file, and it follows the model when the model changes. Set it to override (0..1; higher
-# removes fewer keypoints). orb.patch_size and orb.score_type are read from the model file.
+# sky_threshold and mask.threshold are not set here: their defaults are the no-harm operating
+# thresholds recorded in the model file, and they follow the model when the model changes. Set
+# them to override (0..1; higher removes less). orb.patch_size and orb.score_type are read from
+# the model file.
 # "/**": every node given this file, in any namespace. ROS 2 matches a section to the node's full
 # name, so a section keyed "sky_filter" would be ignored, silently, by /front/sky_filter.
 /**:
@@ -27,7 +28,6 @@
       mask_file: ""
       margin: 8.0
     mask:
-      threshold: 0.9          # a grid cell with mask P(sky) >= this is sky in ~/mask (no harm)
       dilate_px: 0            # grow the masked sky by this many pixels (docs/masks.md)
       keypoint_votes: 0       # 0: the cell forest alone (the same mask on every route, no ORB for
                               # it); N: a cell with >= N keypoints, >= keypoint_share sky, is sky

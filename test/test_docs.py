@@ -48,7 +48,8 @@ def test_parameter_table_ranges_are_the_declared_ones():
 
 def test_every_parameter_is_in_the_default_yaml_or_comes_from_the_model():
     values = parameters.read_yaml(ROOT / "config" / "sky_filter.yaml")
-    assert set(values) | {"sky_threshold"} == {s.name for s in parameters.SPECS}
+    assert set(values) | set(parameters.MODEL_OWNED) == {s.name for s in parameters.SPECS}
+    assert not set(values) & set(parameters.MODEL_OWNED)  # set there, they would not follow
 
 
 def test_every_topic_the_node_uses_is_documented():

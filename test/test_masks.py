@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -44,7 +46,7 @@ def test_mask_shape_values_and_field_of_view(sky_filter, fisheye_frames):
 
 def test_dilation_only_grows_the_sky(sky_filter, fisheye_frames):
     image, _ = fisheye_frames[0]
-    masks = {d: sky_filter.reconfigure(mask=MaskSettings(dilate_px=d)).process(
+    masks = {d: sky_filter.reconfigure(mask=replace(sky_filter.settings.mask, dilate_px=d)).process(
         image, with_mask=True).usable for d in (0, 4, 16)}
     assert np.all(masks[4][masks[0] == 0] == 0) and np.all(masks[16][masks[4] == 0] == 0)
     assert (masks[0] == 0).sum() < (masks[4] == 0).sum() < (masks[16] == 0).sum()
@@ -162,8 +164,9 @@ def test_keypoint_votes_mark_cells_the_keypoints_call_sky():
 
 
 def test_keypoint_votes_only_add_sky(sky_filter, fisheye_frames):
-    alone = sky_filter.reconfigure(mask=MaskSettings(keypoint_votes=0))
-    voting = sky_filter.reconfigure(mask=MaskSettings(keypoint_votes=4), sky_threshold=0.5)
+    alone = sky_filter.reconfigure(mask=replace(sky_filter.settings.mask, keypoint_votes=0))
+    voting = sky_filter.reconfigure(mask=replace(sky_filter.settings.mask, keypoint_votes=4),
+                                    sky_threshold=0.5)
     for image, _ in fisheye_frames:
         voted = voting.process(image, with_mask=True).usable
         plain = alone.process(image, with_mask=True).usable

@@ -16,7 +16,6 @@ from ros_helpers import NODE, Collector, FrameSender, get_parameters, image_msg,
 from sensor_msgs.msg import Image
 
 from sky_filter_ros.errors import SettingsError
-from sky_filter_ros.filter.dense_mask import MaskSettings
 from sky_filter_ros.filter.fov import detect_fov
 from sky_filter_ros.filter.fov_consensus import VOTE_EVERY, VOTES
 from sky_filter_ros.filter.pipeline import SkyFilter
@@ -299,7 +298,8 @@ def test_start_values_are_read_by_the_rules_of_every_settings_reader(ros, start_
     for name, meant in (("sky_treshold", "sky_threshold"), ("orb.nfeatures", "orb.n_features")):
         assert f"parameter {name!r} was given, but this node has no such parameter and ignores " \
                f"it: did you mean {meant!r}?" in node.output(), node.output()
-    assert "frame_rate" not in node.output() and "(threshold 0.50)" in node.output()
+    own = SkyFilter.load().settings.sky_threshold  # the model's own: the misspelt one is ignored
+    assert "frame_rate" not in node.output() and f"(threshold {own:.2f})" in node.output()
     node.stop()
     with pytest.raises(SettingsError, match="'sky_treshold' \\(did you mean 'sky_threshold'"):
         parameters.read_yaml(typos)
@@ -398,7 +398,7 @@ def test_masks_masked_image_and_camera_info_over_dds(ros, start_node, fisheye_fr
     assert set_parameters(ros, {"mask.dilate_px": 8})[0].successful
     assert not set_parameters(ros, {"mask.dilate_px": 65})[0].successful
     sender.send(image_msg(image, 4005), collectors=(masks,))
-    grown = reference.reconfigure(mask=MaskSettings(dilate_px=8)).process(
+    grown = reference.reconfigure(mask=replace(reference.settings.mask, dilate_px=8)).process(
         image, with_mask=True).usable
     got = image_conversion.image_to_array(masks.find(lambda m: m.header.stamp.sec == 4005))
     np.testing.assert_array_equal(got, grown)
@@ -557,8 +557,9 @@ def test_auto_model_runs_the_mono_model_on_mono8_frames_and_says_so(ros, start_n
 
 
 def test_a_model_changed_at_run_time_brings_its_own_threshold(ros, start_node):
-    """The bug: started on the default model (0.50), set to the mono model (0.55), the node
-    kept 0.50. An unset threshold is the model's own and follows it; a set one stays."""
+    """The bug: started on the default model, set to the mono model, the node kept the
+    default's threshold. An unset threshold is the model's own and follows it; a set one
+    stays."""
     from sky_filter_ros.filter import model
     from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH, MONO_MODEL_PATH
 
@@ -569,18 +570,40 @@ def test_a_model_changed_at_run_time_brings_its_own_threshold(ros, start_node):
     assert get_parameters(ros, ["sky_threshold"])["sky_threshold"][1] == pytest.approx(default_t)
     assert set_parameters(ros, {"model": "mono"})[0].successful
     assert get_parameters(ros, ["sky_threshold"])["sky_threshold"][1] == pytest.approx(mono_t)
-    assert node.wait_for_line(f"(threshold {mono_t:.2f}, the model's own)"), node.output()
+    assert node.wait_for_line(f"(threshold {mono_t:.2f}, the model's own;"), node.output()
     assert set_parameters(ros, {"model": "default"})[0].successful
     assert get_parameters(ros, ["sky_threshold"])["sky_threshold"][1] == pytest.approx(default_t)
     # a value the user set stays through a model change
     assert set_parameters(ros, {"sky_threshold": 0.7})[0].successful
     assert set_parameters(ros, {"model": "mono"})[0].successful
     assert get_parameters(ros, ["sky_threshold"])["sky_threshold"][1] == pytest.approx(0.7)
-    assert node.wait_for_line("(threshold 0.70, as set)"), node.output()
+    assert node.wait_for_line("(threshold 0.70, as set;"), node.output()
     node.stop()
     node = start_node(["-p", "sky_threshold:=0.6"])  # given at start: stays too
     assert set_parameters(ros, {"model": "mono"})[0].successful
     assert get_parameters(ros, ["sky_threshold"])["sky_threshold"][1] == pytest.approx(0.6)
+
+
+def test_the_mask_threshold_is_the_models_own_until_set(ros, start_node):
+    """mask.threshold, like sky_threshold, is the model file's no-harm point while nobody set
+    it, and follows a model change; a value set stays."""
+    from sky_filter_ros.filter import model
+    from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH, MONO_MODEL_PATH
+
+    default_t = model.load(DEFAULT_MODEL_PATH).mask_operating_threshold
+    mono_t = model.load(MONO_MODEL_PATH).mask_operating_threshold
+    assert abs(default_t - mono_t) > 0.01  # the shipped masks differ, or this proves nothing
+    start_node()
+
+    def mask_threshold() -> float:
+        return get_parameters(ros, ["mask.threshold"])["mask.threshold"][1]
+
+    assert mask_threshold() == pytest.approx(default_t)
+    assert set_parameters(ros, {"model": "mono"})[0].successful
+    assert mask_threshold() == pytest.approx(mono_t)
+    assert set_parameters(ros, {"mask.threshold": 0.6})[0].successful
+    assert set_parameters(ros, {"model": "default"})[0].successful
+    assert mask_threshold() == pytest.approx(0.6)
 
 
 def test_settings_the_model_fixes_are_refused_with_the_reason(ros, start_node):
@@ -688,4 +711,4 @@ def test_shipped_yaml_applies_in_a_namespace_and_a_section_that_does_not_is_name
     node = start_node(["--params-file", str(root_keyed)])
     assert f"parameters file {root_keyed}: its section 'sky_filter' is not applied to this " \
            "node /test/sky_filter" in node.output(), node.output()
-    assert "(threshold 0.50)" in node.output()
+    assert f"(threshold {SkyFilter.load().settings.sky_threshold:.2f})" in node.output()

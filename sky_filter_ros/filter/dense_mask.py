@@ -48,7 +48,9 @@ CELL_FEATURE_NAMES: tuple[str, ...] = tuple(
 class MaskSettings:
     """How the cell probabilities become the published mask."""
 
-    threshold: float = setting(0.9, "a cell with mask P(sky) >= this is sky in ~/mask",
+    threshold: float = setting(0.5, "a cell with mask P(sky) >= this is sky in ~/mask; "
+                               "default: the mask's operating threshold recorded in the model "
+                               "file (its no-harm point)",
                                low=0.0, high=1.0)
     dilate_px: int = setting(0, "grow the sky region of ~/mask by this many pixels (excludes "
                              "keypoints whose patch reaches into sky; costs non-sky keypoints "

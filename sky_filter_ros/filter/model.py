@@ -270,6 +270,12 @@ class ModelFile:
         return float(self.metadata.get("operating_threshold", 0.5))
 
     @property
+    def mask_operating_threshold(self) -> float:
+        """The ``mask.threshold`` training chose for the mask forest: its no-harm point (0.5
+        when it recorded none)."""
+        return float(self.mask_metadata.get("operating_threshold", 0.5))
+
+    @property
     def input_kind(self) -> str:
         """``colour``, or ``mono`` for a model trained on greyscale frames."""
         return str(self.metadata.get("training_data", {}).get("input", "colour"))

@@ -221,13 +221,15 @@ class SkyFilter:
              **orb_settings: Any) -> SkyFilter:
         """Load a model file (the shipped one when ``path`` is empty) with these settings.
 
-        ``sky_threshold`` defaults to the operating threshold recorded in the model file.
+        ``sky_threshold`` and ``mask.threshold`` are the operating thresholds recorded in the
+        model file (``sky_threshold`` unless given).
         """
         path = Path(path) if path else DEFAULT_MODEL_PATH
         m = model.load(path)
         threshold = m.operating_threshold if sky_threshold is None else sky_threshold
         settings = FilterSettings(OrbSettings(**orb_settings), fov or FovSettings(),
-                                  float(threshold), max_image_pixels)
+                                  float(threshold), max_image_pixels,
+                                  MaskSettings(threshold=m.mask_operating_threshold))
         return cls(m, settings, str(path))
 
     def reconfigure(self, settings: FilterSettings | None = None,

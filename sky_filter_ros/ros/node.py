@@ -110,9 +110,9 @@ class SkyFilterNode(Node):
         for spec in parameters.SPECS:
             self._declare(spec, spec.default)
         # a threshold nobody gave follows the model (its own operating point), also when the
-        # model changes at run time; one that was given stays
-        self._threshold_is_models = overrides.get("sky_threshold") is None
-        self._threshold_appended = False  # set by _pre_set: sky_threshold added for the model
+        # model changes at run time; one that was given stays (parameters.MODEL_OWNED)
+        self._follows_model = {n for n in parameters.MODEL_OWNED if overrides.get(n) is None}
+        self._appended: set[str] = set()  # set by _pre_set: the new model's own values added
         self._fixed_appended = False  # set by _pre_set: the new model's fixed ORB settings
         self._internal_set = False  # set while the node sets its own parameters
         # what ``model: auto`` chooses for: the kind of the frames last seen (colour at start)
@@ -122,13 +122,13 @@ class SkyFilterNode(Node):
             self.get_logger().warning(
                 f"parameter {name!r} was given, but this node has no such parameter and ignores "
                 f"it" + (f": did you mean {close!r}?" if close else ""))
-        self.config = self._config(self._values(), None, self._threshold_is_models)
+        self.config = self._config(self._values(), None, self._follows_model)
         load_ms = (time.perf_counter() - started) * 1e3  # the model is read by _config
         for spec in parameters.SHOWN_FIXED:  # what the model fixes, shown, never set
             self.declare_parameter(spec.name, parameters.fixed_values(self.config.filter.model)
                                    [spec.name], _descriptor(spec))
-        if self._threshold_is_models:  # the parameter shows the threshold in use
-            self._set_own({"sky_threshold": self.config.filter.settings.sky_threshold})
+        if self._follows_model:  # the parameters show the thresholds in use
+            self._set_own(self._model_values(self.config.filter.model))
         self._opencv_threads = parameters.apply_opencv_threads(self._values())
         self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -222,7 +222,7 @@ class SkyFilterNode(Node):
             value = p.value if spec is None else coerced(spec.type, p.value)
             out.append(p if value is p.value else Parameter(p.name, value=value))
         names = {p.name for p in out}
-        self._threshold_appended = False
+        self._appended = set()
         self._fixed_appended = False
         if "model" not in names:
             return out
@@ -233,10 +233,16 @@ class SkyFilterNode(Node):
             return out  # refused with its reason by _on_set_parameters
         out.extend(Parameter(k, value=v) for k, v in parameters.fixed_values(new).items())
         self._fixed_appended = True
-        if "sky_threshold" not in names and self._threshold_is_models:
-            out.append(Parameter("sky_threshold", value=float(new.operating_threshold)))
-            self._threshold_appended = True
+        for name, value in self._model_values(new).items():
+            if name not in names:
+                out.append(Parameter(name, value=value))
+                self._appended.add(name)
         return out
+
+    def _model_values(self, model_file: Any) -> dict[str, float]:
+        """The model's own values of the parameters that follow it (nobody set them)."""
+        return {name: own(model_file) for name, own in parameters.MODEL_OWNED.items()
+                if name in self._follows_model}
 
     def _set_own(self, values: dict[str, Any]) -> None:
         """Set parameters of the node's own accord (the threshold that follows the model)."""
@@ -250,10 +256,10 @@ class SkyFilterNode(Node):
         return {s.name: self.get_parameter(s.name).value for s in parameters.SPECS}
 
     def _config(self, values: dict[str, Any], current: SkyFilter | None,
-                threshold_from_model: bool) -> NodeConfig:
+                from_model: set[str]) -> NodeConfig:
         """The configuration for these parameter values; raises, changing nothing, if invalid."""
         return NodeConfig(parameters.build_filter(values, current, self._input_kind,
-                                                  threshold_from_model),
+                                                  from_model),
                           bool(values["publish_sky_keypoints"]),
                           bool(values["publish_image_masked"]))
 
@@ -269,23 +275,23 @@ class SkyFilterNode(Node):
                 return SetParametersResult(successful=False, reason=f"unknown parameter {p.name}")
             values[p.name] = p.value
         names = {p.name for p in params}
-        user_threshold = ("sky_threshold" in names and not self._threshold_appended
-                          and not self._internal_set)
-        from_model = self._threshold_is_models and not user_threshold
+        user_set = set() if self._internal_set else \
+            (names & set(parameters.MODEL_OWNED)) - self._appended
+        from_model = self._follows_model - user_set
         try:
             config = self._config(values, self.config.filter, from_model)
         except (SettingsError, ModelError) as exc:
             self.get_logger().warning(f"parameter change refused: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
         self.config = config  # one assignment: the next frame sees all of it
-        if user_threshold:
-            self._threshold_is_models = False
+        self._follows_model = from_model
         if "model" in names:
             f = config.filter
+            whose = "the model's own" if "sky_threshold" in from_model else "as set"
             self.get_logger().info(
                 f"model {f.model.model_id} from {f.model_path} (threshold "
-                f"{f.settings.sky_threshold:.2f}"
-                f"{', the model' + chr(39) + 's own' if from_model else ', as set'})")
+                f"{f.settings.sky_threshold:.2f}, {whose}; mask.threshold "
+                f"{f.settings.mask.threshold:.2f})")
         if "opencv_threads" in names:
             self._opencv_threads = parameters.apply_opencv_threads(values)
         return SetParametersResult(successful=True)
@@ -299,7 +305,7 @@ class SkyFilterNode(Node):
         previous, self._input_kind = self._input_kind, kind
         try:
             self.config = self._config(self._values(), self.config.filter,
-                                       self._threshold_is_models)
+                                       self._follows_model)
         except (SettingsError, ModelError) as exc:
             self._input_kind = previous
             self._warn_now_and_then("auto_model", f"model auto: cannot switch to the {kind} "
@@ -311,8 +317,7 @@ class SkyFilterNode(Node):
             f"model auto: {what} frames, so the {kind} model {f.model.model_id} "
             f"(threshold {f.settings.sky_threshold:.2f}); set the model parameter to choose")
         shown: dict[str, Any] = parameters.fixed_values(f.model)
-        if self._threshold_is_models:
-            shown["sky_threshold"] = f.settings.sky_threshold
+        shown.update(self._model_values(f.model))
         self._set_own(shown)
 
     # ---- input --------------------------------------------------------------------------
@@ -523,7 +528,11 @@ class SkyFilterNode(Node):
             "model": (f"auto: {self._auto_reason or 'default model for colour frames'}"
                       if self.get_parameter("model").value == "auto"
                       else str(self.get_parameter("model").value)),
-            "sky_threshold_source": "model" if self._threshold_is_models else "set",
+            "sky_threshold_source": "model" if "sky_threshold" in self._follows_model
+                                    else "set",
+            "mask_threshold": f"{f.settings.mask.threshold:.3f}",
+            "mask_threshold_source": "model" if "mask.threshold" in self._follows_model
+                                     else "set",
             "field_of_view": snap.last_fov or "none yet",
             "field_of_view_uncertain": self._fov_doubt or "no",
             "frames_dropped": str(snap.dropped_total),

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Collection, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +36,13 @@ from sky_filter_ros.settings.spec import Spec, from_values, specs_of
 NODE_NAME = "sky_filter"
 
 _filter_specs = {s.name: s for s in specs_of(FilterSettings)}
+_mask_specs = {s.name: s for s in specs_of(MaskSettings, "mask.")}
+#: parameters whose default is the model file's own value: until a value is set they hold it,
+#: and follow the model when ``model`` changes (a value set at start or later stays)
+MODEL_OWNED: dict[str, Callable[[model.ModelFile], float]] = {
+    "sky_threshold": lambda m: float(m.operating_threshold),
+    "mask.threshold": lambda m: float(m.mask_operating_threshold),
+}
 SPECS: tuple[Spec, ...] = (
     Spec("model", "auto", str, "the model: auto (default for colour frames, mono for mono8 / "
          "mono16 ones), " + ", ".join(SHIPPED_MODELS) + ", or the path of a model file"),
@@ -44,7 +51,8 @@ SPECS: tuple[Spec, ...] = (
     dataclasses.replace(_filter_specs["sky_threshold"], default=None),
     *specs_of(OrbSettings, "orb."),
     *specs_of(FovSettings, "fov."),
-    *specs_of(MaskSettings, "mask."),
+    *(dataclasses.replace(spec, default=None) if spec.name in MODEL_OWNED else spec
+      for spec in _mask_specs.values()),
     *specs_of(CameraSettings, "camera."),
     Spec("publish_sky_keypoints", False, bool, "also publish the removed keypoints on "
          "~/sky_keypoints"),
@@ -136,19 +144,21 @@ def check_all(values: Mapping[str, Any]) -> str | None:
 
 
 def filter_settings(values: Mapping[str, Any], model_file: model.ModelFile,
-                    threshold_from_model: bool = False) -> FilterSettings:
+                    from_model: Collection[str] = ()) -> FilterSettings:
     """FilterSettings from parameter values for this model (missing ones take their defaults,
-    the ORB settings of :data:`FIXED_BY_MODEL` the model's own); SettingsError naming the
-    first value that is unknown, out of range or inconsistent.
+    the ORB settings of :data:`FIXED_BY_MODEL` and the unset ones of :data:`MODEL_OWNED` the
+    model's own); SettingsError naming the first value that is unknown, out of range or
+    inconsistent.
 
-    ``threshold_from_model``: the model's operating threshold, whatever ``sky_threshold``
-    holds (a node whose threshold nobody set follows its model)."""
+    ``from_model``: names of :data:`MODEL_OWNED` that take the model's value whatever they
+    hold (a node whose threshold nobody set follows its model)."""
     reason = check_all(values)
     if reason:
         raise SettingsError(reason)
     flat = dict(values)
-    if threshold_from_model or flat.get("sky_threshold") is None:
-        flat["sky_threshold"] = float(model_file.operating_threshold)
+    for name, own in MODEL_OWNED.items():
+        if name in from_model or flat.get(name) is None:
+            flat[name] = own(model_file)
     trained = model_file.metadata.get("orb", {})
     fixed = {name[4:]: trained[name[4:]] for name in FIXED_BY_MODEL if name[4:] in trained}
     settings = dataclasses.replace(from_values(FilterSettings, flat),
@@ -162,7 +172,7 @@ def filter_settings(values: Mapping[str, Any], model_file: model.ModelFile,
 
 
 def build_filter(values: Mapping[str, Any], current: SkyFilter | None = None,
-                 input_kind: str = "colour", threshold_from_model: bool = False) -> SkyFilter:
+                 input_kind: str = "colour", from_model: Collection[str] = ()) -> SkyFilter:
     """The SkyFilter for these parameter values: what the node and the command line both run.
 
     ``input_kind`` (colour, mono): the frames ``model: auto`` chooses for. The model file is
@@ -179,7 +189,7 @@ def build_filter(values: Mapping[str, Any], current: SkyFilter | None = None,
     else:
         model_file = load_model(path)
     settings = filter_settings({k: v for k, v in values.items() if k != "model"}, model_file,
-                               threshold_from_model)
+                               from_model)
     if current is not None:
         return current.reconfigure(settings, model_file=model_file, model_path=path)
     return SkyFilter(model_file, settings, path)

@@ -319,9 +319,12 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
         _worst_frames_figure(report_dir / "mask_worst_frames.jpg", gallery)
     rng = np.random.default_rng(seed)
     check_x = x[rng.choice(len(x), min(64, len(x)), replace=False)]
+    # the mask's own operating point: its no-harm threshold when the sources were left out
+    operating = float(summary.get("no_harm_threshold", settings.threshold))
     meta = {"schema": dense_mask.CELL_SCHEMA, "feature_names": list(CELL_FEATURE_NAMES),
             "cell_px": dense_mask.CELL_PX, "hyperparameters": params,
-            "training_cells": int(len(y)), "validation_groups": sorted(validation)}
+            "training_cells": int(len(y)), "validation_groups": sorted(validation),
+            "operating_threshold": operating}
     digest = model.with_mask(model_in, model_out, forest, meta,
                              (check_x, estimator.predict_proba(check_x)[:, 1]))
     summary["model"] = {"path": str(model_out), "sha256": digest, "n_trees": forest.n_trees,
