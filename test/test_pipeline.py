@@ -407,7 +407,8 @@ def test_the_mono_model_sees_colour_frames_as_a_greyscale_camera_would(fisheye_f
 
     from sky_filter_ros.filter.pipeline import MONO_MODEL_PATH
 
-    f = SkyFilter.load(MONO_MODEL_PATH)
+    # a threshold below the no-harm one, so that these frames have sky calls to compare
+    f = SkyFilter.load(MONO_MODEL_PATH, sky_threshold=0.6)
     assert f.model.input_kind == "mono" and f.has_mask
     assert SkyFilter.load().model.input_kind == "colour"
     image = fisheye_frames[0][0]
@@ -461,8 +462,14 @@ def test_the_model_parameter_chooses_a_shipped_model_by_name_or_a_file_by_path(t
     assert parameters.build_filter({"model": "mono", "sky_threshold": 0.3}).settings \
         .sky_threshold == 0.3
     assert parameters.build_filter({"model": "mono", "sky_threshold": 0.3},
-                                   threshold_from_model=True).settings.sky_threshold == \
+                                   from_model={"sky_threshold"}).settings.sky_threshold == \
         f.model.operating_threshold
+    # the mask's threshold likewise: the model file's own no-harm point unless one is given
+    assert f.settings.mask.threshold == f.model.mask_operating_threshold
+    both = parameters.build_filter({"model": "mono", "sky_threshold": 0.3,
+                                    "mask.threshold": 0.4}, from_model={"mask.threshold"})
+    assert both.settings.sky_threshold == 0.3
+    assert both.settings.mask.threshold == f.model.mask_operating_threshold
 
 
 def test_orb_settings_the_features_need_come_from_the_model_and_are_refused_as_parameters():
