@@ -423,8 +423,10 @@ def _balancing_words(balancing: dict | None) -> str:
     if not balancing.get("per_source", True):
         words = "balanced on the pooled set by undersampling"
     elif balancing.get("equal_sources"):
+        small = int(balancing.get("small_source_rows") or 0)
         words = ("balanced per source by undersampling, every source giving as many rows per "
-                 "class as the smallest class of any source")
+                 "class as the smallest class of any source" +
+                 (f" with at least {small} (a smaller source gives all it has)" if small else ""))
     else:
         words = "balanced per source by undersampling, each source as many as it has"
     cap = balancing.get("per_class")
@@ -498,9 +500,10 @@ def model_card(summary: dict) -> str:
                      f"features `{mask['schema']}`): {mask['n_trees']} trees of depth "
                      f"{mask['depth']} {mask['hyperparameters']}, trained by "
                      "`sky-filter-train mask` on the same data and grouped split (validation "
-                     f"groups {', '.join(mask['validation_groups'])}); its accuracy per source, "
-                     "seen and left out: "
-                     f"`{mask_report}`.")
+                     f"groups {', '.join(mask['validation_groups'])}); operating threshold "
+                     f"(the node's default `mask.threshold`, its no-harm point) "
+                     f"{float(mask.get('operating_threshold', 0.5)):.2f}; its accuracy per "
+                     f"source, seen and left out: `{mask_report}`.")
     lines += [f"- Predict time {summary['predict_ms_per_2000']:.2f} ms per 2000 keypoints "
               "(numpy, one thread, measured when the model was trained; today's cost per "
               "frame: docs/speed.md). Full report: "
