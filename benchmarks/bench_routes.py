@@ -10,7 +10,8 @@ its own process on a private domain with the Fast DDS profile, publishes real fr
 source of ``--data`` (four per source, resized to 1280x966, colour) and measures:
 
 - **node CPU per frame**: the node process's user + system time over the frames it processed
-  (its own count, from /diagnostics), every thread;
+  (its own count, from /diagnostics), every thread; ``receive_only`` is the floor, a bare rclpy
+  node that only takes each frame, which any Python node receiving these frames pays;
 - **latency**: from publishing a frame to receiving the route's output for it (matched by
   stamp), p50 and p95, on this process's clock;
 - **ORB alone**: CPU time of ``ORB_create(2000).detectAndCompute`` on the same frames' grey
@@ -51,6 +52,7 @@ from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
 SIZE = (1280, 966)
 #: what a consumer of each kind subscribes to
 ROUTES = {
+    "receive_only": [],
     "mask": [("~/mask", Image)],
     "image_masked": [("~/image_masked", Image)],
     "keypoints": [("~/keypoints", PointCloud2)],
@@ -107,11 +109,27 @@ class Receiver:
             self.arrived.setdefault(key, now)
 
 
+#: the floor: a bare rclpy node that only takes each frame (no processing, nothing published),
+#: what any Python node receiving these frames over the same DDS pays
+RECEIVE_ONLY = """
+import rclpy
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+rclpy.init()
+node = rclpy.create_node("sky_filter")
+node.get_logger().info("ready in 0 ms")
+node.create_subscription(Image, "image", lambda msg: None, qos_profile_sensor_data)
+rclpy.spin(node)
+"""
+
+
 def run_route(route: str, rate: float, seconds: float, frames: list,
               node_bin: str) -> dict[str, float]:
     env = local_dds.environment(DOMAIN)
-    proc = subprocess.Popen([node_bin, "--ros-args", "-p", "publish_image_masked:=true"],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    command = ([sys.executable, "-c", RECEIVE_ONLY] if route == "receive_only" else
+               [node_bin, "--ros-args", "-p", "publish_image_masked:=true"])
+    proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
     lines: list[str] = []
     threading.Thread(target=lambda: [lines.append(x.rstrip()) for x in proc.stdout],
                      daemon=True).start()
@@ -159,11 +177,13 @@ def run_route(route: str, rate: float, seconds: float, frames: list,
         time.sleep(max(0.0, t0 + sent / rate - time.monotonic()))
     time.sleep(1.2)  # the last frames' outputs, and a diagnostics tick
     cpu = cpu_seconds(proc.pid) - cpu_start
-    done = processed() - before_frames
+    # the bare receiver reports nothing: every frame sent counts as taken (shared memory on
+    # one machine loses none at these rates)
+    done = sent if route == "receive_only" else processed() - before_frames
     latencies = []
     for key, t in sent_at.items():
         got = [r.arrived.get(key) for r in receivers]
-        if all(g is not None for g in got):
+        if got and all(g is not None for g in got):
             latencies.append((max(got) - t) * 1e3)  # type: ignore[type-var]
     proc.terminate()
     proc.wait(10)

@@ -56,39 +56,55 @@ def _smooth_fill(image: np.ndarray, masked8: np.ndarray) -> np.ndarray:
 
 
 def _ramp_lut(feather: int) -> np.ndarray:
-    """The fill's weight by depth into the masked region (1 = the pixel next to a kept one),
-    a smoothstep rising over ``feather`` pixels; from ``feather`` on the fill alone."""
-    t = np.minimum(np.arange(256, dtype=np.float32) / max(feather, 1), 1.0)
-    return (t * t * (3.0 - 2.0 * t)).astype(np.float32)
+    """The fill's weight (0-255) by depth into the masked region in pixels, a smoothstep
+    rising over ``feather`` pixels; from ``feather`` on the fill alone."""
+    t = np.minimum(np.arange(1024, dtype=np.float32) / max(feather, 1), 1.0)
+    return np.rint(255.0 * t * t * (3.0 - 2.0 * t)).astype(np.uint8)
 
 
 _ALPHA = _ramp_lut(FEATHER_PX)
 
 
+def _fill_weight(masked8: np.ndarray) -> np.ndarray:
+    """uint8 0-255 per pixel: the fill's weight, 0 on every kept pixel and rising over
+    FEATHER_PX pixels into the masked region. The depth is measured on the quarter-size grid
+    (a quarter pixel is masked when all 16 of its pixels are), which costs a sixteenth of a
+    full-size distance transform, and the ramp is interpolated up."""
+    height, width = masked8.shape
+    _, full_q = cv2.threshold(downsample(masked8, 4), 254, 255, cv2.THRESH_BINARY)
+    # full-size pixels from the kept region: a quarter pixel's centre lies 2 px inside it
+    # (a frame masked whole has no kept pixel: its distances are huge, the weight full)
+    depth_q = np.minimum(cv2.distanceTransform(full_q, cv2.DIST_L2, 3), 256.0) * 4.0 + 2.0
+    weight_q = _ALPHA[np.minimum(depth_q, len(_ALPHA) - 1).astype(np.intp)]
+    weight = cv2.resize(weight_q, (full_q.shape[1] * 4, full_q.shape[0] * 4),
+                        interpolation=cv2.INTER_LINEAR)[:height, :width]
+    if weight.shape != (height, width):  # the rows / columns past the last whole quarter
+        weight = cv2.copyMakeBorder(weight, 0, height - weight.shape[0], 0,
+                                    width - weight.shape[1], cv2.BORDER_REPLICATE)
+    return cv2.bitwise_and(weight, masked8)
+
+
 def apply(image: np.ndarray, usable: np.ndarray) -> np.ndarray:
     """``image`` (HxW or HxWxC, uint8 or uint16) with pixels where ``usable`` == 0 filled.
 
-    The fill is copied onto every masked pixel, then the masked pixels less than FEATHER_PX
-    from the kept region (city-block distance, one distance transform) are blended back
-    towards the image: only that thin ring is blended, the rest is a masked copy."""
+    Only the bounding box of the masked pixels is blended (a car camera's sky is the top of
+    the frame); every kept pixel is the input's own."""
     masked8 = cv2.compare(usable, 0, cv2.CMP_EQ)
     if not cv2.countNonZero(masked8):
         return image.copy()
     fill = _smooth_fill(image, masked8)
+    weight = _fill_weight(masked8)
+    x, y, w, h = cv2.boundingRect(masked8)
     out = image.copy()
-    cv2.copyTo(fill, masked8, out)
-    depth = cv2.distanceTransform(masked8, cv2.DIST_L1, 3)
-    ring = cv2.findNonZero(cv2.inRange(depth, 0.5, FEATHER_PX - 0.5))  # far faster than numpy
-    if ring is None:
+    box = (slice(y, y + h), slice(x, x + w))
+    a = weight[box].astype(np.float32) * np.float32(1.0 / 255.0)
+    if image.dtype == np.uint8:  # OpenCV blends 8-bit images in one pass
+        out[box] = cv2.blendLinear(fill[box], image[box], a, 1.0 - a)
         return out
-    index = ring[:, 0, 1].astype(np.intp) * image.shape[1] + ring[:, 0, 0]
-    alpha = _ALPHA[depth.ravel()[index].astype(np.intp)]
-    channels = image.shape[2] if image.ndim == 3 else 1
-    src = image.reshape(-1, channels)[index].astype(np.float32)
-    filled = fill.reshape(-1, channels)[index].astype(np.float32)
-    mixed = np.rint(src + alpha[:, None] * (filled - src))
+    a3 = a[:, :, None] if image.ndim == 3 else a
+    mixed = image[box].astype(np.float32) * (1.0 - a3) + fill[box].astype(np.float32) * a3
     info = np.iinfo(image.dtype)
-    out.reshape(-1, channels)[index] = np.clip(mixed, info.min, info.max)
+    out[box] = np.clip(np.rint(mixed), info.min, info.max).astype(image.dtype)
     return out
 
 
