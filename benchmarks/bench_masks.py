@@ -139,13 +139,15 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--quality-limit", type=int, default=0)
     ap.add_argument("--no-quality", action="store_true")
+    ap.add_argument("--no-cost", action="store_true", help="the quality part only (its figures "
+                    "do not depend on the machine's load)")
     ap.add_argument("--json")
     args = ap.parse_args()
     report: dict[str, object] = {"cost_ms_1280x966": {}, "quality": {}}
     print("cost at 1280x966, one thread, median ms per frame")
     print(f"{'source':18} {'ORB alone':>10} {'mask route':>11} {'keypoint path':>14} "
           f"{'+ mask':>7} {'mask msgs':>10} {'masked image':>13}")
-    for source in SOURCES:
+    for source in () if args.no_cost else SOURCES:
         frames, _ = load_frames(source, args.frames)
         frames = [cv2.resize(im, (1280, 966), interpolation=cv2.INTER_AREA) for im in frames]
         c = cost(frames, args.repeats)

@@ -399,7 +399,9 @@ def test_the_mask_judged_in_training_is_the_mask_the_node_makes():
     judge = mask.KeypointJudge(shipped.ensemble, features.column_indices(shipped.feature_names),
                                shipped.operating_threshold)
     frames = [mask.Frame(i, None, None, None) for i in items]
-    counts = mask.judge(frames, shipped.mask, OrbSettings(), (0,), MaskSettings(), judge)[0]
+    # at the model's own mask threshold and without votes, as the node runs by default
+    settings = MaskSettings(threshold=shipped.mask_operating_threshold)
+    counts = mask.judge(frames, shipped.mask, OrbSettings(), (0,), settings, judge)[0]
     assert evaluate.evaluate_masks(SkyFilter.load(), items) == mask_scoring.summarise(counts)
 
 
