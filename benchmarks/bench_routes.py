@@ -1,7 +1,8 @@
 """What each output route costs in the live node over DDS, as a ratio to ORB alone.
 
     .venv/bin/python benchmarks/bench_routes.py [--data ../shared/data] [--seconds 12]
-        [--rates 10 30] [--routes mask image_masked keypoints all] [--out FILE.json]
+        [--rates 10 30] [--routes receive_only mask image_masked keypoints all]
+        [--opencv-threads N] [--out FILE.json]
 
 Most vSLAM stacks detect their own features and read only ``~/mask`` or ``~/image_masked``;
 the node computes only what its subscribers read (docs/speed.md). For each route (the topics
@@ -124,10 +125,11 @@ rclpy.spin(node)
 
 
 def run_route(route: str, rate: float, seconds: float, frames: list,
-              node_bin: str) -> dict[str, float]:
+              node_bin: str, opencv_threads: int | None = None) -> dict[str, float]:
     env = local_dds.environment(DOMAIN)
+    threads = [] if opencv_threads is None else ["-p", f"opencv_threads:={opencv_threads}"]
     command = ([sys.executable, "-c", RECEIVE_ONLY] if route == "receive_only" else
-               [node_bin, "--ros-args", "-p", "publish_image_masked:=true"])
+               [node_bin, "--ros-args", "-p", "publish_image_masked:=true", *threads])
     proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     lines: list[str] = []
@@ -206,7 +208,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rates", type=float, nargs="+", default=[10.0, 30.0])
     parser.add_argument("--routes", nargs="+", choices=list(ROUTES), default=list(ROUTES))
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--opencv-threads", type=int, help="the node's opencv_threads (and ORB "
+                        "alone's here); default: OpenCV's own, a thread per core")
     args = parser.parse_args(argv)
+    if args.opencv_threads is not None:
+        cv2.setNumThreads(args.opencv_threads)
     frames = frames_of(args.data)
     sources = sorted({s for s, _ in frames})
     print(f"{len(frames)} frames of {SIZE[0]}x{SIZE[1]} from {', '.join(sources)}")
@@ -217,7 +223,8 @@ def main(argv: list[str] | None = None) -> int:
         for rate in args.rates:
             for route in args.routes:
                 orb = orb_cpu_ms(frames)
-                r = run_route(route, rate, args.seconds, frames, node_bin)
+                r = run_route(route, rate, args.seconds, frames, node_bin,
+                              args.opencv_threads)
                 r.update(route=route, rate_hz=rate, orb_cpu_ms_per_frame=orb,
                          ratio_to_orb=r["node_cpu_ms_per_frame"] / orb)
                 rows.append(r)
@@ -231,6 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"frames": len(frames), "sources": sources,
+                                        "opencv_threads": args.opencv_threads,
                                         "size": list(SIZE), "cpu_count": os.cpu_count(),
                                         "rows": rows}, indent=1))
     return 0
