@@ -161,7 +161,9 @@ def no_harm_threshold(label: np.ndarray, probability: np.ndarray, source: np.nda
         return float(candidates[0])
     worst = np.min(np.stack(curves), axis=0)
     ok = np.flatnonzero(worst >= kept)
-    return float(candidates[ok[0]] if len(ok) else candidates[np.flatnonzero(worst == worst.max())[-1]])
+    if len(ok):
+        return float(candidates[ok[0]])
+    return float(candidates[np.flatnonzero(worst == worst.max())[-1]])
 
 
 def threshold_table(label: np.ndarray, probability: np.ndarray, source: np.ndarray,
