@@ -13,7 +13,7 @@ from helpers import RESEARCH, ROOT, SAMPLES, STUDY_COUNTS, console_script, study
 
 from research.studies import blur
 from sky_filter_ros.errors import DatasetError, SettingsError
-from sky_filter_ros.filter import features
+from sky_filter_ros.filter import features, model
 from sky_filter_training import extract, fit, samples
 from sky_filter_training.evaluation import datasets
 from sky_filter_training.evaluation.degrade import Degradation, motion_kernel
@@ -176,7 +176,8 @@ def test_blur_cli_with_the_shipped_recipe(tmp_path, tree_sample_store, blurred_s
     assert run.returncode == 0, run.stderr
     assert report.read_text() in run.stdout
     figures = json.loads(report.with_suffix(".json").read_text())
-    assert figures["threshold"] == 0.5 and figures["copies"] == "random-blur"
+    assert figures["threshold"] == model.load(SHIPPED).operating_threshold
+    assert figures["copies"] == "random-blur"
     sources = {"camvid", "fisheye_gnss_sky", "wsiseg_allsky"}
     assert set(figures["per_recipe"]) == {blur.SHARP, blur.WITH_COPIES}
     for recipe in figures["per_recipe"].values():
@@ -293,4 +294,5 @@ def test_the_shipped_blur_model_keeps_more_of_a_blurred_frames_non_sky_keypoints
         label = np.concatenate([s.label for s in scores])
         called = np.concatenate([s.model for s in scores])
         kept[name] = float((~called[~label]).mean())
-    assert kept["blur"] > kept["default"] + 0.05
+    # each at its no-harm threshold: the blur model throws away under half as many
+    assert 1.0 - kept["blur"] < 0.5 * (1.0 - kept["default"]), kept

@@ -93,9 +93,12 @@ def test_evaluate_cli_on_the_samples(tmp_path):
     assert summary["images"] == 8
     for method in ("model", "no_filter", "static_mask", "shen_wang"):
         assert method in summary["total"]
-    model_score = summary["per_source"]["fisheye_gnss_sky"]["model"]["all"]["balanced_accuracy"]
-    assert model_score > summary["per_source"]["fisheye_gnss_sky"]["static_mask"]["all"][
-        "balanced_accuracy"]
+    # do no harm: the model keeps more of the non-sky keypoints than a static mask, and still
+    # removes sky
+    model = summary["per_source"]["fisheye_gnss_sky"]["model"]["all"]
+    static = summary["per_source"]["fisheye_gnss_sky"]["static_mask"]["all"]
+    assert model["non_sky_kept_share"] > static["non_sky_kept_share"]
+    assert model["sky_removed_share"] > 0
     assert "total / model" in run.stdout
     # scored the way the shipped model learnt its labels, unless told otherwise
     assert summary["label_convention"] == SkyFilter.load().model.label_convention == "tree"

@@ -13,6 +13,7 @@ from helpers import RESEARCH, ROOT, SAMPLES, console_script, sample_rows
 
 from research.studies import few_shot
 from sky_filter_ros.errors import DatasetError, SettingsError
+from sky_filter_ros.filter import model as model_file
 from sky_filter_ros.filter.features import OrbSettings
 from sky_filter_training import extract, samples
 from sky_filter_training.evaluation import datasets
@@ -140,7 +141,8 @@ def test_few_shot_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):
     assert run.returncode == 0, run.stderr
     assert report.read_text() in run.stdout
     figures = json.loads(report.with_suffix(".json").read_text())
-    assert figures["threshold"] == 0.5
+    # the model file's own threshold (its recipe)
+    assert figures["threshold"] == model_file.load(SHIPPED).operating_threshold
     assert set(figures["per_source"]) == {"camvid", "fisheye_gnss_sky", "wsiseg_allsky"}
     assert figures["per_source"]["fisheye_gnss_sky"]["all"]["images"] == [2.0]
     assert figures["per_source"]["fisheye_gnss_sky"]["0"]["images"] == [0.0]

@@ -13,6 +13,7 @@ from helpers import RESEARCH, ROOT, STUDY_COUNTS, console_script, study_store
 
 from research.studies import forest_size
 from sky_filter_ros.errors import SettingsError
+from sky_filter_ros.filter import model as model_file
 from sky_filter_training import fit, samples
 
 pytestmark = pytest.mark.study  # a study's code (research/), not the product
@@ -70,7 +71,8 @@ def test_forest_size_cli_with_the_shipped_recipe(tmp_path, tree_sample_store):
     assert run.returncode == 0, run.stderr
     assert report.read_text() in run.stdout
     figures = json.loads(report.with_suffix(".json").read_text())
-    assert figures["threshold"] == 0.5
+    # the model file's own threshold (its recipe)
+    assert figures["threshold"] == model_file.load(SHIPPED).operating_threshold
     forests = figures["per_forest"]
     assert list(forests) == ["3 trees, depth 4, leaf 17", "3 trees, depth unlimited, leaf 1"]
     sources = {"camvid", "fisheye_gnss_sky", "wsiseg_allsky"}

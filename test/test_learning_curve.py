@@ -13,6 +13,7 @@ from helpers import RESEARCH, ROOT, STUDY_COUNTS, study_store
 
 from research.studies import learning_curve
 from sky_filter_ros.errors import SettingsError
+from sky_filter_ros.filter import model as model_file
 
 pytestmark = pytest.mark.study  # a study's code (research/), not the product
 
@@ -83,7 +84,8 @@ def test_learning_curve_cli_with_the_shipped_recipe(tmp_path, tree_sample_store)
     assert run.returncode == 0, run.stderr
     assert report.read_text() in run.stdout
     figures = json.loads(report.with_suffix(".json").read_text())
-    assert figures["threshold"] == 0.5
+    # the model file's own threshold (its recipe)
+    assert figures["threshold"] == model_file.load(SHIPPED).operating_threshold
     assert set(figures["per_axis"]) == set(learning_curve.AXES)
     held = {"camvid", "fisheye_gnss_sky", "wsiseg_allsky"}
     assert set(figures["per_axis"]["sources"]) == held

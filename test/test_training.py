@@ -293,6 +293,7 @@ def test_tiny_end_to_end_run(tmp_path):
 def test_tiny_mask_run_adds_a_mask_forest_and_keeps_the_keypoint_model(tmp_path):
     from sky_filter_ros.filter import model
     from sky_filter_ros.filter.pipeline import DEFAULT_MODEL_PATH
+    from sky_filter_training import mask
 
     out, report_dir = tmp_path / "with_mask.joblib", tmp_path / "mask_report"
     run = subprocess.run([console_script("sky-filter-train"), "mask", str(SAMPLES),
@@ -302,8 +303,10 @@ def test_tiny_mask_run_adds_a_mask_forest_and_keeps_the_keypoint_model(tmp_path)
                          timeout=600)
     assert run.returncode == 0, run.stderr
     summary = json.loads((report_dir / "mask_report.json").read_text())
-    assert set(summary["grouped"]) == {"0", "4"} and set(summary["leave_one_source_out"]) == \
-        {"0", "4"}
+    variants = {"0", "4", *(mask.threshold_key(t) for t in mask.THRESHOLDS)}
+    assert set(summary["grouped"]) == set(summary["leave_one_source_out"]) == variants
+    # the no-harm mask threshold: found on the left-out sources and written into the file
+    assert summary["no_harm_threshold"] in mask.THRESHOLDS
     held = summary["leave_one_source_out"]["0"]
     assert set(held) == {"camvid", "fisheye_gnss_sky", "wsiseg_allsky", "pooled"}
     assert held["pooled"]["frames"] == 8  # every sample judged once, by a forest without it
@@ -317,6 +320,8 @@ def test_tiny_mask_run_adds_a_mask_forest_and_keeps_the_keypoint_model(tmp_path)
     assert written.mask is not None and written.mask.n_trees <= 6
     assert summary["model"]["sha256"] == written.sha256
     f = SkyFilter.load(out)
+    assert written.mask_operating_threshold == summary["no_harm_threshold"]
+    assert f.settings.mask.threshold == summary["no_harm_threshold"]
     image, _, _ = load_sample(sample_rows()[0])
     assert f.has_mask and f.process(image, with_mask=True).usable.shape == image.shape[:2]
 

@@ -117,7 +117,8 @@ def _method_scores(label, predicted, distance) -> dict:
     return out
 
 
-def summarise(scores: list[ImageScore], fractions: dict[str, float]) -> dict:
+def summarise(scores: list[ImageScore], fractions: dict[str, float],
+              threshold: float | None = None) -> dict:
     def methods(part: list[ImageScore]) -> dict:
         label = np.concatenate([s.label for s in part])
         distance = np.concatenate([s.boundary_distance for s in part])
@@ -137,14 +138,15 @@ def summarise(scores: list[ImageScore], fractions: dict[str, float]) -> dict:
         out["per_source"][source] = methods([s for s in scores if s.source == source])
     for s in scores:
         out["per_image"][s.image_id] = methods([s])["model"]["all"]
-    out.update(threshold_trade_off(scores))
+    out.update(threshold_trade_off(scores, threshold))
     return out
 
 
-def threshold_trade_off(scores: list[ImageScore]) -> dict:
-    """Per source, the model's sky removed / non-sky kept over ``sky_threshold``, and the
-    lowest threshold that keeps 95% of its non-sky keypoints (the no-harm rule that chose the
-    shipped default): what to set for a camera whose frames a user has labelled."""
+def threshold_trade_off(scores: list[ImageScore], threshold: float | None = None) -> dict:
+    """Per source, the model's sky removed / non-sky kept over ``sky_threshold`` (the table's
+    steps, the one in use, ``threshold``, and the suggested ones), and the lowest threshold
+    that keeps 95% of its non-sky keypoints (the no-harm rule that chose the shipped
+    default): what to set for a camera whose frames a user has labelled."""
     label = np.concatenate([s.label for s in scores])
     probability = np.concatenate([s.probability for s in scores])
     source = np.concatenate([np.full(len(s.label), s.source) for s in scores])
@@ -152,8 +154,11 @@ def threshold_trade_off(scores: list[ImageScore]) -> dict:
                                                     probability[source == src],
                                                     source[source == src])
                  for src in np.unique(source)}
+    steps = {round(float(t), 2) for t in TRADE_OFF_THRESHOLDS} | set(suggested.values())
+    if threshold is not None:
+        steps.add(round(float(threshold), 2))
     return {"thresholds": scoring.threshold_table(label, probability, source,
-                                                  TRADE_OFF_THRESHOLDS),
+                                                  tuple(sorted(steps))),
             "suggested_sky_threshold": suggested}
 
 
@@ -197,7 +202,7 @@ def evaluate(sky_filter: SkyFilter, items: list[LabelledImage], out_dir: Path | 
     fit_scores = scores if fit_items is None else [
         score_image(sky_filter, i, convention, mono, degradation)[0] for i in fit_items]
     fractions = fit_static_fractions(fit_scores)
-    summary = summarise(scores, fractions)
+    summary = summarise(scores, fractions, sky_filter.settings.sky_threshold)
     summary["model_id"] = sky_filter.model.model_id
     summary["sky_threshold"] = sky_filter.settings.sky_threshold
     summary["images"] = len(items)
