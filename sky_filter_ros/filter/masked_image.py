@@ -27,7 +27,14 @@ _SCALE = 8
 _SIGMA_CELLS = 2.0
 
 
-def _smooth_fill(image: np.ndarray, masked8: np.ndarray) -> np.ndarray:
+def _fully_masked_quarter(masked8: np.ndarray) -> np.ndarray:
+    """uint8 255 on the quarter-size grid where all 16 pixels are masked: what the fill
+    averages and what the ramp's depth is measured from."""
+    _, full_q = cv2.threshold(downsample(masked8, 4), 254, 255, cv2.THRESH_BINARY)
+    return full_q
+
+
+def _smooth_fill(image: np.ndarray, full_q: np.ndarray) -> np.ndarray:
     """Per pixel, a Gaussian-weighted mean of nearby masked pixels, in the image's dtype.
 
     Computed from the quarter-size copy: a quarter pixel counts as masked only when all 16 of
@@ -36,8 +43,6 @@ def _smooth_fill(image: np.ndarray, masked8: np.ndarray) -> np.ndarray:
     which the fill never reaches) the plain blur stands in."""
     height, width = image.shape[:2]
     quarter = downsample(downsample(image, 2), 2)
-    masked_q = downsample(masked8, 4)  # 255 where all 16 pixels are masked
-    _, full_q = cv2.threshold(masked_q, 254, 255, cv2.THRESH_BINARY)
     only_masked = cv2.bitwise_and(quarter, quarter, mask=full_q)
     scale = _SCALE // 4
     small_w = downsample(full_q, scale).astype(np.float32)
@@ -65,13 +70,12 @@ def _ramp_lut(feather: int) -> np.ndarray:
 _ALPHA = _ramp_lut(FEATHER_PX)
 
 
-def _fill_weight(masked8: np.ndarray) -> np.ndarray:
+def _fill_weight(masked8: np.ndarray, full_q: np.ndarray) -> np.ndarray:
     """uint8 0-255 per pixel: the fill's weight, 0 on every kept pixel and rising over
     FEATHER_PX pixels into the masked region. The depth is measured on the quarter-size grid
     (a quarter pixel is masked when all 16 of its pixels are), which costs a sixteenth of a
     full-size distance transform, and the ramp is interpolated up."""
     height, width = masked8.shape
-    _, full_q = cv2.threshold(downsample(masked8, 4), 254, 255, cv2.THRESH_BINARY)
     # full-size pixels from the kept region: a quarter pixel's centre lies 2 px inside it
     # (a frame masked whole has no kept pixel: its distances are huge, the weight full)
     depth_q = np.minimum(cv2.distanceTransform(full_q, cv2.DIST_L2, 3), 256.0) * 4.0 + 2.0
@@ -92,8 +96,9 @@ def apply(image: np.ndarray, usable: np.ndarray) -> np.ndarray:
     masked8 = cv2.compare(usable, 0, cv2.CMP_EQ)
     if not cv2.countNonZero(masked8):
         return image.copy()
-    fill = _smooth_fill(image, masked8)
-    weight = _fill_weight(masked8)
+    full_q = _fully_masked_quarter(masked8)
+    fill = _smooth_fill(image, full_q)
+    weight = _fill_weight(masked8, full_q)
     x, y, w, h = cv2.boundingRect(masked8)
     out = image.copy()
     box = (slice(y, y + h), slice(x, x + w))
