@@ -56,11 +56,6 @@ class Frame:
         return f"{self.item.source}/{self.item.group}"
 
 
-def _fov_and_keypoints(bgr: np.ndarray, orb) -> tuple[FieldOfView, features.Keypoints]:
-    fov = detect_fov(bgr)
-    return fov, features.detect(orb, bgr, fov)
-
-
 @dataclass(frozen=True)
 class KeypointJudge:
     """A keypoint model whose decisions vote on the mask's cells, on frames it has not seen."""
@@ -99,13 +94,13 @@ def _load(item: datasets.LabelledImage, mono: bool):
     return (features.as_mono(bgr) if mono else bgr), sky, void
 
 
-def extract(items: list[datasets.LabelledImage], orb_settings: OrbSettings,
-            progress: bool = True, mono: bool = False) -> list[Frame]:
-    orb = orb_settings.create()
+def extract(items: list[datasets.LabelledImage], progress: bool = True,
+            mono: bool = False) -> list[Frame]:
+    """The training cells of every image (the cell features read no keypoint: no ORB)."""
     frames = []
     for n, item in enumerate(items):
         bgr, sky, void = _load(item, mono)
-        fov, _ = _fov_and_keypoints(bgr, orb)
+        fov = detect_fov(bgr)
         x = dense_mask.cell_features(bgr)
         h, w = bgr.shape[:2]
         inside = fov.inside(dense_mask.cell_centres(h, w))
@@ -181,12 +176,12 @@ def judge(frames: list[Frame], forest: model.TreeEnsemble, orb_settings: OrbSett
     for f in frames:
         bgr, sky, void = _load(f.item, mono)
         h, w = bgr.shape[:2]
-        fov, keypoints = _fov_and_keypoints(bgr, orb)
-        points = keypoints.points
+        fov = detect_fov(bgr)
         inside = dense_mask.fov_mask(fov, h, w)
         cell_p = dense_mask.sky_probability(forest, bgr, dense_mask.cells_inside(inside))
-        if keypoint_judge is not None:
-            cell_p = dense_mask.keypoint_votes(cell_p, points, keypoint_judge.is_sky(
+        if keypoint_judge is not None and settings.keypoint_votes > 0:  # ORB only for votes
+            keypoints = features.detect(orb, bgr, fov)
+            cell_p = dense_mask.keypoint_votes(cell_p, keypoints.points, keypoint_judge.is_sky(
                 bgr, keypoints, fov), settings)
         masks = [dense_mask.usable_mask(cell_p, (h, w), replace(settings, dilate_px=d), inside)
                  for d in dilations]
@@ -264,7 +259,7 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
     settings = settings or MaskSettings()
     keypoint_model = model.load(model_in)
     mono = keypoint_model.input_kind == "mono"  # the mask is trained for the model's input
-    frames = extract(items, orb_settings, progress, mono)
+    frames = extract(items, progress, mono)
     validation = held_out_groups([f.item.source for f in frames], [f.group for f in frames],
                                  seed=seed)
     grouped_judge = None
