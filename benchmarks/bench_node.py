@@ -33,22 +33,9 @@ local_dds.apply(DOMAIN)
 
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from node_process import cpu_seconds, rss_mb, spin_in_background  # noqa: E402
 from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
-
-
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process so far (every thread), from /proc."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
 
 
 def main() -> int:
@@ -101,10 +88,7 @@ def main() -> int:
                                  lambda m: masks.append(time.monotonic()), QoSProfile(depth=50))
     diag: list[DiagnosticArray] = []
     node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
+    executor, spinner = spin_in_background(node)
     while pub.get_subscription_count() == 0 and time.monotonic() - started < 30:
         time.sleep(0.05)
     time.sleep(1.0)

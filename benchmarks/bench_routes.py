@@ -46,7 +46,7 @@ local_dds.apply(DOMAIN)
 
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from node_process import cpu_seconds, spin_in_background  # noqa: E402
 from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
 
@@ -61,10 +61,6 @@ ROUTES = {
 }
 
 
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process so far (every thread), from /proc."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def frames_of(data: Path | None, per_source: int = 4) -> list[tuple[str, np.ndarray]]:
@@ -144,10 +140,7 @@ def run_route(route: str, rate: float, seconds: float, frames: list,
         node.create_subscription(kind, "/sky_filter/" + topic[2:], r, QoSProfile(depth=50))
     diag: list[DiagnosticArray] = []
     node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
+    executor, spinner = spin_in_background(node)
     started = time.monotonic()
     while not any("ready in" in x for x in lines) and time.monotonic() - started < 60:
         time.sleep(0.02)
