@@ -12,7 +12,8 @@ source of ``--data`` (four per source, resized to 1280x966, colour) and measures
 
 - **node CPU per frame**: the node process's user + system time over the frames it processed
   (its own count, from /diagnostics), every thread; ``receive_only`` is the floor, a bare rclpy
-  node that only takes each frame, which any Python node receiving these frames pays;
+  node that only takes each frame, which any Python node receiving these frames pays (with
+  the node's allocator setting, ``sky_filter_ros.process_memory``);
 - **latency**: from publishing a frame to receiving the route's output for it (matched by
   stamp), p50 and p95, on this process's clock;
 - **ORB alone**: CPU time of ``ORB_create(2000).detectAndCompute`` on the same frames' grey
@@ -38,6 +39,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sky_filter_ros import process_memory
 from sky_filter_ros.ros import local_dds, sample_bag
 from sky_filter_ros.ros.messages import image_conversion
 
@@ -46,7 +48,7 @@ local_dds.apply(DOMAIN)
 
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from node_process import cpu_seconds, spin_in_background  # noqa: E402
+from node_process import cpu_seconds, rss_mb, spin_in_background  # noqa: E402
 from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
 
@@ -107,8 +109,11 @@ class Receiver:
 
 
 #: the floor: a bare rclpy node that only takes each frame (no processing, nothing published),
-#: what any Python node receiving these frames over the same DDS pays
+#: what any Python node receiving these frames over the same DDS pays; with the node's own
+#: allocator setting (without it, glibc maps each frame's buffers afresh: 12 ms a frame here)
 RECEIVE_ONLY = """
+from sky_filter_ros import process_memory
+process_memory.reuse_frame_buffers()
 import rclpy
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
@@ -172,6 +177,7 @@ def run_route(route: str, rate: float, seconds: float, frames: list,
         time.sleep(max(0.0, t0 + sent / rate - time.monotonic()))
     time.sleep(1.2)  # the last frames' outputs, and a diagnostics tick
     cpu = cpu_seconds(proc.pid) - cpu_start
+    memory = rss_mb(proc.pid)
     # the bare receiver reports nothing: every frame sent counts as taken (shared memory on
     # one machine loses none at these rates)
     done = sent if route == "receive_only" else processed() - before_frames
@@ -189,7 +195,7 @@ def run_route(route: str, rate: float, seconds: float, frames: list,
     return {"sent": sent, "processed": done, "answered": len(latencies),
             "node_cpu_ms_per_frame": cpu * 1e3 / max(done, 1),
             "latency_ms_p50": float(np.percentile(lat, 50)),
-            "latency_ms_p95": float(np.percentile(lat, 95))}
+            "latency_ms_p95": float(np.percentile(lat, 95)), "node_rss_mb": memory}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -206,6 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.opencv_threads is not None:
         cv2.setNumThreads(args.opencv_threads)
+    process_memory.reuse_frame_buffers()  # ORB alone as the node's process would run it
     frames = frames_of(args.data)
     sources = sorted({s for s, _ in frames})
     print(f"{len(frames)} frames of {SIZE[0]}x{SIZE[1]} from {', '.join(sources)}")
@@ -224,7 +231,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{route:13s} {rate:4.0f} Hz: node {r['node_cpu_ms_per_frame']:6.1f} ms CPU "
                       f"a frame = {r['ratio_to_orb']:.2f}x ORB alone ({orb:.1f} ms); latency "
                       f"p50 {r['latency_ms_p50']:.1f} / p95 {r['latency_ms_p95']:.1f} ms; "
-                      f"processed {r['processed']} of {r['sent']}, answered {r['answered']}",
+                      f"processed {r['processed']} of {r['sent']}, answered {r['answered']}; "
+                      f"{r['node_rss_mb']:.0f} MB resident",
                       flush=True)
     finally:
         rclpy.try_shutdown()

@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from sky_filter_ros import process_memory
 from sky_filter_ros.errors import BagError, DatasetError, ModelError, SkyFilterError
 from sky_filter_ros.filter.pipeline import SkyFilter
 from sky_filter_ros.settings import parameters
@@ -370,6 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    process_memory.reuse_frame_buffers()  # bag replay makes frame-sized buffers too
     if args.command == "evaluate" and not args.data and not args.bag:
         parser.error("evaluate: give DATA or --bag with --masks")
     if args.command == "pose-eval" and not args.data and not args.bag:

@@ -27,6 +27,7 @@ RESEARCH = ROOT / "research"
 ROS_ONLY = {"rclpy", "rosbags", "sensor_msgs", "diagnostic_msgs", "rcl_interfaces", "std_msgs",
             "launch", "launch_ros"}
 BASE = {"sky_filter_ros", "sky_filter_ros.errors", "sky_filter_ros.package_files",
+        "sky_filter_ros.process_memory",
         "sky_filter_ros.settings", "sky_filter_ros.settings.spec"}
 
 

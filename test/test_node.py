@@ -372,6 +372,32 @@ def keypoint_cloud_type():
     return PointCloud2
 
 
+def _minor_faults(pid: int) -> int:
+    """Minor page faults of a process so far (every thread), from /proc."""
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[7])
+
+
+def test_node_reuses_frame_sized_buffers(ros, start_node, fisheye_frames):
+    """The node's process keeps frame-sized buffers between frames (process_memory): every
+    output route at once (keypoints, mask, masked image) on 1280x966 frames takes a few page
+    faults a frame, where buffers mapped afresh took about 3,500 (one 1280x966 BGR buffer
+    alone is 906 pages)."""
+    node = start_node(["-p", "publish_image_masked:=true", "-p", "opencv_threads:=1"])
+    sender = FrameSender(ros)
+    filled = Collector(ros, Image, f"{NODE}/image_masked")
+    masks = Collector(ros, Image, f"{NODE}/mask")
+    assert sender.wait_connected(), node.output()
+    frames = [cv2.resize(im, (1280, 966)) for im, _ in fisheye_frames]
+    for sec in range(5100, 5106):  # warm-up: the field-of-view vote, the first allocations
+        sender.send(image_msg(frames[sec % len(frames)], sec), collectors=(filled, masks))
+    before = _minor_faults(node.proc.pid)
+    for sec in range(5106, 5118):
+        sender.send(image_msg(frames[sec % len(frames)], sec), collectors=(filled, masks))
+    per_frame = (_minor_faults(node.proc.pid) - before) / 12
+    assert per_frame < 300, f"{per_frame:.0f} minor page faults a frame"
+
+
 def test_masks_masked_image_and_camera_info_over_dds(ros, start_node, fisheye_frames, reference):
     from sensor_msgs.msg import CameraInfo
 

@@ -83,7 +83,8 @@ def corners(grey_quarter: np.ndarray) -> np.ndarray:
     found = _FAST.detect(grey_quarter)
     if not found:
         return np.zeros((0, 2), np.float32)
-    return np.array([k.pt for k in found], np.float32) * 4.0
+    # KeyPoint_convert: one C call, where a list of k.pt costs a Python call a corner
+    return cv2.KeyPoint_convert(found).reshape(-1, 2) * np.float32(4.0)
 
 
 _FAST = cv2.FastFeatureDetector_create(CORNER_THRESHOLD, True)

@@ -34,6 +34,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 
+from sky_filter_ros import process_memory
 from sky_filter_ros.errors import InputError, ModelError, SettingsError
 from sky_filter_ros.filter.pipeline import SkyFilter
 from sky_filter_ros.ros import rclpy_compat
@@ -552,11 +553,15 @@ class SkyFilterNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    # this process is the node's own: its frame-sized buffers are reused, not mapped afresh
+    # (process_memory; an application embedding SkyFilterNode decides for its own process)
+    memory = process_memory.reuse_frame_buffers()
     rclpy.init(args=args)
     node = None
     code = 0
     try:
         node = SkyFilterNode(argv=args)
+        node.get_logger().debug(memory)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
