@@ -6,6 +6,12 @@ the judge spends half an hour on it. On the KITTI drive of ``shared/sequences`` 
 a strip of about 5-10% of the frame at the top.
 
     python benchmarks/mask_share.py SEQUENCE_DIR [--set NAME=VALUE ...] [--figure PATH]
+        [--gravity-from-oxts]
+
+``--gravity-from-oxts`` (with ``--set camera.orientation=gravity``): each frame's up from the
+KITTI GPS/INS roll and pitch nearest in time (``oxts/``) and the cam0 <- IMU rotation of
+``calib.yaml``, with the lens of ``calib.yaml``, as the node has them from an IMU and
+camera_info beside the camera.
 
 Prints the median, 90th percentile and largest masked share over the frames, and with
 ``--figure`` writes three frames beside what the mask took (orange).
@@ -27,6 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from slam import conditions  # noqa: E402
 from slam.sequence import Sequence  # noqa: E402
 
+from sky_filter_ros.filter import elevation  # noqa: E402
+
 
 def parse_values(pairs: list[str]) -> dict[str, object]:
     """``NAME=VALUE`` pairs as node parameter values (numbers and booleans parsed)."""
@@ -37,6 +45,31 @@ def parse_values(pairs: list[str]) -> dict[str, object]:
     return values
 
 
+def oxts_gravity(seq: Sequence) -> list[elevation.Gravity]:
+    """Each frame's lens and up in cam0's optical frame, from the OXTS roll and pitch nearest
+    in time (file j is the sample j/100 s after the first image) and calib.yaml's cam0 <- IMU
+    rotation."""
+    calib = yaml.safe_load((seq.folder / "calib.yaml").read_text())
+    r_cam_imu = (np.array(calib["R_cam0_velo"]).reshape(3, 3)
+                 @ np.array(calib["R_velo_imu"]).reshape(3, 3))
+    samples = {int(p.stem): p for p in (seq.folder / "oxts").glob("*.txt")}
+    indices = np.array(sorted(samples))
+    k = seq.camera_matrix
+    lens = elevation.Lens(seq.width, seq.height, float(k[0, 0]), float(k[1, 1]),
+                          float(k[0, 2]), float(k[1, 2]), "plumb_bob",
+                          tuple(float(v) for v in seq.distortion))
+    out = []
+    for t in seq.stamps:
+        j = int(indices[np.abs(indices - t * 100).argmin()])
+        roll, pitch = (float(v) for v in samples[j].read_text().split()[3:5])
+        cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+        # R = Rz(yaw) Ry(pitch) Rx(roll); up in the IMU frame is R^T z, free of yaw
+        up_imu = np.array([-sp, sr * cp, cr * cp])
+        up = r_cam_imu @ up_imu
+        out.append(elevation.Gravity(lens, tuple(float(v) for v in up / np.linalg.norm(up))))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -45,12 +78,16 @@ def main(argv: list[str] | None = None) -> int:
                         help="a node parameter (repeatable), e.g. camera.orientation=forward")
     parser.add_argument("--figure", type=Path, help="write three frames and their masks here")
     parser.add_argument("--json", type=Path, help="write the shares here")
+    parser.add_argument("--gravity-from-oxts", action="store_true",
+                        help="each frame's up from the sequence's oxts/ and calib.yaml")
     args = parser.parse_args(argv)
     seq = Sequence.open(args.sequence)
     values = parse_values(args.set)
     with tempfile.TemporaryDirectory() as tmp:
         masks = Path(tmp) / "masks"
-        prepared = conditions.prepare_masked(seq, Path(tmp), values=values, keep_masks=masks)
+        gravity = oxts_gravity(seq) if args.gravity_from_oxts else None
+        prepared = conditions.prepare_masked(seq, Path(tmp), values=values, keep_masks=masks,
+                                             gravity=gravity)
         if args.figure:
             n = len(seq.images)
             conditions.figure(seq, masks, args.figure, [0, n // 2, n - 1])

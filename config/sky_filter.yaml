@@ -33,10 +33,13 @@
                               # it); N: a cell with >= N keypoints, >= keypoint_share sky, is sky
       keypoint_share: 0.8
     camera:
-      orientation: unknown    # forward: the ground below camera.horizon_row is never sky
+      orientation: unknown    # forward: the ground below camera.horizon_row is never sky;
+                              # gravity: never sky below the horizontal (imu + camera_info)
       horizon_row: 0.5        # forward: the horizon's row, share of the frame height from the top
       below_horizon: 0.05     # forward: never sky further than this share below the horizon
       horizon_from_camera_info: true  # forward: the horizon at camera_info's cy when it arrives
+      below_horizon_deg: 5.0  # gravity: never sky more than this many degrees below horizontal
+      imu_to_camera: optical  # gravity: the imu frame: optical, body, or "qx qy qz qw"
     publish_sky_keypoints: false
     publish_image_masked: false   # ~/image_masked, computed only while subscribed
     max_image_pixels: 16000000

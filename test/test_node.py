@@ -398,6 +398,81 @@ def test_node_reuses_frame_sized_buffers(ros, start_node, fisheye_frames):
     assert per_frame < 300, f"{per_frame:.0f} minor page faults a frame"
 
 
+def test_gravity_horizon_over_dds(ros, start_node, reference):
+    """camera.orientation gravity: up from the imu topic, the lens from camera_info; until
+    both arrive no rule (counted, and said in /diagnostics), then the pipeline's mask for that
+    tilt; the imu topic is read only while the orientation is gravity."""
+    import math
+
+    from sensor_msgs.msg import CameraInfo, Imu
+
+    from sky_filter_ros.filter.elevation import Gravity, Lens
+    from sky_filter_ros.filter.pipeline import CameraSettings
+
+    node = start_node(["-p", "model:=default", "-p", "camera.orientation:=gravity"])
+    pub = ros.create_publisher(Image, "/test/image", 5)
+    info_pub = ros.create_publisher(CameraInfo, "/test/camera_info", 5)
+    imu_pub = ros.create_publisher(Imu, "/test/imu", 10)
+    masks = Collector(ros, Image, f"{NODE}/mask")
+    diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
+    image = next(load_sample(r)[0] for r in sample_rows() if r["stem"] == "0001TP_006690")
+    height, width = image.shape[:2]
+    info = CameraInfo(width=width, height=height, distortion_model="plumb_bob")
+    info.k = [0.8 * width, 0.0, width / 2, 0.0, 0.8 * width, height / 2, 0.0, 0.0, 1.0]
+    info.d = [0.0] * 5
+    pitch = math.radians(10)  # nose down: the horizon above the frame's middle
+    up = (0.0, -math.cos(pitch), -math.sin(pitch))
+    imu = Imu()
+    imu.orientation_covariance[0] = -1.0  # no orientation: the accelerometer's reading
+    imu.linear_acceleration.x, imu.linear_acceleration.y, imu.linear_acceleration.z = \
+        (9.81 * v for v in up)
+
+    def mask_for(sec: int, with_imu: bool):
+        for _ in range(100):
+            if with_imu:
+                info_pub.publish(info)
+                imu_pub.publish(imu)
+                time.sleep(0.02)
+            pub.publish(image_msg(image, sec))
+            got = masks.wait(lambda m: m.header.stamp.sec == sec, timeout=0.3)
+            if got is not None:
+                return image_conversion.image_to_array(got)
+        raise AssertionError(f"no mask for {sec}:\n{node.output()}")
+
+    def values(m):
+        return {kv.key: kv.value for st in m.status for kv in st.values}
+
+    np.testing.assert_array_equal(mask_for(6000, False),
+                                  reference.process(image, with_mask=True).usable)
+    diag = diagnostics.wait(lambda m: values(m).get("gravity", "").startswith("none"), 10.0)
+    assert diag is not None and int(values(diag)["frames_without_gravity"]) >= 1
+    tilted = reference.reconfigure(camera=CameraSettings(orientation="gravity"))
+    expected = tilted.process(image, with_mask=True, gravity=Gravity(
+        Lens(width, height, 0.8 * width, 0.8 * width, width / 2, height / 2, "plumb_bob",
+             (0.0,) * 5), up)).usable
+    assert (expected == 0).sum() < (reference.process(image, with_mask=True).usable == 0).sum()
+    for sec in range(6001, 6040):
+        got = mask_for(sec, True)
+        if np.array_equal(got, expected):
+            break
+    np.testing.assert_array_equal(got, expected)
+    diag = None
+    for _ in range(200):  # up is fresh only while readings come
+        imu_pub.publish(imu)
+        diag = diagnostics.wait(lambda m: values(m).get("gravity", "").startswith("up"), 0.05)
+        if diag is not None:
+            break
+    assert diag is not None, node.output()
+    assert np.allclose([float(v) for v in values(diag)["gravity"].split()[1:4]], up, atol=1e-3)
+    assert imu_pub.get_subscription_count() == 1
+    assert set_parameters(ros, {"camera.orientation": "unknown"})[0].successful
+    end = time.monotonic() + 10
+    while imu_pub.get_subscription_count() and time.monotonic() < end:
+        time.sleep(0.05)
+    assert imu_pub.get_subscription_count() == 0  # no IMU callbacks without the rule
+    assert not set_parameters(ros, {"camera.imu_to_camera": "sideways"})[0].successful
+
+
 def test_masks_masked_image_and_camera_info_over_dds(ros, start_node, fisheye_frames, reference):
     from sensor_msgs.msg import CameraInfo
 

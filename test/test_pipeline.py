@@ -511,6 +511,42 @@ def test_a_forward_camera_never_calls_the_ground_sky():
         parameters.build_filter({"camera.orientation": "sideways"})
 
 
+def test_gravity_horizon_follows_the_tilt_of_the_camera():
+    """``camera.orientation: gravity``: nothing whose ray points more than below_horizon_deg
+    below the horizontal is sky, keypoints and mask alike, wherever the tilt puts the horizon;
+    above it the model's own decisions; without a gravity for the frame, no rule at all."""
+    import math
+
+    from helpers import load_sample, sample_rows
+
+    from sky_filter_ros.filter.elevation import Gravity, Lens
+    from sky_filter_ros.settings import parameters
+
+    image = next(load_sample(r)[0] for r in sample_rows() if r["source"] == "camvid")
+    height, width = image.shape[:2]
+    # the calibration at twice the frame size (a stream binned 2x2): scaled to the frame
+    lens = Lens(2 * width, 2 * height, 2 * 0.8 * width, 2 * 0.8 * width, width, height)
+    plain = parameters.build_filter({})
+    gravity = parameters.build_filter({"camera.orientation": "gravity",
+                                       "camera.below_horizon_deg": 0.0})
+    a = plain.process(image, with_mask=True)
+    np.testing.assert_array_equal(gravity.process(image, with_mask=True).usable, a.usable)
+    for pitch_deg in (0.0, 20.0):  # level, then nose down 20 degrees: the horizon rises
+        pitch = math.radians(pitch_deg)
+        up = (0.0, -math.cos(pitch), -math.sin(pitch))
+        b = gravity.process(image, with_mask=True, gravity=Gravity(lens, up))
+        horizon = height / 2 - 0.8 * width * math.tan(pitch)
+        below = a.keypoints.points[:, 1] > horizon + 1
+        above = a.keypoints.points[:, 1] < horizon - 1
+        assert not b.is_sky[below].any()
+        np.testing.assert_array_equal(a.is_sky[above], b.is_sky[above])
+        rows = int(np.ceil(horizon / 16) * 16) + 16  # the first whole cell row below, its ramp
+        assert (b.usable[rows:] == 255).all()
+    assert a.is_sky[a.keypoints.points[:, 1] > height / 2 - 0.8 * width * math.tan(pitch)].any()
+    with pytest.raises(SettingsError, match="imu_to_camera"):
+        parameters.build_filter({"camera.imu_to_camera": "upside down"})
+
+
 def test_mask_only_route_runs_no_orb_and_gives_the_same_mask(sky_filter, fisheye_frames):
     """With only a mask wanted, no keypoint is detected or classified, and the mask is the
     one the keypoint route makes (the default mask is the cell forest alone)."""

@@ -59,9 +59,12 @@ def prepare_raw(seq: Sequence, out: Path) -> Prepared:
 
 def prepare_masked(seq: Sequence, out: Path, name: str = "masked",
                    values: dict[str, Any] | None = None,
-                   keep_masks: Path | None = None) -> Prepared:
+                   keep_masks: Path | None = None,
+                   gravity: list[Any] | None = None) -> Prepared:
     """The node's ``~/image_masked`` of every frame (in order: the field-of-view vote sees
-    them as the node would), undistorted. ``keep_masks``: also write each ``~/mask`` there."""
+    them as the node would), undistorted. ``keep_masks``: also write each ``~/mask`` there.
+    ``gravity``: each frame's ``elevation.Gravity``, as the node has it from the imu topic
+    (for ``camera.orientation: gravity``)."""
     values = dict(values or {})
     first = seq.read(0)
     sky_filter = parameters.build_filter(values, input_kind=input_kind(first))
@@ -74,7 +77,8 @@ def prepare_masked(seq: Sequence, out: Path, name: str = "masked",
         image = first if i == 0 else seq.read(i)
         # the calibration's cy, as the node has it from the camera_info beside the images
         usable = sky_filter.process(image, with_mask=True, with_keypoints=False,
-                                    principal_row=float(seq.camera_matrix[1, 2])).usable
+                                    principal_row=float(seq.camera_matrix[1, 2]),
+                                    gravity=None if gravity is None else gravity[i]).usable
         assert usable is not None  # the shipped models carry a mask forest
         prepared.masked_share.append(float((usable == 0).mean()))
         if keep_masks is not None:

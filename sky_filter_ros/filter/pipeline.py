@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from sky_filter_ros.errors import IncompatibleModel, InputError, SettingsError
-from sky_filter_ros.filter import dense_mask, features, model
+from sky_filter_ros.filter import dense_mask, elevation, features, model
 from sky_filter_ros.filter.dense_mask import MaskSettings
 from sky_filter_ros.filter.features import Keypoints, OrbSettings
 from sky_filter_ros.filter.fov import FieldOfView, FovSettings, detect_fov, fov_from_settings
@@ -125,7 +125,7 @@ class FilterResult:
         return len(self.is_sky) - self.n_sky
 
 
-CAMERA_ORIENTATIONS = ("unknown", "forward", "up")
+CAMERA_ORIENTATIONS = ("unknown", "forward", "up", "gravity")
 
 
 @dataclass(frozen=True)
@@ -137,11 +137,15 @@ class CameraSettings:
     takes some of them for sky. With ``orientation: forward`` no keypoint or mask cell further
     than ``below_horizon`` of the frame height below the horizon row is ever sky. ``up`` and
     ``unknown`` apply no such rule (an upward fisheye sees sky everywhere inside its circle).
+    ``gravity``: a camera at any tilt, with an IMU beside it and its calibration; the rule is
+    by elevation angle (:mod:`sky_filter_ros.filter.elevation`), and until both are there, none.
     """
 
     orientation: str = setting("unknown", "where the camera looks: forward (the ground is below "
-                               "camera.horizon_row: never sky there), up or unknown (no rule)",
-                               choices=CAMERA_ORIENTATIONS)
+                               "camera.horizon_row: never sky there), gravity (a camera at any "
+                               "tilt: never sky more than camera.below_horizon_deg below the "
+                               "horizontal, from the imu topic and camera_info), up or unknown "
+                               "(no rule)", choices=CAMERA_ORIENTATIONS)
     horizon_row: float = setting(0.5, "forward: the horizon's row as a share of the frame height "
                                  "from the top (0.5: optical axis level, principal point at the "
                                  "centre)", low=0.0, high=1.0)
@@ -153,8 +157,17 @@ class CameraSettings:
         "beside the images when one arrives (a level camera's horizon passes through it), "
         "instead of camera.horizon_row")
 
+    below_horizon_deg: float = setting(5.0, "gravity: keypoints and mask cells whose ray points "
+                                       "more than this many degrees below the horizontal are "
+                                       "never sky", low=0.0, high=90.0)
+    imu_to_camera: str = setting("optical", "gravity: how the imu topic's frame turns into the "
+                                 "camera's optical frame: optical (the IMU reports in it), body "
+                                 "(x forward, y left, z up, of a camera looking along x) or a "
+                                 "quaternion 'qx qy qz qw' (tf2_echo <optical frame> <imu frame>)")
+
     def validate(self) -> None:
         check_fields(self)
+        elevation.rotation_from_text(self.imu_to_camera)
 
     def ground_from(self, height: int, principal_row: float | None = None) -> float | None:
         """The first image row that is ground, never sky; None: no rule. ``principal_row``:
@@ -214,6 +227,7 @@ class SkyFilter:
             self._mask_problem = str(exc)
         self._fov_masks: dict[tuple[int, int, str, float, int],
                               tuple[np.ndarray | None, np.ndarray | None]] = {}
+        self._centres: dict[tuple[int, int], np.ndarray] = {}  # cell centres per frame size
 
     @classmethod
     def load(cls, path: str | Path | None = None, sky_threshold: float | None = None,
@@ -257,7 +271,8 @@ class SkyFilter:
 
     def usable_mask(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
                     is_sky: np.ndarray, quarter: np.ndarray | None = None,
-                    principal_row: float | None = None) -> np.ndarray:
+                    principal_row: float | None = None,
+                    gravity: elevation.Gravity | None = None) -> np.ndarray:
         """The dense mask of one frame: 255 = usable, 0 = sky or outside the field of view.
 
         ``is_sky``: the keypoint decisions (they vote on their cells); ``quarter``: the
@@ -276,12 +291,39 @@ class SkyFilter:
             inside, cells = self._fov_masks[key]
         cell_p = dense_mask.sky_probability(self._mask_forest, bgr, cells, quarter)
         cell_p = dense_mask.keypoint_votes(cell_p, keypoints.points, is_sky, self.settings.mask)
-        ground = self.settings.camera.ground_from(height, principal_row)
+        ground = self.ground(self._cell_centres(height, width), height, width, principal_row,
+                             gravity)
         if ground is not None:  # cells whose centre lies below the horizon: never sky
-            centres = (np.arange(cell_p.shape[0]) + 0.5) * dense_mask.CELL_PX
-            cell_p = np.where((centres >= ground)[:, None], np.float32(0), cell_p)
+            cell_p = np.where(ground.reshape(cell_p.shape), np.float32(0), cell_p)
+        # an upright camera's sky reaches the top of the frame (a bright wall enclosed below
+        # the skyline is not sky); a camera tilted or rolled far from upright need not
+        orientation = self.settings.camera.orientation
+        top_connected = orientation == "forward" or (
+            orientation == "gravity" and gravity is not None and elevation.upright(gravity.up))
         return dense_mask.usable_mask(cell_p, (height, width), self.settings.mask, inside,
-                                      top_connected=ground is not None)
+                                      top_connected=top_connected)
+
+    def ground(self, points: np.ndarray, height: int, width: int,
+               principal_row: float | None = None,
+               gravity: elevation.Gravity | None = None) -> np.ndarray | None:
+        """Which (N, 2) pixels are below the horizon and never sky (``camera.*``); None: no
+        rule for this frame (``unknown``, ``up``, or ``gravity`` without a gravity)."""
+        camera = self.settings.camera
+        if camera.orientation == "forward":
+            row = camera.ground_from(height, principal_row)
+            assert row is not None
+            return points[:, 1] >= row
+        if camera.orientation == "gravity" and gravity is not None:
+            return elevation.below_horizon(gravity.lens.scaled_to(width, height), points,
+                                           np.array(gravity.up), camera.below_horizon_deg)
+        return None
+
+    def _cell_centres(self, height: int, width: int) -> np.ndarray:
+        key = (height, width)
+        centres = self._centres.get(key)
+        if centres is None:
+            centres = self._centres[key] = dense_mask.cell_centres(height, width)
+        return centres
 
     def field_of_view(self, bgr: np.ndarray) -> FieldOfView:
         """The field of view for frames of this size (one camera): set by the settings, or in
@@ -333,7 +375,8 @@ class SkyFilter:
 
     def process(self, image: np.ndarray, fov: FieldOfView | None = None,
                 with_mask: bool = False, with_keypoints: bool = True,
-                principal_row: float | None = None) -> FilterResult:
+                principal_row: float | None = None,
+                gravity: elevation.Gravity | None = None) -> FilterResult:
         """Keypoints, sky probabilities and decisions for one uint8 image (mono or BGR).
 
         ``with_mask``: also the dense mask (IncompatibleModel when the model file has no mask
@@ -345,7 +388,8 @@ class SkyFilter:
         ``fov``: this image's field of view; by default the one of its frame size
         (:meth:`field_of_view`, as a node sees one camera). Training detects it on every image,
         since a folder mixes cameras. ``principal_row``: the camera's cy for this frame size
-        (from its camera_info), the horizon of a forward camera.
+        (from its camera_info), the horizon of a forward camera. ``gravity``: the lens and up
+        for ``camera.orientation: gravity`` (None: no rule this frame).
         """
         if isinstance(image, np.ndarray) and image.size > self.settings.max_image_pixels * 3:
             raise InputError("too_large", f"image of {image.shape} exceeds max_image_pixels")
@@ -364,7 +408,7 @@ class SkyFilter:
         fov = fov or self.field_of_view(bgr)
         t1 = time.perf_counter()
         if not with_keypoints and with_mask:
-            return self._mask_only(bgr, fov, timings, t0, t1, principal_row)
+            return self._mask_only(bgr, fov, timings, t0, t1, principal_row, gravity)
         if grey is None:
             grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)  # ORB's input; the features read it too
         keypoints = features.detect(self._orb, bgr, fov, grey)
@@ -372,14 +416,15 @@ class SkyFilter:
         kept: dict[str, np.ndarray] = {}
         p = self.classify(bgr, keypoints, fov, timings, kept, grey)
         is_sky = p >= self.settings.sky_threshold
-        ground = self.settings.camera.ground_from(bgr.shape[0], principal_row)
-        if ground is not None:  # below the horizon of a forward camera: never sky
-            is_sky &= keypoints.points[:, 1] < ground
+        ground = self.ground(keypoints.points, bgr.shape[0], bgr.shape[1], principal_row,
+                             gravity)
+        if ground is not None:  # below the horizon: never sky
+            is_sky &= ~ground
         usable = None
         if with_mask:
             t3 = time.perf_counter()
             usable = self.usable_mask(bgr, keypoints, fov, is_sky, kept.get("quarter"),
-                                      principal_row)
+                                      principal_row, gravity)
             timings["mask"] = (time.perf_counter() - t3) * 1e3
         timings["fov"] = (t1 - t0) * 1e3
         timings["orb"] = (t2 - t1) * 1e3
@@ -387,11 +432,12 @@ class SkyFilter:
         return FilterResult(keypoints, p, is_sky, fov, timings, usable)
 
     def _mask_only(self, bgr: np.ndarray, fov: FieldOfView, timings: dict[str, float],
-                   t0: float, t1: float, principal_row: float | None) -> FilterResult:
+                   t0: float, t1: float, principal_row: float | None,
+                   gravity: elevation.Gravity | None) -> FilterResult:
         """The mask route: the cell forest on the quarter-size copy, nothing of ORB."""
         none = features.Keypoints.empty()
         usable = self.usable_mask(bgr, none, fov, np.zeros(0, bool),
-                                  principal_row=principal_row)
+                                  principal_row=principal_row, gravity=gravity)
         timings["fov"] = (t1 - t0) * 1e3
         timings["mask"] = (time.perf_counter() - t1) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3

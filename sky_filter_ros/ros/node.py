@@ -32,10 +32,11 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2, PointField
 
 from sky_filter_ros import process_memory
 from sky_filter_ros.errors import InputError, ModelError, SettingsError
+from sky_filter_ros.filter import elevation
 from sky_filter_ros.filter.pipeline import SkyFilter
 from sky_filter_ros.ros import rclpy_compat
 from sky_filter_ros.ros.messages import frame_outputs, image_conversion
@@ -163,6 +164,15 @@ class SkyFilterNode(Node):
         self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)
         #: the latest calibration's (height, cy): a forward camera's horizon row
         self._principal: tuple[int, float] | None = None
+        #: the latest calibration as a lens, and why there is none (camera.orientation: gravity)
+        self._lens: elevation.Lens | None = None
+        self._lens_problem = "no camera_info received yet"
+        # up from the imu topic, subscribed only while camera.orientation is gravity
+        self._gravity_lock = threading.Lock()
+        self._gravity: elevation.GravityEstimate | None = None
+        self._imu_sub: Any = None
+        self._gravity_missing = ""  # why the last frame had no horizon by gravity, if it had none
+        self._follow_orientation()
 
         self.stats = NodeStats()
         self._last_warning: dict[str, float] = {}
@@ -295,7 +305,28 @@ class SkyFilterNode(Node):
                 f"{f.settings.mask.threshold:.2f})")
         if "opencv_threads" in names:
             self._opencv_threads = parameters.apply_opencv_threads(values)
+        if names & {"camera.orientation", "camera.imu_to_camera"}:
+            self._follow_orientation()
         return SetParametersResult(successful=True)
+
+    def _follow_orientation(self) -> None:
+        """The imu topic is read only with ``camera.orientation: gravity`` (an IMU at hundreds
+        of Hz costs a Python callback each); a new ``camera.imu_to_camera`` starts afresh."""
+        camera = self.config.filter.settings.camera
+        with self._gravity_lock:
+            if camera.orientation != "gravity":
+                self._gravity = None
+            else:
+                self._gravity = elevation.GravityEstimate(
+                    elevation.rotation_from_text(camera.imu_to_camera))
+        if camera.orientation == "gravity" and self._imu_sub is None:
+            self._imu_sub = self.create_subscription(Imu, "imu", self._on_imu,
+                                                     qos_profile_sensor_data)
+            self.get_logger().info(f"camera.orientation gravity: up from "
+                                   f"{self._imu_sub.topic_name}, the lens from camera_info")
+        elif camera.orientation != "gravity" and self._imu_sub is not None:
+            self.destroy_subscription(self._imu_sub)
+            self._imu_sub = None
 
     def _choose_for_input(self, kind: str, what: str) -> None:
         """``model: auto`` follows the frames: the mono model for greyscale ones (mono8,
@@ -346,6 +377,40 @@ class SkyFilterNode(Node):
         self.pub_info.publish(msg)
         fy, cy = float(msg.k[4]), float(msg.k[5])
         self._principal = (int(msg.height), cy) if fy > 0 and msg.height > 0 else None
+        lens = elevation.Lens(int(msg.width), int(msg.height), float(msg.k[0]), fy,
+                              float(msg.k[2]), cy, str(msg.distortion_model),
+                              tuple(float(v) for v in msg.d))
+        problem = lens.problem()
+        self._lens, self._lens_problem = (None, problem) if problem else (lens, "")
+
+    def _on_imu(self, msg: Imu) -> None:
+        """One IMU reading: its orientation when the driver estimates one (REP-145: a first
+        covariance of -1 says it does not), else its linear acceleration."""
+        a = msg.linear_acceleration
+        q = msg.orientation
+        orientation = None if msg.orientation_covariance[0] == -1.0 else (q.x, q.y, q.z, q.w)
+        with self._gravity_lock:
+            if self._gravity is not None and not self._gravity.add(
+                    time.monotonic(), (a.x, a.y, a.z), orientation):
+                self.stats.add("imu_messages_without_direction")
+
+    def _gravity_for_frame(self) -> elevation.Gravity | None:
+        """The lens and up for this frame (camera.orientation: gravity), or None with the
+        reason kept for /diagnostics and the log: then no horizon rule applies."""
+        with self._gravity_lock:
+            up = None if self._gravity is None else self._gravity.up(time.monotonic())
+            timeout = 0.0 if self._gravity is None else self._gravity.timeout_s
+        lens = self._lens
+        if lens is None or up is None:
+            topic = self._imu_sub.topic_name if self._imu_sub is not None else "imu"
+            self._gravity_missing = self._lens_problem if lens is None else \
+                f"no IMU reading on {topic} in the last {timeout:.1f} s"
+            self.stats.add("frames_without_gravity")
+            self._warn_now_and_then("gravity", f"camera.orientation gravity: "
+                                    f"{self._gravity_missing}; no horizon rule for now")
+            return None
+        self._gravity_missing = ""
+        return elevation.Gravity(lens, (float(up[0]), float(up[1]), float(up[2])))
 
     def _principal_row(self, height: int) -> float | None:
         """cy for frames of this height (scaled from a calibration of another size: a
@@ -404,8 +469,11 @@ class SkyFilterNode(Node):
             image, pixels, encoding = image_conversion.decode_message(
                 msg, compressed, f.settings.max_image_pixels)
             self._check_input(image, f)
+            gravity = (self._gravity_for_frame()
+                       if f.settings.camera.orientation == "gravity" else None)
             result = f.process(image, with_mask=with_mask, with_keypoints=with_keypoints,
-                               principal_row=self._principal_row(image.shape[0]))
+                               principal_row=self._principal_row(image.shape[0]),
+                               gravity=gravity)
         except InputError as exc:
             self._reject(exc.kind, str(exc))
             return
@@ -515,6 +583,15 @@ class SkyFilterNode(Node):
         elif self._fov_doubt:
             status.level = DiagnosticStatus.WARN
             status.message = "auto field of view uncertain: set fov.mode"
+        elif f.settings.camera.orientation == "gravity" and self._gravity_missing:
+            status.level = DiagnosticStatus.WARN
+            status.message = f"no horizon by gravity: {self._gravity_missing}"
+        gravity = "not used"
+        if f.settings.camera.orientation == "gravity":
+            with self._gravity_lock:
+                up = None if self._gravity is None else self._gravity.up(time.monotonic())
+            gravity = ("none: " + (self._gravity_missing or "no IMU reading")) if up is None \
+                else "up " + " ".join(f"{v:.3f}" for v in up) + " (optical frame)"
         values = {
             "frequency_hz": f"{snap.rate_hz:.2f}",
             "processing_ms_median": f"{snap.time_percentile(50):.2f}",
@@ -536,6 +613,7 @@ class SkyFilterNode(Node):
                                      else "set",
             "field_of_view": snap.last_fov or "none yet",
             "field_of_view_uncertain": self._fov_doubt or "no",
+            "gravity": gravity,
             "frames_dropped": str(snap.dropped_total),
             "missed_upstream_recent_share": f"{snap.missed_share:.2f}",
             **{k: str(v) for k, v in sorted(snap.counts.items())},
