@@ -33,8 +33,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from slam import conditions  # noqa: E402
 from slam.sequence import Sequence  # noqa: E402
 
-from sky_filter_ros.filter import elevation  # noqa: E402
-
 
 def parse_values(pairs: list[str]) -> dict[str, object]:
     """``NAME=VALUE`` pairs as node parameter values (numbers and booleans parsed)."""
@@ -43,31 +41,6 @@ def parse_values(pairs: list[str]) -> dict[str, object]:
         name, _, text = pair.partition("=")
         values[name] = yaml.safe_load(text)  # 0.7 -> float, 8 -> int, forward -> str
     return values
-
-
-def oxts_gravity(seq: Sequence) -> list[elevation.Gravity]:
-    """Each frame's lens and up in cam0's optical frame, from the OXTS roll and pitch nearest
-    in time (file j is the sample j/100 s after the first image) and calib.yaml's cam0 <- IMU
-    rotation."""
-    calib = yaml.safe_load((seq.folder / "calib.yaml").read_text())
-    r_cam_imu = (np.array(calib["R_cam0_velo"]).reshape(3, 3)
-                 @ np.array(calib["R_velo_imu"]).reshape(3, 3))
-    samples = {int(p.stem): p for p in (seq.folder / "oxts").glob("*.txt")}
-    indices = np.array(sorted(samples))
-    k = seq.camera_matrix
-    lens = elevation.Lens(seq.width, seq.height, float(k[0, 0]), float(k[1, 1]),
-                          float(k[0, 2]), float(k[1, 2]), "plumb_bob",
-                          tuple(float(v) for v in seq.distortion))
-    out = []
-    for t in seq.stamps:
-        j = int(indices[np.abs(indices - t * 100).argmin()])
-        roll, pitch = (float(v) for v in samples[j].read_text().split()[3:5])
-        cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
-        # R = Rz(yaw) Ry(pitch) Rx(roll); up in the IMU frame is R^T z, free of yaw
-        up_imu = np.array([-sp, sr * cp, cr * cp])
-        up = r_cam_imu @ up_imu
-        out.append(elevation.Gravity(lens, tuple(float(v) for v in up / np.linalg.norm(up))))
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     values = parse_values(args.set)
     with tempfile.TemporaryDirectory() as tmp:
         masks = Path(tmp) / "masks"
-        gravity = oxts_gravity(seq) if args.gravity_from_oxts else None
+        gravity = seq.gravity_from_oxts() if args.gravity_from_oxts else None
         prepared = conditions.prepare_masked(seq, Path(tmp), values=values, keep_masks=masks,
                                              gravity=gravity)
         if args.figure:

@@ -72,8 +72,12 @@ def _prepare(seq: Sequence, args: argparse.Namespace, work: Path) -> list[condit
         for pair in filter(None, pairs.split(",")):
             key, _, text = pair.partition("=")
             values[key] = yaml.safe_load(text)  # 0.7 -> float, 8 -> int, forward -> str
+        # a gravity condition reads each frame's up from the sequence's GPS/INS (oxts/)
+        gravity = seq.gravity_from_oxts() if values.get("camera.orientation") == "gravity" \
+            else None
         prepared.append(conditions.prepare_masked(seq, work, f"masked_{label}", values,
-                                                  keep_masks=work / f"masks_{label}"))
+                                                  keep_masks=work / f"masks_{label}",
+                                                  gravity=gravity))
         conditions.figure(seq, work / f"masks_{label}", Path(args.out) / f"masks_{label}.png",
                           [0, len(seq.images) // 2, len(seq.images) - 1])
     n = len(seq.images)

@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 import yaml
 
+from sky_filter_ros.filter import elevation
+
 
 @dataclass
 class Sequence:
@@ -81,6 +83,31 @@ class Sequence:
                 self._maps = cv2.initUndistortRectifyMap(
                     self.camera_matrix, self.distortion, None, new_k, size, cv2.CV_16SC2)
         return cv2.remap(image, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+
+    def gravity_from_oxts(self) -> list[elevation.Gravity]:
+        """Each frame's lens and up in cam0's optical frame, as the node has them from an IMU
+        and camera_info (``camera.orientation: gravity``): the OXTS roll and pitch nearest in
+        time (``oxts/``: file j is the sample j/100 s after the first image) turned by
+        calib.yaml's cam0 <- IMU rotation (R_cam0_velo R_velo_imu)."""
+        calib = yaml.safe_load((self.folder / "calib.yaml").read_text())
+        r_cam_imu = (np.array(calib["R_cam0_velo"]).reshape(3, 3)
+                     @ np.array(calib["R_velo_imu"]).reshape(3, 3))
+        samples = {int(p.stem): p for p in (self.folder / "oxts").glob("*.txt")}
+        indices = np.array(sorted(samples))
+        k = self.camera_matrix
+        lens = elevation.Lens(self.width, self.height, float(k[0, 0]), float(k[1, 1]),
+                              float(k[0, 2]), float(k[1, 2]), "plumb_bob",
+                              tuple(float(v) for v in self.distortion))
+        out = []
+        for t in self.stamps:
+            j = int(indices[np.abs(indices - t * 100).argmin()])
+            roll, pitch = (float(v) for v in samples[j].read_text().split()[3:5])
+            cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+            # R = Rz(yaw) Ry(pitch) Rx(roll); up in the IMU frame is R^T z, free of yaw
+            up = r_cam_imu @ np.array([-sp, sr * cp, cr * cp])
+            up /= np.linalg.norm(up)
+            out.append(elevation.Gravity(lens, (float(up[0]), float(up[1]), float(up[2]))))
+        return out
 
     def read(self, index: int) -> np.ndarray:
         """Frame ``index`` as recorded (greyscale or BGR)."""
