@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_routes.py [--data ../shared/data] [--seconds 12]
         [--rates 10 30] [--routes receive_only mask image_masked keypoints all]
-        [--opencv-threads N] [--out FILE.json]
+        [--opencv-threads N] [--allocator node|default] [--out FILE.json]
 
 Most vSLAM stacks detect their own features and read only ``~/mask`` or ``~/image_masked``;
 the node computes only what its subscribers read (docs/speed.md). For each route (the topics
@@ -207,11 +207,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rates", type=float, nargs="+", default=[10.0, 30.0])
     parser.add_argument("--routes", nargs="+", choices=list(ROUTES), default=list(ROUTES))
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--allocator", choices=("node", "default"), default="node",
+                        help="default: glibc's allocator as it comes, in the node and the bare "
+                        "receiver (SKY_FILTER_ALLOCATOR=default), to measure what the node's "
+                        "buffer reuse buys")
     parser.add_argument("--opencv-threads", type=int, help="the node's opencv_threads (and ORB "
                         "alone's here); default: OpenCV's own, a thread per core")
     args = parser.parse_args(argv)
     if args.opencv_threads is not None:
         cv2.setNumThreads(args.opencv_threads)
+    if args.allocator == "default":
+        os.environ[process_memory.ENVIRONMENT] = "default"  # for the node processes too
     process_memory.reuse_frame_buffers()  # ORB alone as the node's process would run it
     frames = frames_of(args.data)
     sources = sorted({s for s, _ in frames})
@@ -240,6 +246,7 @@ def main(argv: list[str] | None = None) -> int:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"frames": len(frames), "sources": sources,
                                         "opencv_threads": args.opencv_threads,
+                                        "allocator": args.allocator,
                                         "size": list(SIZE), "cpu_count": os.cpu_count(),
                                         "rows": rows}, indent=1))
     return 0

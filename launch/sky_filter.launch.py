@@ -1,5 +1,5 @@
 """ros2 launch sky_filter_ros sky_filter.launch.py image:=/camera/image_raw
-[camera_info:=/camera/camera_info] [params_file:=...] [namespace:=front]
+[camera_info:=/camera/camera_info] [imu:=/camera/imu] [params_file:=...] [namespace:=front]
 
 One launch per camera, each in its own namespace: /front/sky_filter/keypoints and so on."""
 
@@ -21,6 +21,9 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("camera_info", default_value="camera_info",
                               description="input sensor_msgs/CameraInfo topic, relayed to "
                               "~/camera_info"),
+        DeclareLaunchArgument("imu", default_value="imu",
+                              description="input sensor_msgs/Imu topic, read only with "
+                              "camera.orientation: gravity"),
         DeclareLaunchArgument("namespace", default_value="",
                               description="the node's namespace: one per camera"),
         DeclareLaunchArgument("params_file",
@@ -35,6 +38,7 @@ def generate_launch_description() -> LaunchDescription:
             parameters=[LaunchConfiguration("params_file")],
             remappings=[("image", LaunchConfiguration("image")),
                         ("image/compressed", [LaunchConfiguration("image"), "/compressed"]),
-                        ("camera_info", LaunchConfiguration("camera_info"))],
+                        ("camera_info", LaunchConfiguration("camera_info")),
+                        ("imu", LaunchConfiguration("imu"))],
         ),
     ])

@@ -13,13 +13,17 @@ With a fixed threshold of 32 MB (glibc's own ceiling on 64-bit: a 4K BGR frame f
 buffers come from the heap and their pages are reused, and the heap is given back to the
 system only when more than TRIM_THRESHOLD lies free at its top. The cost is memory the process
 keeps between frames: a few frames' worth at most, since the same sizes come back each frame.
-Other C libraries (musl) have no ``mallopt``; there nothing changes.
+Other C libraries (musl) have no ``mallopt``; there nothing changes. ``SKY_FILTER_ALLOCATOR=
+default`` in the environment leaves the allocator as it is (a process that preloads another
+allocator, or a measurement of what the setting buys: ``benchmarks/bench_routes.py
+--allocator default``).
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
 import threading
 
 #: glibc's mallopt parameters (malloc.h)
@@ -29,6 +33,9 @@ M_MMAP_THRESHOLD = -3
 MMAP_THRESHOLD = 32 * 1024 * 1024
 #: free memory at the top of a heap kept for the next frames before it is returned
 TRIM_THRESHOLD = 128 * 1024 * 1024
+
+#: the environment variable that opts out
+ENVIRONMENT = "SKY_FILTER_ALLOCATOR"
 
 _lock = threading.Lock()
 _state: str | None = None
@@ -45,6 +52,8 @@ def reuse_frame_buffers() -> str:
 
 
 def _apply() -> str:
+    if os.environ.get(ENVIRONMENT, "").strip().lower() == "default":
+        return f"allocator unchanged ({ENVIRONMENT}=default)"
     name = ctypes.util.find_library("c")
     try:
         libc = ctypes.CDLL(name)
