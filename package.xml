@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>sky_filter_ros</name>
-  <version>0.3.0</version>
+  <version>0.4.0</version>
   <description>Removes sky keypoints from the ORB features of fisheye cameras for vSLAM: a node
     that republishes the non-sky keypoints with their descriptors and a debug overlay.</description>
   <maintainer email="maintainers@sky-filter-ros.invalid">sky_filter_ros maintainers</maintainer>

@@ -16,7 +16,7 @@ def tree(folder: str) -> list[tuple[str, list[str]]]:
 
 setup(
     name=package_name,
-    version="0.3.0",
+    version="0.4.0",
     packages=find_packages(include=[package_name, f"{package_name}.*"]),
     package_data={package_name: ["models/*.joblib", "models/*.md", "py.typed"]},
     data_files=[
