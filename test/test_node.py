@@ -444,8 +444,9 @@ def test_gravity_horizon_over_dds(ros, start_node, reference):
 
     np.testing.assert_array_equal(mask_for(6000, False),
                                   reference.process(image, with_mask=True).usable)
-    diag = diagnostics.wait(lambda m: values(m).get("gravity", "").startswith("none"), 10.0)
-    assert diag is not None and int(values(diag)["frames_without_gravity"]) >= 1
+    diag = diagnostics.wait(lambda m: values(m).get("gravity", "").startswith("none")
+                            and int(values(m).get("frames_without_gravity", 0)) >= 1, 10.0)
+    assert diag is not None, node.output()
     tilted = reference.reconfigure(camera=CameraSettings(orientation="gravity"))
     expected = tilted.process(image, with_mask=True, gravity=Gravity(
         Lens(width, height, 0.8 * width, 0.8 * width, width / 2, height / 2, "plumb_bob",

@@ -543,6 +543,13 @@ def test_gravity_horizon_follows_the_tilt_of_the_camera():
         rows = int(np.ceil(horizon / 16) * 16) + 16  # the first whole cell row below, its ramp
         assert (b.usable[rows:] == 255).all()
     assert a.is_sky[a.keypoints.points[:, 1] > height / 2 - 0.8 * width * math.tan(pitch)].any()
+    # another lens (a wider one: the same tilt's horizon nearer the middle), then the first
+    # again: the cells' rays are kept per lens, never mixed
+    wide = Lens(width, height, 0.3 * width, 0.3 * width, width / 2, height / 2)
+    c = gravity.process(image, with_mask=True, gravity=Gravity(wide, up)).usable
+    d = gravity.process(image, with_mask=True, gravity=Gravity(lens, up)).usable
+    np.testing.assert_array_equal(d, b.usable)
+    assert not np.array_equal(c, d)
     with pytest.raises(SettingsError, match="imu_to_camera"):
         parameters.build_filter({"camera.imu_to_camera": "upside down"})
 

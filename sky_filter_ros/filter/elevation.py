@@ -132,11 +132,16 @@ class Gravity:
     up: tuple[float, float, float]
 
 
-def below_horizon(lens: Lens, points: np.ndarray, up: np.ndarray,
+def below_horizon(lens: Lens, points: np.ndarray, up: np.ndarray | tuple[float, float, float],
                   margin_deg: float) -> np.ndarray:
     """Which (N, 2) pixels look more than ``margin_deg`` below the horizontal, for the unit
     ``up`` vector in the optical frame."""
-    rays = lens.rays(points)
+    return rays_below_horizon(lens.rays(points), up, margin_deg)
+
+
+def rays_below_horizon(rays: np.ndarray, up: np.ndarray | tuple[float, float, float],
+                       margin_deg: float) -> np.ndarray:
+    """:func:`below_horizon` of (N, 3) unit rays already made (a frame's fixed cell grid)."""
     return rays @ np.asarray(up, np.float64) < -math.sin(math.radians(margin_deg))
 
 

@@ -228,6 +228,7 @@ class SkyFilter:
         self._fov_masks: dict[tuple[int, int, str, float, int],
                               tuple[np.ndarray | None, np.ndarray | None]] = {}
         self._centres: dict[tuple[int, int], np.ndarray] = {}  # cell centres per frame size
+        self._cell_rays: dict[elevation.Lens, np.ndarray] = {}  # their rays, per lens
 
     @classmethod
     def load(cls, path: str | Path | None = None, sky_threshold: float | None = None,
@@ -292,7 +293,7 @@ class SkyFilter:
         cell_p = dense_mask.sky_probability(self._mask_forest, bgr, cells, quarter)
         cell_p = dense_mask.keypoint_votes(cell_p, keypoints.points, is_sky, self.settings.mask)
         ground = self.ground(self._cell_centres(height, width), height, width, principal_row,
-                             gravity)
+                             gravity, cells=True)
         if ground is not None:  # cells whose centre lies below the horizon: never sky
             cell_p = np.where(ground.reshape(cell_p.shape), np.float32(0), cell_p)
         # an upright camera's sky reaches the top of the frame (a bright wall enclosed below
@@ -305,17 +306,27 @@ class SkyFilter:
 
     def ground(self, points: np.ndarray, height: int, width: int,
                principal_row: float | None = None,
-               gravity: elevation.Gravity | None = None) -> np.ndarray | None:
+               gravity: elevation.Gravity | None = None, cells: bool = False) -> np.ndarray | None:
         """Which (N, 2) pixels are below the horizon and never sky (``camera.*``); None: no
-        rule for this frame (``unknown``, ``up``, or ``gravity`` without a gravity)."""
+        rule for this frame (``unknown``, ``up``, or ``gravity`` without a gravity).
+        ``cells``: ``points`` are the frame's cell centres, whose rays are kept per lens (they
+        cost about 1 ms a frame to make, the dot product with up nothing)."""
         camera = self.settings.camera
         if camera.orientation == "forward":
             row = camera.ground_from(height, principal_row)
             assert row is not None
             return points[:, 1] >= row
         if camera.orientation == "gravity" and gravity is not None:
-            return elevation.below_horizon(gravity.lens.scaled_to(width, height), points,
-                                           np.array(gravity.up), camera.below_horizon_deg)
+            lens = gravity.lens.scaled_to(width, height)
+            if not cells:
+                return elevation.below_horizon(lens, points, gravity.up,
+                                               camera.below_horizon_deg)
+            rays = self._cell_rays.get(lens)
+            if rays is None:
+                if len(self._cell_rays) >= 4:  # one camera, or a few calibrations in a row
+                    self._cell_rays.pop(next(iter(self._cell_rays)))
+                rays = self._cell_rays[lens] = lens.rays(points)
+            return elevation.rays_below_horizon(rays, gravity.up, camera.below_horizon_deg)
         return None
 
     def _cell_centres(self, height: int, width: int) -> np.ndarray:
