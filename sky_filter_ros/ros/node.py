@@ -39,6 +39,7 @@ from sky_filter_ros.errors import InputError, ModelError, SettingsError
 from sky_filter_ros.filter import elevation
 from sky_filter_ros.filter.pipeline import SkyFilter
 from sky_filter_ros.ros import rclpy_compat
+from sky_filter_ros.ros.imu_reader import ImuReader
 from sky_filter_ros.ros.messages import frame_outputs, image_conversion
 from sky_filter_ros.ros.node_stats import MISSED, NodeStats
 from sky_filter_ros.settings import parameters
@@ -170,7 +171,7 @@ class SkyFilterNode(Node):
         # up from the imu topic, subscribed only while camera.orientation is gravity
         self._gravity_lock = threading.Lock()
         self._gravity: elevation.GravityEstimate | None = None
-        self._imu_sub: Any = None
+        self._imu_sub: ImuReader | None = None
         self._gravity_missing = ""  # why the last frame had no horizon by gravity, if it had none
         self._follow_orientation()
 
@@ -320,12 +321,11 @@ class SkyFilterNode(Node):
                 self._gravity = elevation.GravityEstimate(
                     elevation.rotation_from_text(camera.imu_to_camera))
         if camera.orientation == "gravity" and self._imu_sub is None:
-            self._imu_sub = self.create_subscription(Imu, "imu", self._on_imu,
-                                                     qos_profile_sensor_data)
+            self._imu_sub = ImuReader(self, "imu", self._on_imu)
             self.get_logger().info(f"camera.orientation gravity: up from "
                                    f"{self._imu_sub.topic_name}, the lens from camera_info")
         elif camera.orientation != "gravity" and self._imu_sub is not None:
-            self.destroy_subscription(self._imu_sub)
+            self._imu_sub.close()
             self._imu_sub = None
 
     def _choose_for_input(self, kind: str, what: str) -> None:
@@ -628,6 +628,9 @@ class SkyFilterNode(Node):
             self._running = False
             self._cv.notify()
         self._worker.join(timeout=2.0)
+        if self._imu_sub is not None:
+            self._imu_sub.close()
+            self._imu_sub = None
 
 
 def main(args: list[str] | None = None) -> int:
