@@ -55,6 +55,7 @@ def test_every_parameter_is_in_the_default_yaml_or_comes_from_the_model():
 def test_every_topic_the_node_uses_is_documented():
     source = (ROOT / "sky_filter_ros" / "ros" / "node.py").read_text()
     topics = set(re.findall(r'create_(?:publisher|subscription)\(\s*\w+,\s*"([^"]+)"', source))
+    topics |= set(re.findall(r'ImuReader\(self,\s*"([^"]+)"', source))  # on its helper node
     assert {"image", "image/compressed", "camera_info", "~/keypoints", "~/mask",
             "~/ignore_mask", "~/image_masked", "~/camera_info", "/diagnostics"} <= topics
     table = {cells[1].strip().strip("`") for line in _section("Topics").splitlines()
