@@ -63,8 +63,6 @@ ROUTES = {
 }
 
 
-
-
 def frames_of(data: Path | None, per_source: int = 4) -> list[tuple[str, np.ndarray]]:
     """(source, 1280x966 BGR) frames: ``per_source`` of every source folder of ``data``."""
     out = []

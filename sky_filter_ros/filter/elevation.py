@@ -163,6 +163,10 @@ def up_from_orientation(x: float, y: float, z: float, w: float) -> np.ndarray | 
     return r[2, :].copy()  # the world z axis in the IMU frame: R^T (0, 0, 1)
 
 
+#: an IMU reading older than this gives no up (the node's frames then get no horizon rule)
+IMU_TIMEOUT_S = 0.5
+
+
 class GravityEstimate:
     """Up in the camera's optical frame from an IMU stream, smoothed over ``smoothing_s``
     (an accelerometer also measures the robot's own accelerations: braking, bumps), and
@@ -170,7 +174,7 @@ class GravityEstimate:
     ROS; the node feeds it its IMU messages."""
 
     def __init__(self, rotation: np.ndarray, smoothing_s: float = 0.5,
-                 timeout_s: float = 0.5) -> None:
+                 timeout_s: float = IMU_TIMEOUT_S) -> None:
         self.rotation = np.asarray(rotation, np.float64)
         self.smoothing_s = smoothing_s
         self.timeout_s = timeout_s

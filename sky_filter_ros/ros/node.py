@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import cv2
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
@@ -397,20 +398,23 @@ class SkyFilterNode(Node):
     def _gravity_for_frame(self) -> elevation.Gravity | None:
         """The lens and up for this frame (camera.orientation: gravity), or None with the
         reason kept for /diagnostics and the log: then no horizon rule applies."""
-        with self._gravity_lock:
-            up = None if self._gravity is None else self._gravity.up(time.monotonic())
-            timeout = 0.0 if self._gravity is None else self._gravity.timeout_s
+        up = self._up_now()
         lens = self._lens
         if lens is None or up is None:
             topic = self._imu_sub.topic_name if self._imu_sub is not None else "imu"
             self._gravity_missing = self._lens_problem if lens is None else \
-                f"no IMU reading on {topic} in the last {timeout:.1f} s"
+                f"no IMU reading on {topic} in the last {elevation.IMU_TIMEOUT_S:.1f} s"
             self.stats.add("frames_without_gravity")
             self._warn_now_and_then("gravity", f"camera.orientation gravity: "
                                     f"{self._gravity_missing}; no horizon rule for now")
             return None
         self._gravity_missing = ""
         return elevation.Gravity(lens, (float(up[0]), float(up[1]), float(up[2])))
+
+    def _up_now(self) -> np.ndarray | None:
+        """Up in the optical frame from the latest IMU readings, None when there is none."""
+        with self._gravity_lock:
+            return None if self._gravity is None else self._gravity.up(time.monotonic())
 
     def _principal_row(self, height: int) -> float | None:
         """cy for frames of this height (scaled from a calibration of another size: a
@@ -588,8 +592,7 @@ class SkyFilterNode(Node):
             status.message = f"no horizon by gravity: {self._gravity_missing}"
         gravity = "not used"
         if f.settings.camera.orientation == "gravity":
-            with self._gravity_lock:
-                up = None if self._gravity is None else self._gravity.up(time.monotonic())
+            up = self._up_now()
             gravity = ("none: " + (self._gravity_missing or "no IMU reading")) if up is None \
                 else "up " + " ".join(f"{v:.3f}" for v in up) + " (optical frame)"
         values = {
