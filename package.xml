@@ -8,6 +8,10 @@
   <maintainer email="maintainers@sky-filter-ros.invalid">sky_filter_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- the compiled forest walk (sky_filter_ros/filter/_forest_kernel.c): Python's headers
+       and the C compiler colcon finds; without them the package builds and walks in numpy -->
+  <build_depend>python3-dev</build_depend>
+
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>

@@ -3,7 +3,7 @@
 import os
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 package_name = "sky_filter_ros"
 
@@ -18,7 +18,7 @@ setup(
     name=package_name,
     version="0.4.0",
     packages=find_packages(include=[package_name, f"{package_name}.*"]),
-    package_data={package_name: ["models/*.joblib", "models/*.md", "py.typed"]},
+    package_data={package_name: ["models/*.joblib", "models/*.md", "py.typed", "filter/*.pyi"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
@@ -26,6 +26,11 @@ setup(
         (f"share/{package_name}/config", glob("config/*.yaml") + glob("config/*.xml")),
         *tree("samples"),  # the demo's and make-sample-bag's frames (sky_filter_ros.package_files)
     ],
+    # the compiled forest walk (plain C, no numpy headers); optional: without a compiler the
+    # package installs and walks its forests in numpy, 4x slower (docs/speed.md)
+    ext_modules=[Extension(f"{package_name}.filter._forest_kernel",
+                           [f"{package_name}/filter/_forest_kernel.c"],
+                           extra_compile_args=["-O3"], optional=True)],
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="sky_filter_ros maintainers",

@@ -22,8 +22,12 @@ PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg", "resource", "sky_filter
 def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
     src = tmp_path / "ws" / "src" / "sky_filter_ros"
     src.mkdir(parents=True)
-    for name in PACKAGE_FILES:
-        (shutil.copytree if (ROOT / name).is_dir() else shutil.copy)(ROOT / name, src / name)
+    for name in PACKAGE_FILES:  # as a git checkout has them: no module built in place here
+        if (ROOT / name).is_dir():
+            shutil.copytree(ROOT / name, src / name,
+                            ignore=shutil.ignore_patterns("*.so", "__pycache__"))
+        else:
+            shutil.copy(ROOT / name, src / name)
     bin_dir = str(Path(sys.executable).parent)
     env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}"}
     build = subprocess.run([f"{bin_dir}/colcon", "build", "--base-paths", "src"],
@@ -45,6 +49,8 @@ def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
                      "sky_filter_mono.joblib"]
     default = models[names.index("sky_filter_default.joblib")]
     site = default.parents[2]
+    # colcon compiled the forest walk (the build has a compiler here, as a robot's has)
+    assert list((site / "sky_filter_ros" / "filter").glob("_forest_kernel*.so"))
     run_env = local_dds.environment(DOMAIN_ID, {**env, "PYTHONPATH": str(site)})
     proc = subprocess.Popen([str(node), "--ros-args", "-r", "__ns:=/colcon", "--params-file",
                              str(share / "config" / "sky_filter.yaml")], env=run_env,
@@ -58,6 +64,7 @@ def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
         text = "".join(lines)
         assert "ready in" in text, text
         assert str(default) in text  # the installed model, not the source tree's
+        assert "forests walked in C" in text, text
     finally:
         proc.terminate()
         proc.wait(10)

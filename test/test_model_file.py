@@ -213,3 +213,69 @@ def test_a_written_model_file_is_readable_by_others(tmp_path, sky_filter):
     umask = os.umask(0)
     os.umask(umask)
     assert path.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+@pytest.mark.parametrize("path", [DEFAULT_MODEL_PATH, MONO_MODEL_PATH, BLUR_MODEL_PATH],
+                         ids=lambda p: p.stem)
+def test_the_compiled_walk_equals_the_numpy_walk_bit_for_bit(path, fisheye_frames):
+    """Both forests of each shipped file, on the features of real frames (keypoints and mask
+    cells), plus rows lying exactly on split thresholds and NaN rows: the compiled walk gives
+    the numpy walk's probabilities exactly, so a robot without a compiler filters the same."""
+    from sky_filter_ros.filter import dense_mask, features
+
+    if model.WALK != "compiled":
+        pytest.skip("the compiled walk is not built here (no C compiler at install)")
+    m = model.load(path)
+    image = fisheye_frames[0][0]
+    _, x_keypoints, _ = features.extract(image, features.OrbSettings(),
+                                         columns=features.column_indices(m.feature_names))
+    assert m.mask is not None
+    for forest, x in ((m.ensemble, x_keypoints), (m.mask, dense_mask.cell_features(image))):
+        internal = np.flatnonzero(np.isfinite(forest.threshold))
+        ties = np.repeat(x[:1], len(internal), axis=0)
+        ties[np.arange(len(internal)), forest.feature[internal]] = forest.threshold[internal]
+        rows = np.vstack([x, ties, np.full((3, x.shape[1]), np.nan, np.float32)])
+        assert len(rows) > 1000
+        compiled = forest.predict_proba(rows, walk="compiled")
+        np.testing.assert_array_equal(compiled, forest.predict_proba(rows, walk="numpy"))
+        assert len(np.unique(compiled)) > 20  # real decisions, not one leaf
+    # fewer rows than the kernel walks at once (eight): the remainder loop
+    np.testing.assert_array_equal(m.ensemble.predict_proba(x_keypoints[:5], walk="compiled"),
+                                  m.ensemble.predict_proba(x_keypoints[:5], walk="numpy"))
+
+
+def test_the_compiled_walk_is_built_where_a_compiler_is():
+    """The extension is optional at install (setup.py), so a broken build would pass silently
+    into the 4x slower numpy walk: wherever a C compiler exists it must have been built."""
+    import shutil
+
+    if not (shutil.which("cc") or shutil.which("gcc")):
+        pytest.skip("no C compiler here: the numpy walk serves")
+    assert model.WALK == "compiled"
+
+
+def test_the_compiled_walk_refuses_arrays_it_would_read_past():
+    """Its checks keep a damaged layout from reading outside its arrays: a clear error."""
+    if model.WALK != "compiled":
+        pytest.skip("the compiled walk is not built here")
+    from sky_filter_ros.filter import _forest_kernel
+
+    x, y = data()
+    ensemble = to_ensemble(RandomForestClassifier(n_estimators=3, max_depth=4,
+                                                  random_state=0).fit(x, y))
+    layout = ensemble.complete_layout()
+    assert layout is not None
+    xt = np.ascontiguousarray(x[:10].T)
+    out = np.empty(10)
+    args = [xt, layout.feature, layout.threshold, layout.value, layout.roots_base, 4, out]
+    _forest_kernel.leaf_sums(*args)
+    np.testing.assert_array_equal((out / 3).astype(np.float32),
+                                  ensemble.predict_proba(x[:10], walk="numpy"))
+    for i, bad, message in ((0, xt.astype(np.float64), "xt must be"),
+                            (5, 5, "outside the layout"),
+                            (0, np.ascontiguousarray(x[:10, :2].T), "reads a feature"),
+                            (6, np.empty(10, np.float32), "out must be")):
+        broken = list(args)
+        broken[i] = bad
+        with pytest.raises((TypeError, ValueError), match=message):
+            _forest_kernel.leaf_sums(*broken)

@@ -339,7 +339,8 @@ def cmd_mask(args) -> int:
                        loso=not args.no_loso, dilations=dilations, progress=not args.quiet,
                        settings=MaskSettings(keypoint_votes=args.keypoint_votes,
                                              keypoint_share=args.keypoint_share),
-                       keypoint_store=Path(args.keypoint_store) if args.keypoint_store else None)
+                       keypoint_store=Path(args.keypoint_store) if args.keypoint_store else None,
+                       augment=Degradation.parse(args.augment) if args.augment else None)
     print((Path(args.report_dir) / "mask_report.md").read_text())
     print(f"wrote {summary['model']['path']} ({summary['seconds']} s)")
     return 0
@@ -461,6 +462,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keypoint-votes", type=int, default=MaskSettings().keypoint_votes,
                    help="mask.keypoint_votes to judge with (0: the cell forest alone)")
     p.add_argument("--keypoint-share", type=float, default=MaskSettings().keypoint_share)
+    p.add_argument("--augment", help="also train on a degraded copy of every image: "
+                   "random-exposure (the shipped masks: which regions a camera clips is its "
+                   "exposure's choice), random-blur, or any --degrade spec")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--n-features", type=int, default=OrbSettings().n_features)

@@ -33,6 +33,7 @@ from sky_filter_ros.filter.fov import FieldOfView, detect_fov
 from sky_filter_training import samples
 from sky_filter_training.convert import to_ensemble
 from sky_filter_training.evaluation import datasets, mask_scoring
+from sky_filter_training.evaluation.degrade import Degradation
 from sky_filter_training.samples import held_out_groups
 
 PURE = 0.95  # a training cell is at least this share one class
@@ -50,6 +51,7 @@ class Frame:
     x: np.ndarray
     sky_fraction: np.ndarray
     keep: np.ndarray  # which cells of the frame's grid are rows of x
+    copy: bool = False  # a re-exposed or blurred copy (``augment``): trained on, never judged
 
     @property
     def group(self) -> str:
@@ -88,25 +90,32 @@ def fold_keypoint_judges(store_dir: Path, m: model.ModelFile, seed: int,
     return judges
 
 
-def _load(item: datasets.LabelledImage, mono: bool):
-    """Image, sky, void; the image as a greyscale camera gives it for a model of mono cameras."""
+def _load(item: datasets.LabelledImage, mono: bool, degradation: Degradation | None = None):
+    """Image, sky, void; the image as a greyscale camera gives it for a model of mono cameras,
+    degraded first when asked (the camera's exposure or blur comes before its greying)."""
     bgr, sky, void = item.load()
+    if degradation is not None:
+        bgr = degradation.apply(bgr, item.image_id)
     return (features.as_mono(bgr) if mono else bgr), sky, void
 
 
 def extract(items: list[datasets.LabelledImage], progress: bool = True,
-            mono: bool = False) -> list[Frame]:
-    """The training cells of every image (the cell features read no keypoint: no ORB)."""
+            mono: bool = False, augment: Degradation | None = None) -> list[Frame]:
+    """The training cells of every image (the cell features read no keypoint: no ORB), and
+    with ``augment`` those of a degraded copy of each too (same labels, same field of view)."""
     frames = []
     for n, item in enumerate(items):
-        bgr, sky, void = _load(item, mono)
-        fov = detect_fov(bgr)
-        x = dense_mask.cell_features(bgr)
-        h, w = bgr.shape[:2]
-        inside = fov.inside(dense_mask.cell_centres(h, w))
-        void_frac = dense_mask.cell_fraction(void) if void is not None else 0.0
-        keep = inside & (np.asarray(void_frac) < 0.05)
-        frames.append(Frame(item, x[keep], dense_mask.cell_fraction(sky)[keep], keep))
+        for degradation in (None, augment) if augment is not None else (None,):
+            bgr, sky, void = _load(item, mono, degradation)
+            if degradation is None:  # the copy keeps the lens circle of the original
+                fov = detect_fov(bgr)
+            x = dense_mask.cell_features(bgr)
+            h, w = bgr.shape[:2]
+            inside = fov.inside(dense_mask.cell_centres(h, w))
+            void_frac = dense_mask.cell_fraction(void) if void is not None else 0.0
+            keep = inside & (np.asarray(void_frac) < 0.05)
+            frames.append(Frame(item, x[keep], dense_mask.cell_fraction(sky)[keep], keep,
+                                copy=degradation is not None))
         if progress and (n + 1) % 100 == 0:
             print(f"  cells of {n + 1}/{len(items)} images", file=sys.stderr)
     return frames
@@ -247,8 +256,12 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
         orb_settings: OrbSettings, n_iter: int = 8, per_class: int = 6000, seed: int = 0,
         jobs: int = 1, loso: bool = True, dilations: tuple[int, ...] = DILATIONS,
         progress: bool = True, settings: MaskSettings | None = None,
-        keypoint_store: Path | None = None) -> dict[str, Any]:
+        keypoint_store: Path | None = None,
+        augment: Degradation | None = None) -> dict[str, Any]:
     """Train, judge and write the mask forest.
+
+    ``augment``: every fit also trains on a degraded copy of each of its images (the copies
+    of the images it is judged on are never in its fit, and only originals are judged).
 
     The keypoint votes (``settings.keypoint_votes``) are judged grouped with ``model_in``'s own
     keypoint model when it was validated on the same groups, and left out with per-source
@@ -259,9 +272,10 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
     settings = settings or MaskSettings()
     keypoint_model = model.load(model_in)
     mono = keypoint_model.input_kind == "mono"  # the mask is trained for the model's input
-    frames = extract(items, progress, mono)
-    validation = held_out_groups([f.item.source for f in frames], [f.group for f in frames],
-                                 seed=seed)
+    frames = extract(items, progress, mono, augment)
+    originals = [f for f in frames if not f.copy]
+    validation = held_out_groups([f.item.source for f in originals],
+                                 [f.group for f in originals], seed=seed)
     grouped_judge = None
     if settings.keypoint_votes > 0 and sorted(
             keypoint_model.metadata.get("validation", {}).get("groups", [])) == \
@@ -273,7 +287,7 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
     if loso and settings.keypoint_votes > 0 and keypoint_store is not None:
         fold_judges = fold_keypoint_judges(keypoint_store, keypoint_model, seed, jobs)
     train = [f for f in frames if f.group not in validation]
-    val = [f for f in frames if f.group in validation]
+    val = [f for f in originals if f.group in validation]
     x, y, g = training_rows(train, per_class, seed)
     estimator, params = fit(x, y, g, n_iter, seed, jobs)
     forest = to_ensemble(estimator)
@@ -284,6 +298,7 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
     summary: dict[str, Any] = {
         "cell_px": dense_mask.CELL_PX, "params": params, "training_cells": int(len(y)),
         "input": keypoint_model.input_kind,
+        "augment": augment.spec if augment is not None else None,
         "validation_groups": sorted(validation), "band_px": mask_scoring.BAND_PX,
         "targets": {"sky_share_outside_band_max": mask_scoring.SKY_SHARE_TARGET,
                     "non_sky_found_outside_band_min": mask_scoring.NON_SKY_FOUND_TARGET},
@@ -301,7 +316,7 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
             others = [f for f in frames if f.item.source != source]
             xs, ys, gs = training_rows(others, per_class, seed)
             fold, _ = fit(xs, ys, gs, n_iter, seed, jobs, params)
-            counts = judge([f for f in frames if f.item.source == source], to_ensemble(fold),
+            counts = judge([f for f in originals if f.item.source == source], to_ensemble(fold),
                            orb_settings, dilations, settings, fold_judges.get(source), gallery,
                            mono, THRESHOLDS)
             for d in held:
@@ -319,6 +334,7 @@ def run(items: list[datasets.LabelledImage], model_in: Path, model_out: Path, re
     meta = {"schema": dense_mask.CELL_SCHEMA, "feature_names": list(CELL_FEATURE_NAMES),
             "cell_px": dense_mask.CELL_PX, "hyperparameters": params,
             "training_cells": int(len(y)), "validation_groups": sorted(validation),
+            "augment": augment.spec if augment is not None else None,
             "operating_threshold": operating}
     digest = model.with_mask(model_in, model_out, forest, meta,
                              (check_x, estimator.predict_proba(check_x)[:, 1]))

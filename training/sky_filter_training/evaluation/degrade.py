@@ -1,4 +1,5 @@
-"""Blurred copies of labelled frames: what a robot's camera gives that the training data lacks.
+"""Blurred and re-exposed copies of labelled frames: what a robot's camera gives that the
+training data lacks.
 
 Why: the training photos are sharp (most are datasets' downscaled frames), while a robot's
 frames are often soft: motion blur while it turns, a lens out of focus or soft towards its rim,
@@ -12,6 +13,15 @@ Specs: ``gauss:SIGMA`` (Gaussian blur, sigma in pixels), ``motion:LENGTH`` (a ho
 motion blur, LENGTH pixels long), ``random-blur`` (per image, from a seed made of its id: half
 of the images a Gaussian of sigma 0.6 to 1.8, the others a motion blur of 5 to 13 pixels at any
 angle). The sky mask is left as it is: blur moves no object.
+
+Exposure: ``exposure:GAIN`` scales the light each pixel received by GAIN (in linear light, the
+frame taken as sRGB-like gamma 2.2) and clips at 255, as a camera with a longer exposure does;
+``random-exposure`` gives each image its own gain, log-uniform over 1/3 to 3. Why: which regions
+a camera clips is its exposure's choice, not the scene's. CamVid's car camera clips its sky
+(43% of its sky pixels are 250 or more, 1% of the rest), so a model trained on it learns that a
+flat clipped region is sky; the KITTI car camera exposes for the road and clips its sunlit white
+house fronts (91% of a facade's pixels at 255) while its sky stays near 207. Copies at other
+exposures put clipped regions on both sides of the label.
 """
 
 from __future__ import annotations
@@ -24,18 +34,24 @@ import numpy as np
 
 from sky_filter_ros.errors import SettingsError
 
-KINDS = ("gauss", "motion", "random-blur")
+KINDS = ("gauss", "motion", "random-blur", "exposure", "random-exposure")
 #: the training copies' ranges (``random-blur``): about what a robot's frames hold, from a
 #: slightly soft lens to a turn during the exposure
 RANDOM_SIGMA = (0.6, 1.8)
 RANDOM_LENGTH = (5, 13)
 MAX_SIGMA = 20.0
 MAX_LENGTH = 101
+#: ``random-exposure``'s range of gains: about a camera's auto exposure swinging between a
+#: bright sky and a dark street
+RANDOM_GAIN = (1.0 / 3.0, 3.0)
+MAX_GAIN = 16.0
+GAMMA = 2.2
 
 
 @dataclass(frozen=True)
 class Degradation:
-    """One way to blur a frame; ``amount`` is the sigma or the length (0 for ``random-blur``)."""
+    """One way to degrade a frame; ``amount`` is the sigma, the length or the gain (0 for the
+    random kinds)."""
 
     kind: str
     amount: float = 0.0
@@ -45,8 +61,10 @@ class Degradation:
         """SettingsError naming the accepted forms for anything else."""
         kind, _, value = spec.strip().partition(":")
         try:
-            if kind == "random-blur" and not value:
+            if kind in ("random-blur", "random-exposure") and not value:
                 return cls(kind)
+            if kind == "exposure" and 1.0 / MAX_GAIN <= float(value) <= MAX_GAIN:
+                return cls(kind, float(value))
             if kind == "gauss" and 0 < float(value) <= MAX_SIGMA:
                 return cls(kind, float(value))
             if kind == "motion" and 2 <= int(value) <= MAX_LENGTH:
@@ -54,21 +72,26 @@ class Degradation:
         except ValueError:
             pass
         raise SettingsError(f"--degrade: gauss:SIGMA (0 < SIGMA <= {MAX_SIGMA:g}), "
-                            f"motion:LENGTH (2 <= LENGTH <= {MAX_LENGTH}) or random-blur, "
-                            f"got {spec!r}")
+                            f"motion:LENGTH (2 <= LENGTH <= {MAX_LENGTH}), random-blur, "
+                            f"exposure:GAIN ({1 / MAX_GAIN:g} <= GAIN <= {MAX_GAIN:g}) or "
+                            f"random-exposure, got {spec!r}")
 
     @property
     def spec(self) -> str:
-        return self.kind if self.kind == "random-blur" else f"{self.kind}:{self.amount:g}"
+        return self.kind if self.kind.startswith("random-") else f"{self.kind}:{self.amount:g}"
 
     def apply(self, image: np.ndarray, key: str) -> np.ndarray:
-        """The degraded copy of ``image``; ``key`` (the image's id) seeds ``random-blur``, so
+        """The degraded copy of ``image``; ``key`` (the image's id) seeds the random kinds, so
         every run makes the same copy of the same image."""
         if self.kind == "gauss":
             return gaussian(image, self.amount)
         if self.kind == "motion":
             return motion(image, int(self.amount), 0.0)
+        if self.kind == "exposure":
+            return exposure(image, self.amount)
         rng = np.random.default_rng(zlib.crc32(key.encode()))
+        if self.kind == "random-exposure":
+            return exposure(image, float(np.exp(rng.uniform(*np.log(RANDOM_GAIN)))))
         if rng.random() < 0.5:
             return gaussian(image, float(rng.uniform(*RANDOM_SIGMA)))
         length = int(rng.integers(RANDOM_LENGTH[0], RANDOM_LENGTH[1] + 1))
@@ -95,3 +118,11 @@ def motion_kernel(length: int, angle_degrees: float) -> np.ndarray:
 def motion(image: np.ndarray, length: int, angle_degrees: float) -> np.ndarray:
     return cv2.filter2D(image, -1, motion_kernel(length, angle_degrees),
                         borderType=cv2.BORDER_REFLECT_101)
+
+
+def exposure(image: np.ndarray, gain: float) -> np.ndarray:
+    """``image`` as the same camera would give it with ``gain`` times the light: scaled in
+    linear light and clipped at 255 (one lookup table, so any uint8 layout)."""
+    levels = np.arange(256) / 255.0
+    table = np.clip(gain * levels ** GAMMA, 0.0, 1.0) ** (1.0 / GAMMA)
+    return cv2.LUT(image, np.round(255.0 * table).astype(np.uint8))
