@@ -17,8 +17,10 @@ source of ``--data`` (four per source, resized to 1280x966, colour) and measures
 - **latency**: from publishing a frame to receiving the route's output for it (matched by
   stamp), p50 and p95, on this process's clock;
 - **ORB alone**: CPU time of ``ORB_create(2000).detectAndCompute`` on the same frames' grey
-  planes, measured in this process just before each node run (same machine load), with the
-  node's OpenCV threading.
+  planes, measured in this process just before and just after each node run, with the
+  node's OpenCV threading; the ratio is to their mean. Why both: on a shared machine ORB
+  alone drifts by half from one second to the next, and one measurement before a 12 s run
+  gave two runs of the same route ratios 1.5x apart; both are printed, so the drift is seen.
 
 Ratios are node CPU per frame over ORB CPU per frame. Without ``--data`` (no ``../shared``),
 the committed samples stand in.
@@ -226,14 +228,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for rate in args.rates:
             for route in args.routes:
-                orb = orb_cpu_ms(frames)
+                before = orb_cpu_ms(frames)
                 r = run_route(route, rate, args.seconds, frames, node_bin,
                               args.opencv_threads)
+                after = orb_cpu_ms(frames)
+                orb = (before + after) / 2
                 r.update(route=route, rate_hz=rate, orb_cpu_ms_per_frame=orb,
+                         orb_cpu_ms_before=before, orb_cpu_ms_after=after,
                          ratio_to_orb=r["node_cpu_ms_per_frame"] / orb)
                 rows.append(r)
                 print(f"{route:13s} {rate:4.0f} Hz: node {r['node_cpu_ms_per_frame']:6.1f} ms CPU "
-                      f"a frame = {r['ratio_to_orb']:.2f}x ORB alone ({orb:.1f} ms); latency "
+                      f"a frame = {r['ratio_to_orb']:.2f}x ORB alone ({orb:.1f} ms: "
+                      f"{before:.1f} before, {after:.1f} after); latency "
                       f"p50 {r['latency_ms_p50']:.1f} / p95 {r['latency_ms_p95']:.1f} ms; "
                       f"processed {r['processed']} of {r['sent']}, answered {r['answered']}; "
                       f"{r['node_rss_mb']:.0f} MB resident",

@@ -172,7 +172,10 @@ def cmd_no_harm(args) -> int:
     out = Path(args.out)
     store = samples.load_store(out)
     held = loso.load(Path(args.loso) if args.loso else out / train_cli.LOSO_FILE)
-    trade, rules = no_harm.trade_off(store, held), no_harm.frame_rules(store, held)
+    from sky_filter_ros.filter import model
+
+    shipped = model.load(args.model).operating_threshold
+    trade, rules = no_harm.trade_off(store, held, shipped), no_harm.frame_rules(store, held)
     text = (f"# Do no harm: {out}\n\nLeft-out probabilities of `sky-filter-train run --loso` "
             f"({len(store.image_ids)} images, sources {', '.join(h.source for h in held)}).\n\n"
             + no_harm.markdown(trade, rules))
@@ -231,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="the sample store (the --out of run --loso)")
     p.add_argument("--loso", help="the saved left-out probabilities (default "
                    "OUT/loso_probabilities.npz)")
+    p.add_argument("--model", default=str(DEFAULT_MODEL_PATH),
+                   help="the model file whose default threshold is the shipped one")
     p.add_argument("--report", help="Markdown file to write (and .json beside it)")
     return parser
 

@@ -31,9 +31,11 @@ def _kept_removed(label: np.ndarray, called: np.ndarray) -> tuple[float, float]:
     return float(1 - called[~label].mean()), float(called[label].mean())
 
 
-def trade_off(store: Samples, held: list[loso.HeldOut]) -> dict[str, Any]:
+def trade_off(store: Samples, held: list[loso.HeldOut], shipped: float) -> dict[str, Any]:
     """Per left-out source: non-sky kept / sky removed at each threshold, at its own left-out
-    threshold, and at the threshold that would keep exactly 95% (an oracle no user has)."""
+    threshold (chosen without it: what a sixth camera gets), at ``shipped`` (the shipped
+    model's default, chosen from every source's out-of-fold calls, this one's among them), and
+    at the threshold that would keep exactly 95% (an oracle no user has)."""
     out: dict[str, Any] = {}
     for h in held:
         label, p = store.label[h.rows], h.probability
@@ -42,6 +44,8 @@ def trade_off(store: Samples, held: list[loso.HeldOut]) -> dict[str, Any]:
         out[h.source] = {
             "threshold": h.threshold,
             "at_threshold": _kept_removed(label, p >= h.threshold),
+            "shipped_threshold": shipped,
+            "at_shipped": _kept_removed(label, p >= shipped),
             "oracle_threshold": oracle,
             "at_oracle": _kept_removed(label, p > oracle),
             "curve": {f"{t:.2f}": _kept_removed(label, p >= t) for t in THRESHOLDS},
@@ -79,18 +83,22 @@ def markdown(trade: dict[str, Any], rules: dict[str, Any]) -> str:
     sources = list(trade)
     lines = ["## Each source left out: non-sky kept / sky removed over the threshold", "",
              "| source | " + " | ".join(f"{t:.2f}" for t in THRESHOLDS)
-             + " | its left-out threshold | the 95%-keeping threshold (oracle) |",
-             "|---|" + "---|" * (len(THRESHOLDS) + 2)]
+             + " | its left-out threshold | the shipped threshold "
+             "| the 95%-keeping threshold (oracle) |",
+             "|---|" + "---|" * (len(THRESHOLDS) + 3)]
     for s in sources:
         r = trade[s]
         lines.append(f"| {s} | " + " | ".join(f"{a:.3f} / {b:.3f}" for a, b in
                                                 r["curve"].values())
                      + f" | {r['threshold']:.2f}: {r['at_threshold'][0]:.3f} / "
-                     f"{r['at_threshold'][1]:.3f} | {r['oracle_threshold']:.2f}: "
+                     f"{r['at_threshold'][1]:.3f} | {r['shipped_threshold']:.2f}: "
+                     f"{r['at_shipped'][0]:.3f} / {r['at_shipped'][1]:.3f} | "
+                     f"{r['oracle_threshold']:.2f}: "
                      f"{r['at_oracle'][0]:.3f} / {r['at_oracle'][1]:.3f} |")
     oracle_mean = np.mean([trade[s]["at_oracle"][1] for s in sources])
+    shipped_mean = np.mean([trade[s]["at_shipped"][1] for s in sources])
     lines += ["", f"Mean sky removed at each source's own 95%-keeping threshold (an oracle): "
-              f"{oracle_mean:.3f}.", "",
+              f"{oracle_mean:.3f}; at the shipped threshold: {shipped_mean:.3f}.", "",
               "## Frame-level rules on top (non-sky kept / sky removed, per source)", "",
               "| threshold | rule | " + " | ".join(sources) + " | lowest kept | mean removed |",
               "|---|---|" + "---|" * (len(sources) + 2)]
