@@ -324,6 +324,66 @@ def test_tiny_mask_run_adds_a_mask_forest_and_keeps_the_keypoint_model(tmp_path)
     assert f.settings.mask.threshold == summary["no_harm_threshold"]
     image, _, _ = load_sample(sample_rows()[0])
     assert f.has_mask and f.process(image, with_mask=True).usable.shape == image.shape[:2]
+    # with exposure copies: more training cells, the same frames judged, recorded in the file
+    augmented_dir = tmp_path / "augmented_report"
+    run = subprocess.run([console_script("sky-filter-train"), "mask", str(SAMPLES),
+                          "--model-in", str(DEFAULT_MODEL_PATH), "--model-out",
+                          str(tmp_path / "augmented.joblib"), "--report-dir",
+                          str(augmented_dir), "--n-iter", "2", "--jobs", "1", "--no-loso",
+                          "--augment", "random-exposure", "--quiet"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    augmented = json.loads((augmented_dir / "mask_report.json").read_text())
+    assert augmented["augment"] == "random-exposure"
+    assert augmented["training_cells"] > summary["training_cells"]
+    assert augmented["grouped"]["0"]["pooled"]["frames"] == \
+        summary["grouped"]["0"]["pooled"]["frames"]
+    assert model.load(tmp_path / "augmented.joblib").mask_metadata["augment"] == \
+        "random-exposure"
+
+
+def test_an_exposure_copy_scales_light_and_clips_as_a_camera_does():
+    """exposure:GAIN multiplies the light in linear terms and clips at 255; gain 1 is the
+    frame itself, and random-exposure gives each image its own gain, the same every run."""
+    from sky_filter_training.evaluation.degrade import RANDOM_GAIN, Degradation
+
+    levels = np.arange(256, dtype=np.uint8).reshape(16, 16)
+    image = cv2.merge([levels, levels, levels])
+    np.testing.assert_array_equal(Degradation.parse("exposure:1").apply(image, "a"), image)
+    bright = Degradation.parse("exposure:3").apply(image, "a")[:, :, 0].ravel().astype(int)
+    dark = Degradation.parse("exposure:0.5").apply(image, "a")[:, :, 0].ravel().astype(int)
+    assert (np.diff(bright) >= 0).all() and (np.diff(dark) >= 0).all()  # order kept
+    assert bright[0] == 0 and dark[255] < 255  # black stays black; darker unclips white
+    # three times the light: grey 155 ((155/255)^2.2 * 3 = 1.01) and above clip
+    assert (bright[155:] == 255).all() and bright[150] < 255
+    assert abs(dark[128] - round(255 * (0.5 * (128 / 255) ** 2.2) ** (1 / 2.2))) <= 1
+    d = Degradation.parse("random-exposure")
+    assert d.spec == "random-exposure" and Degradation.parse("exposure:2").spec == "exposure:2"
+    copies = {d.apply(image, f"img/{i}").tobytes() for i in range(6)}
+    assert len(copies) == 6
+    np.testing.assert_array_equal(d.apply(image, "img/1"), d.apply(image, "img/1"))
+    assert RANDOM_GAIN[0] < 1 < RANDOM_GAIN[1]
+    for bad in ("exposure", "exposure:0", "exposure:17", "random-exposure:2"):
+        with pytest.raises(SettingsError, match="exposure:GAIN"):
+            Degradation.parse(bad)
+
+
+def test_mask_cells_of_augmented_copies_are_kept_apart_from_the_originals():
+    """--augment adds a degraded copy of every image as training cells, flagged, on the
+    original's field of view; only originals are judged (mask.run filters on the flag)."""
+    from sky_filter_training import mask
+    from sky_filter_training.evaluation.degrade import Degradation
+
+    items = datasets.open_all([SAMPLES]).items[:3]
+    plain = mask.extract(items, progress=False)
+    frames = mask.extract(items, progress=False, augment=Degradation.parse("exposure:3"))
+    assert [f.copy for f in frames] == [False, True] * len(items)
+    for i, original in enumerate(plain):
+        again, copy = frames[2 * i], frames[2 * i + 1]
+        np.testing.assert_array_equal(again.x, original.x)
+        np.testing.assert_array_equal(copy.keep, original.keep)  # the same cells
+        np.testing.assert_array_equal(copy.sky_fraction, original.sky_fraction)
+        assert copy.item is original.item and not np.array_equal(copy.x, original.x)
 
 
 @pytest.mark.slow  # a real training / a full data scan: left out by --fast

@@ -5,6 +5,8 @@
 Why: a flat clipped region has the same cell features wherever it is, so a mask forest learns
 from its training cameras which side of the label clipped regions fall on. The KITTI drive has
 no sky masks; two boxes of its first frame stand for a sunlit facade and the sky strip.
+The upward fisheye's frames are white (255) outside the lens circle, labelled non-sky: most of
+its clipped non-sky pixels are there.
 """
 
 from __future__ import annotations
@@ -57,5 +59,6 @@ if __name__ == "__main__":
     print(f"Grey pixels at {CLIPPED} or more (the colour frames greyed as the mono model sees "
           "them):\n")
     print(labelled(data))
+    print("\n(fisheye_gnss_sky: white outside the lens circle, labelled non-sky)")
     print()
     print(kitti(sequence))
