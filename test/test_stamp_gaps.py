@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sky_filter_ros.ros.node_stats import NodeStats
 from sky_filter_ros.ros.stamp_gaps import StampGaps
@@ -71,3 +73,14 @@ def test_a_camera_slowing_down_reads_as_loss_only_until_the_window_knows_its_rat
     assert sum(during[:100]) == 0
     assert 0 < sum(during[100:]) <= 100  # the window's length
     assert sum(during[-150:]) == 0 and gaps.recent_share() == 0.0
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.integers(1, 10**9), min_size=StampGaps.MIN_STEPS, max_size=100))
+def test_the_period_is_numpys_decile_rule_exactly(steps):
+    """The sorted-list period (cheap on the executor thread) is the median of the steps up to
+    1.5 times their np.percentile decile, as numpy computes it."""
+    gaps = StampGaps()
+    gaps._steps.extend(steps)
+    a = np.asarray(steps)
+    assert gaps._period() == float(np.median(a[a <= 1.5 * np.percentile(a, 10)]))
