@@ -176,10 +176,12 @@ def cmd_no_harm(args) -> int:
 
     shipped = model.load(args.model).operating_threshold
     trade, rules = no_harm.trade_off(store, held, shipped), no_harm.frame_rules(store, held)
+    nested = no_harm.nested_rule(store, held)
     text = (f"# Do no harm: {out}\n\nLeft-out probabilities of `sky-filter-train run --loso` "
             f"({len(store.image_ids)} images, sources {', '.join(h.source for h in held)}).\n\n"
-            + no_harm.markdown(trade, rules))
-    _write_study(args, "no_harm.md", text, {"trade_off": trade, "frame_rules": rules})
+            + no_harm.markdown(trade, rules) + "\n" + no_harm.nested_markdown(nested))
+    _write_study(args, "no_harm.md", text, {"trade_off": trade, "frame_rules": rules,
+                                            "nested_rule": nested})
     return 0
 
 

@@ -91,7 +91,7 @@ def test_sky_keypoints_are_found_on_labelled_frames(sky_filter, fisheye_frames):
         r = sky_filter.process(image)
         sky = as_learnt(sky, sky_filter.model)  # the shipped model follows the tree convention
         labels = sky[r.points[:, 1].astype(int), r.points[:, 0].astype(int)]
-        # shipped model at its threshold (0.92): non-sky kept 0.999-1.000 on the four frames,
+        # shipped model at its threshold (0.93): non-sky kept 0.999-1.000 on the four frames,
         # sky removed 0.09-0.19
         assert (~r.is_sky[~labels]).mean() >= 0.98
         removed_total += int(r.is_sky[labels].sum())
@@ -495,8 +495,9 @@ def test_a_forward_camera_never_calls_the_ground_sky():
     from sky_filter_ros.settings import parameters
 
     image = next(load_sample(r)[0] for r in sample_rows() if r["source"] == "camvid")
-    plain = parameters.build_filter({})
-    forward = parameters.build_filter({"camera.orientation": "forward",
+    # below the no-harm threshold, so that the model alone calls some of the ground sky
+    plain = parameters.build_filter({"sky_threshold": 0.6})
+    forward = parameters.build_filter({"sky_threshold": 0.6, "camera.orientation": "forward",
                                        "camera.horizon_row": 0.1, "camera.below_horizon": 0.0})
     a, b = plain.process(image, with_mask=True), forward.process(image, with_mask=True)
     ground = 0.1 * image.shape[0]
@@ -526,8 +527,9 @@ def test_gravity_horizon_follows_the_tilt_of_the_camera():
     height, width = image.shape[:2]
     # the calibration at twice the frame size (a stream binned 2x2): scaled to the frame
     lens = Lens(2 * width, 2 * height, 2 * 0.8 * width, 2 * 0.8 * width, width, height)
-    plain = parameters.build_filter({})
-    gravity = parameters.build_filter({"camera.orientation": "gravity",
+    # below the no-harm threshold, so that the model alone calls some of the ground sky
+    plain = parameters.build_filter({"sky_threshold": 0.6})
+    gravity = parameters.build_filter({"sky_threshold": 0.6, "camera.orientation": "gravity",
                                        "camera.below_horizon_deg": 0.0})
     a = plain.process(image, with_mask=True)
     np.testing.assert_array_equal(gravity.process(image, with_mask=True).usable, a.usable)

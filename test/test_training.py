@@ -13,9 +13,9 @@ from helpers import SAMPLES, as_learnt, console_script, load_sample, sample_rows
 
 from sky_filter_ros.errors import DatasetError, IncompatibleModel, SettingsError
 from sky_filter_ros.filter import model
-from sky_filter_ros.filter.features import OrbSettings
+from sky_filter_ros.filter.features import OrbSettings, column_indices
 from sky_filter_ros.filter.fov import detect_fov
-from sky_filter_ros.filter.pipeline import BLUR_MODEL_PATH, SkyFilter
+from sky_filter_ros.filter.pipeline import BLUR_MODEL_PATH, DEFAULT_MODEL_PATH, SkyFilter
 from sky_filter_training import extract, fit, samples
 from sky_filter_training.evaluation import datasets, scoring
 from sky_filter_training.evaluation.labels import label_keypoints, tree_convention
@@ -447,6 +447,30 @@ def test_no_harm_threshold_keeps_95_percent_of_non_sky_on_the_worst_source():
     # a source whose non-sky keypoints are all certain sky: no threshold keeps 95%
     hopeless = scoring.no_harm_threshold(np.zeros(10, bool), np.ones(10), np.array(["c"] * 10))
     assert hopeless == scoring.THRESHOLD_CEILING  # all keep none: the least harm, the highest
+
+
+@pytest.mark.slow  # a real fit, with its out-of-fold calls
+def test_the_trained_threshold_keeps_98_percent_out_of_fold_on_every_source(tree_sample_store):
+    """Training asks its out-of-fold calls for a margin over the 95% an unseen camera should
+    keep (NO_HARM_OUT_OF_FOLD_KEPT): the threshold written is the lowest at which every
+    source keeps 98% of its non-sky keypoints out of fold, above the 95% rule's."""
+    store = samples.load_store(tree_sample_store)
+    rows = np.arange(len(store.label))
+    columns = model.load(DEFAULT_MODEL_PATH).feature_names
+    result = fit.search_and_fit(store, rows, column_indices(columns),
+                                forest=fit.Forest(8, 5, 5), verbose=False, folds_by="sources")
+    assert scoring.NO_HARM_OUT_OF_FOLD_KEPT == 0.98
+    t, judged, oof = result.operating_threshold, result.threshold_rows, result.oof_probability
+    label, source = store.label[judged], store.source[judged]
+
+    def worst(threshold: float) -> float:
+        return min(scoring.non_sky_kept_curve(label[source == s], oof[source == s],
+                                              np.array([threshold]))[0]
+                   for s in np.unique(source))
+
+    assert worst(t) >= 0.98 or t == scoring.THRESHOLD_CEILING
+    assert t == scoring.THRESHOLD_FLOOR or worst(round(t - 0.01, 2)) < 0.98
+    assert scoring.no_harm_threshold(label, oof, source, kept=0.95) <= t
 
 
 def test_the_mask_judged_in_training_is_the_mask_the_node_makes():

@@ -19,12 +19,15 @@ from typing import Any
 import numpy as np
 
 from sky_filter_training import loso
+from sky_filter_training.evaluation import scoring
 from sky_filter_training.samples import Samples
 
 THRESHOLDS = (0.5, 0.6, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95)
 RULES = (("strong", 5, 0.9), ("strong", 10, 0.9), ("strong", 5, 0.95), ("share", 0.02, 0.0),
          ("share", 0.05, 0.0))
 KEEP = 0.95
+#: what the threshold rule may ask of the training sources' out-of-fold calls (the nested study)
+RULE_KEPT = (0.95, 0.96, 0.97, 0.98, 0.99)
 
 
 def _kept_removed(label: np.ndarray, called: np.ndarray) -> tuple[float, float]:
@@ -53,6 +56,24 @@ def trade_off(store: Samples, held: list[loso.HeldOut], shipped: float) -> dict[
     return out
 
 
+def nested_rule(store: Samples, held: list[loso.HeldOut]) -> dict[str, Any]:
+    """Per share K the rule asks of the training sources' out-of-fold calls: each left-out
+    source's threshold chosen on its fold's out-of-fold calls of the other sources (as the
+    shipped threshold is chosen on all five), and what the source left out then keeps and
+    loses. Which K keeps KEEP on a camera the rule never saw: the margin the rule needs."""
+    out: dict[str, Any] = {}
+    for k in RULE_KEPT:
+        per = {}
+        for h in held:
+            rows = h.oof_rows
+            t = scoring.no_harm_threshold(store.label[rows], h.oof_probability,
+                                          store.source[rows], kept=k)
+            label = store.label[h.rows]
+            per[h.source] = (t, *_kept_removed(label, h.probability >= t))
+        out[f"{k:.2f}"] = per
+    return out
+
+
 def frame_rules(store: Samples, held: list[loso.HeldOut]) -> dict[str, Any]:
     """Per rule and threshold, per source: non-sky kept / sky removed with the rule applied."""
     p = np.zeros(len(store), np.float32)
@@ -77,6 +98,23 @@ def frame_rules(store: Samples, held: list[loso.HeldOut]) -> dict[str, Any]:
                 s: _kept_removed(store.label[store.source == s], c[store.source == s])
                 for s in sorted(set(store.sources))}
     return out
+
+
+def nested_markdown(nested: dict[str, Any]) -> str:
+    sources = list(next(iter(nested.values())))
+    lines = ["## The rule's margin: what the training sources must keep out of fold", "",
+             "Each source left out of the whole fit; its threshold chosen on the other "
+             "sources' out-of-fold calls, asking each to keep K of its non-sky keypoints. "
+             "Threshold: non-sky kept / sky removed on the source left out.", "",
+             "| K | " + " | ".join(sources) + " | lowest kept | mean removed |",
+             "|---|" + "---|" * (len(sources) + 2)]
+    for k, per in nested.items():
+        kept = [per[s][1] for s in sources]
+        removed = [per[s][2] for s in sources]
+        lines.append(f"| {k} | " + " | ".join(
+            f"{per[s][0]:.2f}: {per[s][1]:.3f} / {per[s][2]:.3f}" for s in sources)
+            + f" | {min(kept):.3f} | {np.mean(removed):.3f} |")
+    return "\n".join(lines) + "\n"
 
 
 def markdown(trade: dict[str, Any], rules: dict[str, Any]) -> str:

@@ -238,7 +238,8 @@ def search_folds(samples: Samples, rows: np.ndarray, by: str, folds: int = 3
 def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray, kind: str = "rf",
                    n_iter: int = 8, folds: int = 3, seed: int = 0, jobs: int = 1,
                    verbose: bool = True, threshold_rows: np.ndarray | None = None,
-                   folds_by: str = "sources", forest: Forest | None = None) -> FitResult:
+                   folds_by: str = "sources", forest: Forest | None = None,
+                   kept: float = metrics.NO_HARM_OUT_OF_FOLD_KEPT) -> FitResult:
     """RandomizedSearchCV over the capped space with the folds of :func:`search_folds` (whole
     sources or groups held out, ``folds_by``), then the final fit on all of ``train_rows``
     (balanced).
@@ -246,9 +247,10 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
     The operating threshold is chosen the way the model is judged: per fold, a model fitted on
     the other folds' balanced rows scores all keypoints of the held-out sources or groups
     (``threshold_rows``: the unbalanced training part; default ``train_rows``), and the lowest
-    threshold at which every held-out source keeps 95% of its non-sky keypoints
-    (:func:`~sky_filter_training.evaluation.scoring.no_harm_threshold`) is kept: with folds by
-    sources, each source is then judged as a camera the fold's model never saw.
+    threshold at which every held-out source keeps ``kept`` of its non-sky keypoints
+    (:func:`~sky_filter_training.evaluation.scoring.no_harm_threshold`; default 98%, the margin
+    that keeps 95% on a camera left out of the whole fit: ``NO_HARM_OUT_OF_FOLD_KEPT``) is kept:
+    with folds by sources, each source is then judged as a camera the fold's model never saw.
 
     ``forest``: fit this forest (``max_features`` sqrt) instead of searching, for a model of a
     camera whose frames are in training (docs/training-your-own-camera.md); the threshold is chosen
@@ -282,7 +284,8 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
         held_out = np.isin(judged_groups, np.unique(groups[va]))
         m = estimator.__class__(**{**estimator.get_params(), **best}).fit(x[tr], y[tr])
         oof[held_out] = m.predict_proba(samples.x[judged[held_out]][:, columns])[:, 1]
-    threshold = metrics.no_harm_threshold(samples.label[judged], oof, samples.source[judged])
+    threshold = metrics.no_harm_threshold(samples.label[judged], oof, samples.source[judged],
+                                          kept=kept)
     final = estimator.__class__(**{**estimator.get_params(), **best}).fit(x, y)
     seconds = time.perf_counter() - t0
     return FitResult(final, to_ensemble(final), {k: (v.item() if hasattr(v, "item") else v)

@@ -126,6 +126,13 @@ THRESHOLD_FLOOR = 0.5
 #: on most cameras sky is rare. The operating threshold keeps at least this share of the
 #: non-sky keypoints on every source it is judged on, and removes as much sky as that allows.
 NO_HARM_NON_SKY_KEPT = 0.95
+#: What training asks of its own out-of-fold calls so that a camera it has never seen keeps
+#: NO_HARM_NON_SKY_KEPT: the worst of four or five training sources is a mild estimate of the
+#: worst camera to come. Measured nested (each source left out of the whole fit, the threshold
+#: chosen on the other four's out-of-fold calls): asking 0.95 of them, the source left out
+#: kept 0.855-1.000 (the camera at sea under haze the lowest); 0.97, 0.892-1.000; 0.98,
+#: 0.963-1.000, at a mean sky removed of 0.217 against 0.423 (docs/accuracy.md).
+NO_HARM_OUT_OF_FOLD_KEPT = 0.98
 #: what the sky removed is compared with in the reports (not a constraint of the rule)
 SKY_REMOVED_TARGET = 0.70
 THRESHOLD_STEP = 0.01
