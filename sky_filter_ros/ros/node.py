@@ -192,8 +192,8 @@ class SkyFilterNode(Node):
         f = self.config.filter
         self.get_logger().info(
             f"model {f.model.model_id} loaded from {f.model_path} in "
-            f"{load_ms:.0f} ms (threshold {f.settings.sky_threshold:.2f}, forests walked "
-            f"{'in C' if model.WALK == 'compiled' else 'in numpy: the C walk is not built'}); "
+            f"{load_ms:.0f} ms (threshold {f.settings.sky_threshold:.2f}); forests walked "
+            f"{'in C' if model.WALK == 'compiled' else 'in numpy (the C walk is not built)'}; "
             f"ready in {(time.perf_counter() - started) * 1e3:.0f} ms")
 
     # ---- parameters ---------------------------------------------------------------------
