@@ -109,12 +109,19 @@ def nested_markdown(nested: dict[str, Any]) -> str:
              "| K | " + " | ".join(sources) + " | lowest kept | mean removed |",
              "|---|" + "---|" * (len(sources) + 2)]
     for k, per in nested.items():
-        kept = [per[s][1] for s in sources]
-        removed = [per[s][2] for s in sources]
-        lines.append(f"| {k} | " + " | ".join(
-            f"{per[s][0]:.2f}: {per[s][1]:.3f} / {per[s][2]:.3f}" for s in sources)
-            + f" | {min(kept):.3f} | {np.mean(removed):.3f} |")
+        lines.append(_summary_row([k], [f"{per[s][0]:.2f}: {per[s][1]:.3f} / {per[s][2]:.3f}"
+                                        for s in sources],
+                                  [per[s][1:] for s in sources]))
     return "\n".join(lines) + "\n"
+
+
+def _summary_row(first: list[str], cells: list[str],
+                 kept_removed: list[tuple[float, float]]) -> str:
+    """A table row of per-source cells closed by the lowest non-sky kept and the mean sky
+    removed over the sources."""
+    kept, removed = zip(*kept_removed, strict=True)
+    return (f"| {' | '.join(first)} | " + " | ".join(cells)
+            + f" | {min(kept):.3f} | {np.mean(removed):.3f} |")
 
 
 def markdown(trade: dict[str, Any], rules: dict[str, Any]) -> str:
@@ -142,9 +149,7 @@ def markdown(trade: dict[str, Any], rules: dict[str, Any]) -> str:
               "|---|---|" + "---|" * (len(sources) + 2)]
     for t, block in rules.items():
         for name, per in block.items():
-            kept = [per[s][0] for s in sources]
-            removed = [per[s][1] for s in sources]
-            lines.append(f"| {t} | {name} | " + " | ".join(
-                f"{per[s][0]:.3f} / {per[s][1]:.3f}" for s in sources)
-                + f" | {min(kept):.3f} | {np.mean(removed):.3f} |")
+            lines.append(_summary_row([t, name], [f"{per[s][0]:.3f} / {per[s][1]:.3f}"
+                                                  for s in sources],
+                                      [tuple(per[s]) for s in sources]))
     return "\n".join(lines) + "\n"
