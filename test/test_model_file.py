@@ -267,7 +267,7 @@ def test_the_compiled_walk_refuses_arrays_it_would_read_past():
     assert layout is not None
     xt = np.ascontiguousarray(x[:10].T)
     out = np.empty(10)
-    args = [xt, layout.feature, layout.threshold, layout.value, layout.roots_base, 4, out]
+    args = [xt, layout.feature, layout.threshold, layout.value, layout.base.ravel(), 4, out]
     _forest_kernel.leaf_sums(*args)
     np.testing.assert_array_equal((out / 3).astype(np.float32),
                                   ensemble.predict_proba(x[:10], walk="numpy"))

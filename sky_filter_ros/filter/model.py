@@ -9,7 +9,7 @@ in the file, catches a truncated, corrupted or edited file.
 
 Inference walks the trees in the compiled kernel ``_forest_kernel`` (C, built with the
 package; 4x faster) or, where it is not built, in numpy, all trees at once level by level; both
-give the same probabilities bit for bit (``test/test_model.py`` holds them to it), and both
+give the same probabilities bit for bit (``test/test_model_file.py`` holds them to it), and both
 reproduce scikit-learn's ``predict_proba`` exactly, because thresholds are stored rounded down
 to float32 (``x <= t64`` equals ``x <= floor32(t64)`` for a float32 ``x``).
 """
@@ -66,7 +66,6 @@ class _CompleteLayout:
     threshold: np.ndarray  # (T * S,) float32
     value: np.ndarray  # (T * S,) float64
     base: np.ndarray  # (T, 1) int32
-    roots_base: np.ndarray  # (T,) int32: ``base`` as the compiled walk reads it
 
 
 #: which walk predict_proba uses: "compiled" when the kernel is built, else "numpy"
@@ -112,7 +111,7 @@ class TreeEnsemble:
         if layout is not None and walk == "compiled" and _forest_kernel is not None:
             sums = np.empty(n, np.float64)
             _forest_kernel.leaf_sums(xt, layout.feature, layout.threshold, layout.value,
-                                     layout.roots_base, self.depth, sums)
+                                     layout.base.ravel(), self.depth, sums)
         else:
             if walk not in ("compiled", "numpy"):
                 raise ValueError(f"walk must be 'compiled' or 'numpy', got {walk!r}")
@@ -196,7 +195,7 @@ class TreeEnsemble:
             slot = np.concatenate([left_slot, left_slot[inner] + 1])
             node = np.concatenate([np.where(leaf, node, self.left[node]),
                                    self.left[node[inner]] + 1]).astype(np.intp)
-        self._complete = _CompleteLayout(feature, threshold, value, base[:, None], base)
+        self._complete = _CompleteLayout(feature, threshold, value, base[:, None])
         return self._complete
 
     @property
