@@ -462,9 +462,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keypoint-votes", type=int, default=MaskSettings().keypoint_votes,
                    help="mask.keypoint_votes to judge with (0: the cell forest alone)")
     p.add_argument("--keypoint-share", type=float, default=MaskSettings().keypoint_share)
-    p.add_argument("--augment", help="also train on a degraded copy of every image: "
-                   "random-exposure (the shipped masks: which regions a camera clips is its "
-                   "exposure's choice), random-blur, or any --degrade spec")
+    p.add_argument("--augment", help="also train on a degraded copy of every image (judged "
+                   "on the originals only): random-exposure, random-blur or any --degrade "
+                   "spec; the shipped masks use none")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--n-features", type=int, default=OrbSettings().n_features)

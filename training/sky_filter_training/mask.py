@@ -90,32 +90,36 @@ def fold_keypoint_judges(store_dir: Path, m: model.ModelFile, seed: int,
     return judges
 
 
-def _load(item: datasets.LabelledImage, mono: bool, degradation: Degradation | None = None):
-    """Image, sky, void; the image as a greyscale camera gives it for a model of mono cameras,
-    degraded first when asked (the camera's exposure or blur comes before its greying)."""
+def _load(item: datasets.LabelledImage, mono: bool):
+    """Image, sky, void; the image as a greyscale camera gives it for a model of mono cameras."""
     bgr, sky, void = item.load()
-    if degradation is not None:
-        bgr = degradation.apply(bgr, item.image_id)
-    return (features.as_mono(bgr) if mono else bgr), sky, void
+    return _as_seen(bgr, mono), sky, void
+
+
+def _as_seen(bgr: np.ndarray, mono: bool) -> np.ndarray:
+    return features.as_mono(bgr) if mono else bgr
 
 
 def extract(items: list[datasets.LabelledImage], progress: bool = True,
             mono: bool = False, augment: Degradation | None = None) -> list[Frame]:
     """The training cells of every image (the cell features read no keypoint: no ORB), and
-    with ``augment`` those of a degraded copy of each too (same labels, same field of view)."""
+    with ``augment`` those of a degraded copy of each too: the same cells and labels, on the
+    original's field of view (the camera's exposure or blur comes before its greying)."""
     frames = []
     for n, item in enumerate(items):
-        for degradation in (None, augment) if augment is not None else (None,):
-            bgr, sky, void = _load(item, mono, degradation)
-            if degradation is None:  # the copy keeps the lens circle of the original
-                fov = detect_fov(bgr)
-            x = dense_mask.cell_features(bgr)
-            h, w = bgr.shape[:2]
-            inside = fov.inside(dense_mask.cell_centres(h, w))
-            void_frac = dense_mask.cell_fraction(void) if void is not None else 0.0
-            keep = inside & (np.asarray(void_frac) < 0.05)
-            frames.append(Frame(item, x[keep], dense_mask.cell_fraction(sky)[keep], keep,
-                                copy=degradation is not None))
+        colour, sky, void = item.load()
+        bgr = _as_seen(colour, mono)
+        fov = detect_fov(bgr)
+        h, w = bgr.shape[:2]
+        inside = fov.inside(dense_mask.cell_centres(h, w))
+        void_frac = dense_mask.cell_fraction(void) if void is not None else 0.0
+        keep = inside & (np.asarray(void_frac) < 0.05)
+        sky_fraction = dense_mask.cell_fraction(sky)[keep]
+        frames.append(Frame(item, dense_mask.cell_features(bgr)[keep], sky_fraction, keep))
+        if augment is not None:
+            copy = _as_seen(augment.apply(colour, item.image_id), mono)
+            frames.append(Frame(item, dense_mask.cell_features(copy)[keep], sky_fraction, keep,
+                                copy=True))
         if progress and (n + 1) % 100 == 0:
             print(f"  cells of {n + 1}/{len(items)} images", file=sys.stderr)
     return frames
