@@ -26,11 +26,13 @@ setup(
         (f"share/{package_name}/config", glob("config/*.yaml") + glob("config/*.xml")),
         *tree("samples"),  # the demo's and make-sample-bag's frames (sky_filter_ros.package_files)
     ],
-    # the compiled forest walk (plain C, no numpy headers); optional: without a compiler the
-    # package installs and walks its forests in numpy, 4x slower (docs/speed.md)
-    ext_modules=[Extension(f"{package_name}.filter._forest_kernel",
-                           [f"{package_name}/filter/_forest_kernel.c"],
-                           extra_compile_args=["-O3"], optional=True)],
+    # the compiled forest walk and the masked image's blend (plain C, no numpy headers);
+    # optional: without a compiler the package installs and runs them in numpy, the same
+    # results 4-20x slower (docs/speed.md)
+    ext_modules=[Extension(f"{package_name}.filter.{kernel}",
+                           [f"{package_name}/filter/{kernel}.c"],
+                           extra_compile_args=["-O3"], optional=True)
+                 for kernel in ("_forest_kernel", "_blend_kernel")],
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="sky_filter_ros maintainers",

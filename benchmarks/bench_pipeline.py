@@ -26,6 +26,12 @@ from typing import Any
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[var] = "1"
 
+from sky_filter_ros import process_memory  # noqa: E402
+
+# frame-sized buffers from the heap, as the node and the bag tools keep them
+# (process_memory.py): without it a fresh mmap per buffer adds its page faults to every stage
+process_memory.reuse_frame_buffers()
+
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from sensor_msgs.msg import Image, PointCloud2, PointField  # noqa: E402

@@ -11,7 +11,7 @@ if ! command -v "$python" >/dev/null 2>&1; then
   echo "setup.sh: $python not found; install Python 3.11 or 3.12 (apt-get install python3 python3-venv)" >&2
   exit 1
 fi
-stamp_value="$( (cat requirements.txt setup.py setup.cfg package.xml training/pyproject.toml scripts/setup.sh; "$python" --version) | sha256sum | cut -d' ' -f1)"
+stamp_value="$( (cat requirements.txt setup.py setup.cfg package.xml training/pyproject.toml scripts/setup.sh sky_filter_ros/filter/*.c; "$python" --version) | sha256sum | cut -d' ' -f1)"
 if [ -x "$venv/bin/python" ] && [ "$(cat "$venv/.setup-stamp" 2>/dev/null)" = "$stamp_value" ]; then
   exit 0
 fi

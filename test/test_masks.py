@@ -110,6 +110,61 @@ def test_masked_image_keeps_usable_pixels_and_smooths_the_rest(sky_filter, fishe
     assert not np.array_equal(out[deep], source[deep])
 
 
+def _exact_blend(image: np.ndarray, fill: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """The blend's definition, in 32-bit integers."""
+    w = weight.astype(np.uint32)[..., None] if image.ndim == 3 else weight.astype(np.uint32)
+    return ((image.astype(np.uint32) * (255 - w) + fill.astype(np.uint32) * w + 127)
+            // 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("shape", [(966, 1280, 3), (37, 53), (5, 7, 4), (1, 1, 3), (64, 1, 2)])
+def test_the_blend_is_exact_compiled_or_not(shape):
+    """Both forms of the masked image's blend give the formula's bytes, on weights that are
+    random, all 0, all 255, and runs of each with a ramp between (what the kernel copies
+    instead of mixing): a robot without a compiler gets the same masked image."""
+    rng = np.random.default_rng(1)
+    image = rng.integers(0, 256, shape, dtype=np.uint8)
+    fill = rng.integers(0, 256, shape, dtype=np.uint8)
+    ramp = np.zeros(shape[:2], np.uint8)
+    ramp[:, shape[1] // 3:] = 255
+    ramp[:, shape[1] // 3: shape[1] // 3 + 12] = np.linspace(1, 254, 12, dtype=np.uint8)[
+        :ramp[:, shape[1] // 3: shape[1] // 3 + 12].shape[1]]
+    blends = ["numpy"] + (["compiled"] if masked_image.BLEND == "compiled" else [])
+    for weight in (rng.integers(0, 256, shape[:2], dtype=np.uint8), ramp,
+                   np.zeros(shape[:2], np.uint8), np.full(shape[:2], 255, np.uint8)):
+        for blend in blends:
+            out = masked_image.blend_u8(image, fill, weight, blend=blend)
+            np.testing.assert_array_equal(out, _exact_blend(image, fill, weight), blend)
+    with pytest.raises(ValueError, match="a weight per pixel"):
+        masked_image.blend_u8(image, fill, np.zeros((shape[0] + 1, shape[1]), np.uint8))
+
+
+def test_the_compiled_blend_is_built_where_a_compiler_is_and_refuses_bad_arrays():
+    """Optional at install like the forest walk: built wherever a C compiler exists, and its
+    checks keep mismatched arrays from being read past their ends."""
+    import shutil
+
+    if not (shutil.which("cc") or shutil.which("gcc")):
+        pytest.skip("no C compiler here: the numpy blend serves")
+    assert masked_image.BLEND == "compiled"
+    from sky_filter_ros.filter import _blend_kernel
+
+    image = np.zeros((4, 6, 3), np.uint8)
+    weight = np.zeros((4, 6), np.uint8)
+    for args, error, message in (
+            ((image, image[:3], weight, image.copy(), 3), ValueError, "same pixels"),
+            ((image, image, weight[:3], image.copy(), 3), ValueError, "same pixels"),
+            ((image, image, weight, np.zeros((4, 6, 2), np.uint8), 3), ValueError, "same pix"),
+            ((image, image, weight, image.copy(), 4), ValueError, "same pixels"),
+            ((image, image, weight, image.copy(), 0), ValueError, "channels must be"),
+            ((image.astype(np.uint16), image, weight, image.copy(), 3), TypeError, "image must"),
+            ((image, image, weight, np.zeros((4, 6, 3), np.float32), 3), TypeError, "out must"),
+            ((image, image, weight, image.copy()[:, ::2], 3), ValueError, "contiguous"),
+            ((image, image, weight, bytes(72), 3), BufferError, "writable")):
+        with pytest.raises(error, match=message):
+            _blend_kernel.blend(*args)
+
+
 def _band_keypoints(orb, grey: np.ndarray, edge_band: np.ndarray) -> int:
     points = mask_scoring.detect_points(orb, grey, None)
     xs, ys = points[:, 0].astype(int), points[:, 1].astype(int)

@@ -20,6 +20,15 @@ import numpy as np
 
 from sky_filter_ros.filter.features import downsample
 
+try:  # the compiled blend; absent when the package was installed without a C compiler
+    from sky_filter_ros.filter import _blend_kernel
+except ImportError:  # pragma: no cover - exercised where the extension is not built
+    _blend_kernel = None  # type: ignore[assignment]
+
+#: how 8-bit frames are blended: "compiled" when the kernel is built, else "numpy" (the same
+#: bytes, 5-20x slower)
+BLEND = "compiled" if _blend_kernel is not None else "numpy"
+
 #: the ramp from image to fill on the masked side, in pixels: wide enough that a mask edge
 #: running through textured sky (the no-harm mask stops short of the skyline) adds no corners
 FEATHER_PX = 12
@@ -29,8 +38,10 @@ _SIGMA_CELLS = 2.0
 
 def _fully_masked_quarter(masked8: np.ndarray) -> np.ndarray:
     """uint8 255 on the quarter-size grid where all 16 pixels are masked: what the fill
-    averages and what the ramp's depth is measured from."""
-    _, full_q = cv2.threshold(downsample(masked8, 4), 254, 255, cv2.THRESH_BINARY)
+    averages and what the ramp's depth is measured from. Two halvings, OpenCV's fast path (a
+    7x cheaper pass than one 4x average): one unmasked pixel of 16 leaves at most 239."""
+    _, full_q = cv2.threshold(downsample(downsample(masked8, 2), 2), 254, 255,
+                              cv2.THRESH_BINARY)
     return full_q
 
 
@@ -80,36 +91,68 @@ def _fill_weight(masked8: np.ndarray, full_q: np.ndarray) -> np.ndarray:
     # (a frame masked whole has no kept pixel: its distances are huge, the weight full)
     depth_q = np.minimum(cv2.distanceTransform(full_q, cv2.DIST_L2, 3), 256.0) * 4.0 + 2.0
     weight_q = _ALPHA[np.minimum(depth_q, len(_ALPHA) - 1).astype(np.intp)]
-    weight = cv2.resize(weight_q, (full_q.shape[1] * 4, full_q.shape[0] * 4),
+    # the rows / columns past the last whole quarter take the last one's weights: one more
+    # quarter row / column repeated before the 4x resize, which is then cut to the frame
+    pad_y, pad_x = -(-height // 4) - full_q.shape[0], -(-width // 4) - full_q.shape[1]
+    if pad_y or pad_x:
+        weight_q = cv2.copyMakeBorder(weight_q, 0, pad_y, 0, pad_x, cv2.BORDER_REPLICATE)
+    weight = cv2.resize(weight_q, (weight_q.shape[1] * 4, weight_q.shape[0] * 4),
                         interpolation=cv2.INTER_LINEAR)[:height, :width]
-    if weight.shape != (height, width):  # the rows / columns past the last whole quarter
-        weight = cv2.copyMakeBorder(weight, 0, height - weight.shape[0], 0,
-                                    width - weight.shape[1], cv2.BORDER_REPLICATE)
     return cv2.bitwise_and(weight, masked8)
 
 
 def apply(image: np.ndarray, usable: np.ndarray) -> np.ndarray:
-    """``image`` (HxW or HxWxC, uint8 or uint16) with pixels where ``usable`` == 0 filled.
-
-    Only the bounding box of the masked pixels is blended (a car camera's sky is the top of
-    the frame); every kept pixel is the input's own."""
+    """``image`` (HxW or HxWxC, uint8 or uint16) with pixels where ``usable`` == 0 filled;
+    every kept pixel is the input's own."""
     masked8 = cv2.compare(usable, 0, cv2.CMP_EQ)
     if not cv2.countNonZero(masked8):
         return image.copy()
     full_q = _fully_masked_quarter(masked8)
     fill = _smooth_fill(image, full_q)
     weight = _fill_weight(masked8, full_q)
+    if image.dtype == np.uint8:
+        return blend_u8(image, fill, weight)
+    # 16 bits: in float, over the bounding box of the masked pixels only (a car camera's sky
+    # is the top of the frame)
     x, y, w, h = cv2.boundingRect(masked8)
     out = image.copy()
     box = (slice(y, y + h), slice(x, x + w))
     a = weight[box].astype(np.float32) * np.float32(1.0 / 255.0)
-    if image.dtype == np.uint8:  # OpenCV blends 8-bit images in one pass
-        out[box] = cv2.blendLinear(fill[box], image[box], a, 1.0 - a)
-        return out
     a3 = a[:, :, None] if image.ndim == 3 else a
     mixed = image[box].astype(np.float32) * (1.0 - a3) + fill[box].astype(np.float32) * a3
     info = np.iinfo(image.dtype)
     out[box] = np.clip(np.rint(mixed), info.min, info.max).astype(image.dtype)
+    return out
+
+
+def blend_u8(image: np.ndarray, fill: np.ndarray, weight: np.ndarray,
+             blend: str = BLEND) -> np.ndarray:
+    """``(image * (255 - w) + fill * w + 127) // 255`` per pixel and channel (uint8 in, uint8
+    out, ``weight`` one value per pixel): exact in 16-bit integers, so the compiled kernel
+    (``_blend_kernel.c``, which copies the runs of pixels whose weights are all 0 or all 255)
+    and this numpy form give the same bytes. ``blend`` chooses ("compiled" or "numpy")."""
+    if image.dtype != np.uint8 or fill.dtype != np.uint8 or weight.dtype != np.uint8 or \
+            fill.shape != image.shape or weight.shape != image.shape[:2]:
+        raise ValueError(f"blend_u8: image and fill of one shape and a weight per pixel, all "
+                         f"uint8 (got {image.dtype}{image.shape}, {fill.dtype}{fill.shape}, "
+                         f"{weight.dtype}{weight.shape})")
+    if blend == "compiled" and _blend_kernel is not None:
+        image = np.ascontiguousarray(image)
+        out = np.empty_like(image)
+        _blend_kernel.blend(image, np.ascontiguousarray(fill), np.ascontiguousarray(weight),
+                            out, image.shape[2] if image.ndim == 3 else 1)
+        return out
+    out = image.copy()
+    x, y, w, h = cv2.boundingRect(weight)  # the pixels whose weight is not 0
+    box = (slice(y, y + h), slice(x, x + w))
+    w16 = weight[box].astype(np.uint16)
+    if image.ndim == 3:
+        w16 = w16[:, :, None]
+    mixed = image[box].astype(np.uint16) * (255 - w16)
+    mixed += fill[box].astype(np.uint16) * w16
+    mixed += 127
+    mixed //= 255
+    out[box] = mixed
     return out
 
 
