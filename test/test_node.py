@@ -584,12 +584,18 @@ def test_only_mask_readers_get_the_mask_route_and_the_camera_info_horizon(ros, s
     assert diag is not None, node.output()
     assert values(diag)["mask_unusable_share_last"] != "none yet"
     assert values(diag)["keypoints_removed_share_recent"] == "none yet"  # none classified
+    assert values(diag)["opencv_threads"] == "1"  # auto: one thread on the mask route
     clouds = Collector(ros, PointCloud2, f"{NODE}/keypoints")  # a keypoint reader arrives
     for sec in range(5100, 5200):
         pub.publish(image_msg(image, sec))
         if clouds.wait(lambda m: True, timeout=0.3) is not None:
             break
     assert clouds.find(lambda m: True) is not None, node.output()
+    with diagnostics._lock:  # only reports sent after ORB ran again
+        diagnostics.messages.clear()
+    cores = str(cv2.getNumberOfCPUs())
+    assert diagnostics.wait(lambda m: values(m).get("opencv_threads") == cores, 5.0), \
+        node.output()
 
 
 def test_mask_asked_of_a_model_without_mask_forest_is_counted(ros, start_node, fisheye_frames,

@@ -133,7 +133,9 @@ class SkyFilterNode(Node):
                                    [spec.name], _descriptor(spec))
         if self._follows_model:  # the parameters show the thresholds in use
             self._set_own(self._model_values(self.config.filter.model))
+        self._opencv_setting = int(self.get_parameter("opencv_threads").value)
         self._opencv_threads = parameters.apply_opencv_threads(self._values())
+        self._threads_set: int | None = None  # what the worker last gave cv2.setNumThreads
         self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -309,6 +311,8 @@ class SkyFilterNode(Node):
                 f"{f.settings.sky_threshold:.2f}, {whose}; mask.threshold "
                 f"{f.settings.mask.threshold:.2f})")
         if "opencv_threads" in names:
+            self._opencv_setting = int(values["opencv_threads"])
+            self._threads_set = None  # the worker sets the route's count on its next frame
             self._opencv_threads = parameters.apply_opencv_threads(values)
         if names & {"camera.orientation", "camera.imu_to_camera"}:
             self._follow_orientation()
@@ -472,6 +476,7 @@ class SkyFilterNode(Node):
         # classified (a frame nobody reads at all still runs the keypoint route, so that
         # /diagnostics shows the filter at work)
         with_keypoints = want_keypoints or want_sky or want_debug or not with_mask
+        self._threads_for_route(with_keypoints)
         try:
             image, pixels, encoding = image_conversion.decode_message(
                 msg, compressed, f.settings.max_image_pixels)
@@ -516,6 +521,16 @@ class SkyFilterNode(Node):
         self.stats.frame_done(ms, result.n_kept, result.n_sky, fov, with_keypoints, mask_share)
         self._log_fov(f, image.shape[1], image.shape[0], fov)
         self._maybe_log()
+
+    def _threads_for_route(self, with_keypoints: bool) -> None:
+        """``opencv_threads`` 0 (auto): one OpenCV thread on the mask routes, OpenCV's default
+        where ORB runs (parameters.opencv_threads_for); the pool is changed only when the
+        route changes."""
+        count = parameters.opencv_threads_for(self._opencv_setting, with_keypoints)
+        if count != self._threads_set:
+            cv2.setNumThreads(count)
+            self._threads_set = count
+            self._opencv_threads = cv2.getNumThreads()
 
     def _log_fov(self, f: SkyFilter, width: int, height: int, fov: str) -> None:
         """Say which field of view a camera's frames get, when it is first found or changes (in
