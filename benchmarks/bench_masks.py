@@ -150,9 +150,10 @@ def main() -> int:
     ap.add_argument("--json")
     args = ap.parse_args()
     report: dict[str, object] = {"cost_ms_1280x966": {}, "quality": {}}
-    print("cost at 1280x966, one thread, median ms per frame")
-    print(f"{'source':18} {'ORB alone':>10} {'mask route':>11} {'keypoint path':>14} "
-          f"{'+ mask':>7} {'mask msgs':>10} {'masked image':>13}")
+    if not args.no_cost:
+        print("cost at 1280x966, one thread, median ms per frame")
+        print(f"{'source':18} {'ORB alone':>10} {'mask route':>11} {'keypoint path':>14} "
+              f"{'+ mask':>7} {'mask msgs':>10} {'masked image':>13}")
     for source in () if args.no_cost else SOURCES:
         frames, _ = load_frames(source, args.frames)
         frames = [cv2.resize(im, (1280, 966), interpolation=cv2.INTER_AREA) for im in frames]
