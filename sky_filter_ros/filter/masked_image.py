@@ -10,7 +10,8 @@ smooth version of itself, its clouds and leaf gaps lose their corners, and the b
 kept ground and fill has about the contrast the true skyline had, so it adds no corners the
 original image lacked. A FEATHER_PX-wide ramp on the masked side hides the mask's own shape.
 The fill depends only on the current frame and varies slowly, so direct methods see stable
-intensities. Works on any channel count and on 8- and 16-bit images in their own encoding.
+intensities. Works on any channel count and on 8- and 16-bit images in their own encoding;
+8-bit frames (nearly every camera) are blended in C (``_blend_kernel.c``, see blend_u8).
 """
 
 from __future__ import annotations
