@@ -3,13 +3,14 @@
  *
  * Why C: OpenCV's blendLinear takes float weights per pixel and costs 3-5 ms on a 1280x966
  * BGR frame on one core, plus a float weight map and its complement made first (0.6 ms). This
- * is the same mix in 8-bit integers, one read of each input and one write, 0.6-0.9 ms.
+ * is the same mix in integers, one read of each input and one write, and a plain copy for the
+ * runs of pixels all kept or all deep in the fill: 0.6-1.5 ms on real frames' masks.
  *
  *     out = (image * (255 - w) + fill * w + 127) / 255    (integer division)
  *
  * exact in 16 bits (at most 65152); w = 0 gives the image's own pixel, w = 255 the fill.
  * masked_image.py computes the same formula in numpy where this module is not built, so both
- * give the same bytes (test/test_masked_image.py holds them equal).
+ * give the same bytes (test/test_masks.py holds them equal).
  *
  * Plain C and the CPython buffer protocol only (no numpy headers), built like _forest_kernel.
  */
@@ -52,7 +53,7 @@ static inline uint8_t mix(uint16_t image, uint16_t fill, uint16_t w) {
 /* the mix of one run of pixels, its weights first repeated for each channel so that the mix
  * runs over plain bytes */
 static inline void mix_run(const uint8_t *image, const uint8_t *fill, const uint8_t *weight,
-                    uint8_t *out, Py_ssize_t pixels, Py_ssize_t channels) {
+                           uint8_t *out, Py_ssize_t pixels, Py_ssize_t channels) {
     uint8_t spread[RUN * 64];
     if (channels == 1) {
         memcpy(spread, weight, (size_t)pixels);
@@ -72,7 +73,7 @@ static inline void mix_run(const uint8_t *image, const uint8_t *fill, const uint
 }
 
 /* blend(image, fill, weight, out, channels): weight holds N bytes, image, fill and out each
- * N * channels. */
+ * N * channels; out may be image itself (in place), never a part of fill. */
 static PyObject *blend(PyObject *self, PyObject *args) {
     (void)self;
     PyObject *oi, *of, *ow, *oo;
