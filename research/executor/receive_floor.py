@@ -21,10 +21,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-# bench_routes picks this process's private domain and applies it, before rclpy loads
-from bench_routes import DOMAIN, frames_of  # noqa: E402
-
 import rclpy  # noqa: E402
+from bench_routes import DOMAIN, frames_of  # noqa: E402  (applies its private domain)
 from node_process import cpu_seconds, spin_in_background  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
