@@ -14,6 +14,7 @@ from sky_filter_ros.ros.messages.image_conversion import (
     InputError,
     array_to_image_fields,
     compressed_to_array,
+    fill_image,
     image_to_array,
     keeps_own_encoding,
 )
@@ -187,5 +188,18 @@ def test_compressed_jpeg_and_png():
         compressed_to_array(msg(format="jpeg", data=b""))
 
 
-def test_message_data_is_bytes():
-    assert isinstance(array_to_image_fields(BGR)["data"], bytes)
+def test_message_data_is_an_array_the_message_keeps_as_it_is():
+    """Image.data as array.array('B'), which rosidl's setter keeps without testing each byte in
+    Python (430 ms a 1280x966 frame given as bytes with ROS_PYTHON_CHECK_FIELDS=1)."""
+    import array
+
+    from sensor_msgs.msg import Image
+
+    data = array_to_image_fields(BGR)["data"]
+    assert isinstance(data, array.array) and data.typecode == "B"
+    assert data.tobytes() == BGR.tobytes()
+    checked = fill_image(Image(check_fields=True), BGR)
+    assert isinstance(checked.data, array.array)
+    np.testing.assert_array_equal(image_to_array(checked), BGR)
+    sixteen = array_to_image_fields((BGR[:, :, 0].astype(np.uint16) * 257), "mono16")["data"]
+    assert sixteen.tobytes() == (BGR[:, :, 0].astype("<u2") * 257).tobytes()

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import array
+from types import SimpleNamespace
+
 import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
@@ -22,6 +25,9 @@ def test_cloud_layout_and_round_trip():
     header = Header(frame_id="cam")
     header.stamp.sec = 42
     msg = keypoint_cloud.fill_cloud(PointCloud2(), PointField, header, kp, p)
+    # an array the message keeps as it is (no check per byte with ROS_PYTHON_CHECK_FIELDS=1)
+    plain = keypoint_cloud.fill_cloud(SimpleNamespace(), PointField, header, kp, p)
+    assert isinstance(plain.data, array.array) and plain.data.typecode == "B"
     assert msg.point_step == 60 and msg.row_step == 60 * n and msg.width == n
     assert msg.height == 1 and msg.is_dense and len(msg.data) == 60 * n
     assert [(f.name, f.offset, f.datatype, f.count) for f in msg.fields] == [

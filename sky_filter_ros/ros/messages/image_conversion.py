@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from sky_filter_ros.errors import InputError
+from sky_filter_ros.ros.messages.uint8_data import uint8_array
 
 # OpenCV names a Bayer pattern by the second row's first two pixels, ROS by the first row's:
 # ROS rggb is OpenCV's BayerBG (as in cv_bridge)
@@ -181,7 +182,8 @@ def message_to_array(msg: Any, compressed: bool, max_pixels: int) -> np.ndarray:
 
 
 def array_to_image_fields(image: np.ndarray, encoding: str | None = None) -> dict[str, Any]:
-    """The fields of a sensor_msgs/Image holding ``image`` (bytes, never a numpy array).
+    """The fields of a sensor_msgs/Image holding ``image`` (``data`` an ``array.array('B')``,
+    which the message keeps without a check per byte: :mod:`uint8_data`).
 
     ``encoding`` defaults to mono8 / bgr8 by shape; any encoding of ENCODINGS can be asked for
     (e.g. to build test messages), the array being given in that encoding's own layout (HxWx2
@@ -198,7 +200,7 @@ def array_to_image_fields(image: np.ndarray, encoding: str | None = None) -> dic
     if depth == 2:
         image = image.astype("<u2")
     return {"height": height, "width": width, "encoding": encoding, "is_bigendian": 0,
-            "step": width * channels * depth, "data": image.tobytes()}
+            "step": width * channels * depth, "data": uint8_array(image)}
 
 
 def fill_image(msg: Any, image: np.ndarray, encoding: str | None = None) -> Any:

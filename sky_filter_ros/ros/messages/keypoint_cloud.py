@@ -25,6 +25,7 @@ import numpy as np
 
 from sky_filter_ros.errors import InputError
 from sky_filter_ros.filter.features import Keypoints
+from sky_filter_ros.ros.messages.uint8_data import uint8_array
 
 # sensor_msgs/PointField datatype constants, by numpy base type
 INT32, FLOAT32, UINT8 = 5, 7, 2
@@ -72,7 +73,7 @@ def fill_cloud(msg: Any, point_field: Callable[..., Any], header: Any, keypoints
     msg.is_bigendian = False
     msg.point_step = POINT_STEP
     msg.row_step = POINT_STEP * len(keypoints)
-    msg.data = pack(keypoints, sky_probability)
+    msg.data = uint8_array(pack(keypoints, sky_probability))
     msg.is_dense = True
     return msg
 

@@ -1,6 +1,6 @@
 """What a bare rclpy receiver of 1280x966 colour frames costs a frame, by executor.
 
-    .venv/bin/python research/executor/receive_floor.py [--seconds 10] [--rate 30] [--rounds 2]
+    .venv/bin/python benchmarks/bench_executor.py [--seconds 10] [--rate 30] [--rounds 2]
 
 The node's routes all pay this floor (docs/speed.md). rclpy's C++ ``EventsExecutor``
 (``rclpy.experimental``, in Jazzy's rclpy 7.1.6) might cut the Python wait-set work of the
@@ -13,22 +13,22 @@ alternate the executors. Also checked: whether the receiver stops on SIGTERM wit
 from __future__ import annotations
 
 import argparse
+import array
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
+# importing bench_routes applies its private domain, localhost discovery and the Fast DDS
+# profile to this process's environment, which the receivers inherit
 
 import rclpy  # noqa: E402
-from bench_routes import DOMAIN, frames_of  # noqa: E402  (applies its private domain)
+from bench_routes import frames_of  # noqa: E402
 from node_process import cpu_seconds, spin_in_background  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
-
-from sky_filter_ros.ros import local_dds  # noqa: E402
-from sky_filter_ros.ros.messages import image_conversion  # noqa: E402
 
 RECEIVER = """
 import sys
@@ -57,8 +57,8 @@ except Exception:
 
 def measure(kind: str, msgs: list[Image], seconds: float, rate: float) -> tuple[float, bool]:
     """CPU ms a frame of one receiver, and whether it stopped on SIGTERM."""
-    proc = subprocess.Popen([sys.executable, "-c", RECEIVER, kind],
-                            env=local_dds.environment(DOMAIN), stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", RECEIVER, kind], stdout=subprocess.PIPE,
+                            text=True)
     assert proc.stdout is not None
     proc.stdout.readline()
     node = rclpy.create_node(f"publisher_{kind}")
@@ -99,7 +99,9 @@ def main() -> int:
     parser.add_argument("--rounds", type=int, default=2)
     args = parser.parse_args()
     frames = frames_of(ROOT.parent / "shared" / "data")
-    msgs = [image_conversion.fill_image(Image(), image, "bgr8") for _, image in frames]
+    msgs = [Image(height=image.shape[0], width=image.shape[1], encoding="bgr8",
+                  step=image.shape[1] * 3, data=array.array("B", image.tobytes()))
+            for _, image in frames]
     rclpy.init()
     try:
         for r in range(args.rounds):
