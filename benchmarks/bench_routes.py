@@ -16,6 +16,9 @@ source of ``--data`` (four per source, resized to 1280x966, colour) and measures
   the node's allocator setting, ``sky_filter_ros.process_memory``);
 - **latency**: from publishing a frame to receiving the route's output for it (matched by
   stamp), p50 and p95, on this process's clock;
+- **by thread**: the same CPU time split into the main thread (rclpy's executor: taking each
+  message), the node's other threads (its worker and OpenCV's pool) and Fast DDS's own
+  threads;
 - **ORB alone**: CPU time of ``ORB_create(2000).detectAndCompute`` on the same frames' grey
   planes, measured in this process just before and just after each node run, with the
   node's OpenCV threading; the ratio is to their mean. Why both: on a shared machine ORB
@@ -50,7 +53,12 @@ local_dds.apply(DOMAIN)
 
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from node_process import cpu_seconds, rss_mb, spin_in_background  # noqa: E402
+from node_process import (  # noqa: E402
+    cpu_seconds,
+    rss_mb,
+    spin_in_background,
+    thread_cpu_seconds,
+)
 from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
 
@@ -165,6 +173,7 @@ def run_route(route: str, rate: float, seconds: float, frames: list,
 
     before_frames = processed()
     cpu_start = cpu_seconds(proc.pid)
+    threads_start = thread_cpu_seconds(proc.pid)
     sent_at: dict[int, float] = {}
     sent, t0 = 0, time.monotonic()
     while time.monotonic() - t0 < seconds:
@@ -177,6 +186,7 @@ def run_route(route: str, rate: float, seconds: float, frames: list,
         time.sleep(max(0.0, t0 + sent / rate - time.monotonic()))
     time.sleep(1.2)  # the last frames' outputs, and a diagnostics tick
     cpu = cpu_seconds(proc.pid) - cpu_start
+    threads_end = thread_cpu_seconds(proc.pid)
     memory = rss_mb(proc.pid)
     # the bare receiver reports nothing: every frame sent counts as taken (shared memory on
     # one machine loses none at these rates)
@@ -194,6 +204,10 @@ def run_route(route: str, rate: float, seconds: float, frames: list,
     lat = np.array(latencies) if latencies else np.full(1, np.nan)
     return {"sent": sent, "processed": done, "answered": len(latencies),
             "node_cpu_ms_per_frame": cpu * 1e3 / max(done, 1),
+            # where it goes: the executor (main) thread, the worker and OpenCV's pool, DDS
+            **{f"{kind}_thread_cpu_ms_per_frame":
+               (threads_end[kind] - threads_start[kind]) * 1e3 / max(done, 1)
+               for kind in threads_end},
             "latency_ms_p50": float(np.percentile(lat, 50)),
             "latency_ms_p95": float(np.percentile(lat, 95)), "node_rss_mb": memory}
 
@@ -242,8 +256,10 @@ def main(argv: list[str] | None = None) -> int:
                       f"{before:.1f} before, {after:.1f} after); latency "
                       f"p50 {r['latency_ms_p50']:.1f} / p95 {r['latency_ms_p95']:.1f} ms; "
                       f"processed {r['processed']} of {r['sent']}, answered {r['answered']}; "
-                      f"{r['node_rss_mb']:.0f} MB resident",
-                      flush=True)
+                      f"{r['node_rss_mb']:.0f} MB resident; threads: main "
+                      f"{r['main_thread_cpu_ms_per_frame']:.1f}, worker and OpenCV "
+                      f"{r['other_thread_cpu_ms_per_frame']:.1f}, DDS "
+                      f"{r['dds_thread_cpu_ms_per_frame']:.1f} ms", flush=True)
     finally:
         rclpy.try_shutdown()
     if args.out:

@@ -16,6 +16,23 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def thread_cpu_seconds(pid: int) -> dict[str, float]:
+    """User + system CPU time so far of each thread of a process, grouped by its job: the
+    main thread (a node's executor), DDS's own threads (named ``dds.*`` by Fast DDS) and the
+    process's other threads (a node's worker and OpenCV's pool). Threads gone are not counted."""
+    out = {"main": 0.0, "dds": 0.0, "other": 0.0}
+    tick = os.sysconf("SC_CLK_TCK")
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:  # the thread ended meanwhile
+            continue
+        kind = "main" if task.name == str(pid) else "dds" if name.startswith("dds.") else "other"
+        out[kind] += (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
 def rss_mb(pid: int) -> float:
     """Resident memory of a process in MB (NaN when /proc does not say)."""
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
