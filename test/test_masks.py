@@ -63,6 +63,53 @@ def test_usable_mask_is_clean_and_follows_the_cells():
     assert usable[56:].all()  # ground rows, speckle gone, partial last cells repeat the border
 
 
+
+def _usable_by_full_upsample(cell_p: np.ndarray, shape: tuple[int, int],
+                             settings: MaskSettings, fov: np.ndarray | None) -> np.ndarray:
+    """The mask the long way: every frame interpolated to full size, padded, thresholded (what
+    usable_mask did before its shortcuts; the cells' cleaning is the same function)."""
+    height, width = shape
+    rows, cols = cell_p.shape
+    raw = (cell_p >= settings.threshold).astype(np.uint8)
+    cleaned = dense_mask._clean(raw)
+    p = np.where(cleaned == raw, cell_p, cleaned.astype(np.float32))
+    p8 = np.clip(np.rint(p * 254.0), 0, 254).astype(np.uint8)
+    up = cv2.resize(p8, (cols * 16, rows * 16), interpolation=cv2.INTER_LINEAR)[:height, :width]
+    up = cv2.copyMakeBorder(up, 0, height - up.shape[0], 0, width - up.shape[1],
+                            cv2.BORDER_REPLICATE)
+    level = float(np.ceil(settings.threshold * 254.0)) - 1.0
+    sky = up > level
+    if settings.dilate_px:
+        k = 2 * settings.dilate_px + 1
+        sky = cv2.dilate(sky.astype(np.uint8),
+                         cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
+    usable = np.where(sky, 0, 255).astype(np.uint8)
+    return usable if fov is None else usable & fov
+
+
+@pytest.mark.parametrize("shape", [(966, 1280), (375, 1241), (101, 131), (10, 12)])
+def test_usable_mask_shortcuts_give_the_full_upsample_bytes(shape):
+    """A frame with no sky cell (or only sky) skips the full-size pass, and frame rows past the
+    last whole cell are written in place: the bytes must be those of the long way."""
+    rng = np.random.default_rng(3)
+    rows, cols = dense_mask.grid_shape(*shape)
+    fov = np.zeros(shape, np.uint8)
+    cv2.circle(fov, (shape[1] // 2, shape[0] // 2), max(shape) // 2, 255, -1)
+    smooth = cv2.resize(rng.random((3, 4)).astype(np.float32), (cols, rows))
+    maps = {"mixed": smooth, "no sky": smooth * 0.5, "all sky": 0.96 + smooth * 0.04,
+            "noise": rng.random((rows, cols)).astype(np.float32)}
+    for name, cell_p in maps.items():
+        for settings in (MaskSettings(threshold=0.9), MaskSettings(threshold=0.5, dilate_px=3)):
+            for inside in (None, fov):
+                got = dense_mask.usable_mask(cell_p, shape, settings, inside)
+                want = _usable_by_full_upsample(cell_p, shape, settings, inside)
+                assert got.shape == shape and got.dtype == np.uint8 and got.flags.c_contiguous
+                assert np.array_equal(got, want), (name, settings, inside is None)
+    # the no-sky shortcut hands out its own copy: the cached field-of-view mask stays intact
+    got = dense_mask.usable_mask(maps["no sky"], shape, MaskSettings(threshold=0.9), fov)
+    got[:] = 7
+    assert set(np.unique(fov)) <= {0, 255}
+
 def test_model_without_mask_forest_says_how_to_get_one(tmp_path, sky_filter, fisheye_frames):
     m = sky_filter.model
     path = tmp_path / "keypoints_only.joblib"

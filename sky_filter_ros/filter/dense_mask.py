@@ -270,22 +270,45 @@ def usable_mask(cell_p: np.ndarray, shape: tuple[int, int], settings: MaskSettin
     p = np.where(cleaned == raw, cell_p, cleaned.astype(np.float32))
     # 8-bit probabilities: OpenCV's uint8 resize and threshold are several times faster
     p8 = np.clip(np.rint(p * 254.0), 0, 254).astype(np.uint8)
-    up = cv2.resize(p8, (cols * CELL_PX, rows * CELL_PX), interpolation=cv2.INTER_LINEAR)
-    up = up[:height, :width]  # a frame smaller than one cell
-    if up.shape != (height, width):  # the last partial cell repeats the border
-        up = cv2.copyMakeBorder(up, 0, height - up.shape[0], 0, width - up.shape[1],
-                                cv2.BORDER_REPLICATE)
     level = float(np.ceil(settings.threshold * 254.0)) - 1.0  # up > level <=> p >= threshold
+    # a bilinear upsample stays within its neighbours' range, so a frame whose cells all lie
+    # on one side of the threshold (no sky at all: most frames of a forward camera, indoors)
+    # has that side everywhere: the same bytes without the full-size pass (about 1.5 ms)
+    if float(p8.max()) <= level:
+        return (np.full((height, width), 255, np.uint8) if fov_mask is None
+                else fov_mask.copy())
+    if float(p8.min()) > level:
+        return np.zeros((height, width), np.uint8)
+    up = _upsample(p8, height, width)
     if settings.dilate_px > 0:
         _, sky_px = cv2.threshold(up, level, 255, cv2.THRESH_BINARY)
         k = 2 * settings.dilate_px + 1
         sky_px = cv2.dilate(sky_px, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
         usable = cv2.bitwise_not(sky_px)
     else:
-        _, usable = cv2.threshold(up, level, 255, cv2.THRESH_BINARY_INV)
+        _, usable = cv2.threshold(up, level, 255, cv2.THRESH_BINARY_INV, dst=up)
     if fov_mask is not None:
         cv2.bitwise_and(usable, fov_mask, dst=usable)
     return usable
+
+
+def _upsample(p8: np.ndarray, height: int, width: int) -> np.ndarray:
+    """The cell map interpolated to ``height`` x ``width``: bilinear over the whole cells, the
+    last partial cell repeating the border (rows are written in place: a frame of 966 rows has
+    six past the last whole cell, and padding a copy cost 0.3 ms)."""
+    rows, cols = p8.shape
+    grid_h, grid_w = rows * CELL_PX, cols * CELL_PX
+    if grid_w != width or grid_h > height:  # columns past the last cell, or a tiny frame
+        up = cv2.resize(p8, (grid_w, grid_h), interpolation=cv2.INTER_LINEAR)
+        up = up[:height, :width]
+        if up.shape != (height, width):
+            up = cv2.copyMakeBorder(up, 0, height - up.shape[0], 0, width - up.shape[1],
+                                    cv2.BORDER_REPLICATE)
+        return np.ascontiguousarray(up)
+    out = np.empty((height, width), np.uint8)
+    cv2.resize(p8, (grid_w, grid_h), dst=out[:grid_h], interpolation=cv2.INTER_LINEAR)
+    out[grid_h:] = out[grid_h - 1]
+    return out
 
 
 def fov_mask(fov: FieldOfView, height: int, width: int) -> np.ndarray | None:
