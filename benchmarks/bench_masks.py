@@ -9,7 +9,7 @@ thread: ORB alone (``detectAndCompute`` on the grey frame); the mask route (what
 when only masks are read: ``process(with_mask=True, with_keypoints=False)``, no ORB); the
 keypoint path, and the mask's cost on top of it (its ``mask`` timing: cell features, the cell
 forest, the full-size mask), plus building the two mono8 messages; the masked image's cost is
-``masked_image.apply``.
+``masked_image.apply`` given the quarter-size copy the mask made, as the node calls it.
 
 Quality: every labelled image of ../shared/data (each at its own size; ``--quality-limit N``
 per source for a quick run), with the shipped model's mask. On the original image, on the
@@ -76,7 +76,7 @@ def cost(frames: list[np.ndarray], repeats: int) -> dict[str, float]:
             frame_outputs.mask_images(TYPES, None, result.usable, True, True)
             times["mask_messages"].append((time.perf_counter() - t1) * 1e3)
             t2 = time.perf_counter()
-            masked_image.apply(image, result.usable)
+            masked_image.apply(image, result.usable, result.quarter)  # as the node does
             times["masked_image"].append((time.perf_counter() - t2) * 1e3)
     return {k: float(np.median(v)) for k, v in times.items()}
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from sky_filter_ros.filter.features import downsample
+from sky_filter_ros.filter.features import downsample, downsampled_size
 
 try:  # the compiled blend; absent when the package was installed without a C compiler
     from sky_filter_ros.filter import _blend_kernel
@@ -46,15 +46,18 @@ def _fully_masked_quarter(masked8: np.ndarray) -> np.ndarray:
     return full_q
 
 
-def _smooth_fill(image: np.ndarray, full_q: np.ndarray) -> np.ndarray:
+def _smooth_fill(image: np.ndarray, full_q: np.ndarray,
+                 quarter: np.ndarray | None = None) -> np.ndarray:
     """Per pixel, a Gaussian-weighted mean of nearby masked pixels, in the image's dtype.
 
     Computed from the quarter-size copy: a quarter pixel counts as masked only when all 16 of
     its pixels are, so no kept pixel's colour bleeds into the fill, and only one full-size
     pass (the final resize) is left. Where no masked pixel is near (deep in the kept region,
-    which the fill never reaches) the plain blur stands in."""
+    which the fill never reaches) the plain blur stands in. ``quarter``: that copy, when the
+    caller has it."""
     height, width = image.shape[:2]
-    quarter = downsample(downsample(image, 2), 2)
+    if quarter is None:
+        quarter = downsample(downsample(image, 2), 2)
     only_masked = cv2.bitwise_and(quarter, quarter, mask=full_q)
     scale = _SCALE // 4
     small_w = downsample(full_q, scale).astype(np.float32)
@@ -102,14 +105,21 @@ def _fill_weight(masked8: np.ndarray, full_q: np.ndarray) -> np.ndarray:
     return cv2.bitwise_and(weight, masked8)
 
 
-def apply(image: np.ndarray, usable: np.ndarray) -> np.ndarray:
+def apply(image: np.ndarray, usable: np.ndarray,
+          quarter: np.ndarray | None = None) -> np.ndarray:
     """``image`` (HxW or HxWxC, uint8 or uint16) with pixels where ``usable`` == 0 filled;
-    every kept pixel is the input's own."""
+    every kept pixel is the input's own. ``quarter``: ``image``'s quarter-size copy (two area
+    halvings, :func:`sky_filter_ros.filter.features.downsample`) when the caller made it
+    already (the pipeline's :attr:`FilterResult.quarter`)."""
     masked8 = cv2.compare(usable, 0, cv2.CMP_EQ)
     if not cv2.countNonZero(masked8):
         return image.copy()
     full_q = _fully_masked_quarter(masked8)
-    fill = _smooth_fill(image, full_q)
+    expected = (*downsampled_size(downsampled_size(image.shape, 2), 2), *image.shape[2:])
+    if quarter is not None and (quarter.shape != expected or quarter.dtype != image.dtype):
+        raise ValueError(f"masked_image.apply: a quarter copy of {quarter.dtype}{quarter.shape} "
+                         f"for an image of {image.dtype}{image.shape}")
+    fill = _smooth_fill(image, full_q, quarter)
     weight = _fill_weight(masked8, full_q)
     if image.dtype == np.uint8:
         return blend_u8(image, fill, weight)

@@ -91,6 +91,10 @@ class FilterResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
     #: mono8 dense mask, 255 = usable, 0 = sky or outside the FoV (when it was asked for)
     usable: np.ndarray | None = None
+    #: the quarter-size copy (two area halvings) of the input array itself, when the frame
+    #: made one and the pipeline read the input unconverted (a BGR frame): the masked image
+    #: reuses it instead of making its own (about 1 ms a frame)
+    quarter: np.ndarray | None = None
 
     @property
     def points(self) -> np.ndarray:
@@ -419,7 +423,8 @@ class SkyFilter:
         fov = fov or self.field_of_view(bgr)
         t1 = time.perf_counter()
         if not with_keypoints and with_mask:
-            return self._mask_only(bgr, fov, timings, t0, t1, principal_row, gravity)
+            return self._mask_only(bgr, fov, timings, t0, t1, principal_row, gravity,
+                                   image)
         if grey is None:
             grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)  # ORB's input; the features read it too
         keypoints = features.detect(self._orb, bgr, fov, grey)
@@ -432,25 +437,30 @@ class SkyFilter:
         if ground is not None:  # below the horizon: never sky
             is_sky &= ~ground
         usable = None
+        quarter = kept.get("quarter")
         if with_mask:
             t3 = time.perf_counter()
-            usable = self.usable_mask(bgr, keypoints, fov, is_sky, kept.get("quarter"),
-                                      principal_row, gravity)
+            if quarter is None:
+                quarter = dense_mask.quarter_of(bgr)
+            usable = self.usable_mask(bgr, keypoints, fov, is_sky, quarter, principal_row,
+                                      gravity)
             timings["mask"] = (time.perf_counter() - t3) * 1e3
         timings["fov"] = (t1 - t0) * 1e3
         timings["orb"] = (t2 - t1) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return FilterResult(keypoints, p, is_sky, fov, timings, usable)
+        return FilterResult(keypoints, p, is_sky, fov, timings, usable,
+                            quarter if bgr is image else None)
 
     def _mask_only(self, bgr: np.ndarray, fov: FieldOfView, timings: dict[str, float],
                    t0: float, t1: float, principal_row: float | None,
-                   gravity: elevation.Gravity | None) -> FilterResult:
+                   gravity: elevation.Gravity | None, image: np.ndarray) -> FilterResult:
         """The mask route: the cell forest on the quarter-size copy, nothing of ORB."""
         none = features.Keypoints.empty()
-        usable = self.usable_mask(bgr, none, fov, np.zeros(0, bool),
+        quarter = dense_mask.quarter_of(bgr)
+        usable = self.usable_mask(bgr, none, fov, np.zeros(0, bool), quarter,
                                   principal_row=principal_row, gravity=gravity)
         timings["fov"] = (t1 - t0) * 1e3
         timings["mask"] = (time.perf_counter() - t1) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return FilterResult(none, np.zeros(0, np.float32), np.zeros(0, bool), fov, timings,
-                            usable)
+                            usable, quarter if bgr is image else None)

@@ -177,7 +177,7 @@ class _FrameProcessor:
                     if m is not None]
             if opts.image_masked:
                 out.append(("image_masked", self._serialize(frame_outputs.image_masked(
-                    self._types, msg.header, pixels, encoding, image, result.usable))))
+                    self._types, msg.header, pixels, encoding, image, result))))
         ms = (time.perf_counter() - t0) * 1e3
         if opts.debug_image:
             out.append(("debug_image", self._serialize(frame_outputs.debug_image(

@@ -508,7 +508,7 @@ class SkyFilterNode(Node):
             self.stats.add("masks")
             if want_masked:
                 self.pub_masked.publish(frame_outputs.image_masked(
-                    MESSAGE_TYPES, msg.header, pixels, encoding, image, result.usable))
+                    MESSAGE_TYPES, msg.header, pixels, encoding, image, result))
                 self.stats.add("masked_images")
         ms = (time.perf_counter() - t0) * 1e3
         if want_debug:  # drawn only when someone looks

@@ -62,13 +62,18 @@ def mask_images(types: MessageTypes, header: Any, usable: Any, want_usable: bool
 
 
 def image_masked(types: MessageTypes, header: Any, pixels: Any, encoding: str,
-                 pipeline_image: Any, usable: Any) -> Any:
+                 pipeline_image: Any, result: FilterResult) -> Any:
     """``~/image_masked``: the input with sky and out-of-view pixels smoothly filled, in the
     input's encoding; Bayer, YUV and compressed input come out as the bgr8 / mono8 the filter
-    saw (filling a mosaic or shared chroma samples would mix colour channels)."""
+    saw (filling a mosaic or shared chroma samples would mix colour channels). ``result``:
+    the frame's, with its mask; its quarter-size copy of ``pipeline_image`` is reused when
+    the output is made from that same array."""
     if image_conversion.keeps_own_encoding(encoding):
         source, out_encoding = pixels, encoding
     else:
         source = pipeline_image
         out_encoding = "mono8" if pipeline_image.ndim == 2 else "bgr8"
-    return _image(types, header, masked_image.apply(source, usable), out_encoding)
+    assert result.usable is not None, "image_masked needs a result with its mask"
+    reuse = result.quarter if source is pipeline_image else None
+    return _image(types, header, masked_image.apply(source, result.usable, reuse),
+                  out_encoding)
