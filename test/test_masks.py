@@ -312,3 +312,53 @@ def test_mask_of_any_frame_size(sky_filter, shape):
     assert set(np.unique(result.usable)) <= {0, 255}
     filled = masked_image.apply(image, result.usable)
     assert filled.shape == image.shape
+
+
+def test_sky_regions_must_reach_the_top_or_an_edge_as_the_camera_allows():
+    """A sky region enclosed by ground (a sunlit wall between roofs, a window indoors) is not
+    sky in a frame without a lens circle; an upright camera's sky must reach the top row."""
+    p = np.zeros((20, 30), np.float32)
+    p[:4, :] = 0.95  # the sky strip along the top
+    p[8:12, 12:18] = 0.95  # a bright region enclosed by ground
+    p[8:14, :3] = 0.95  # a region reaching the left edge only
+    shape = (20 * 16, 30 * 16)
+    settings = MaskSettings(threshold=0.9)
+
+    def masked(reach: str) -> list[bool]:
+        sky = dense_mask.usable_mask(p, shape, settings, None, reach) == 0
+        return [bool(sky[16, 240]), bool(sky[160, 240]), bool(sky[176, 16])]
+
+    assert masked("anywhere") == [True, True, True]
+    assert masked("edge") == [True, False, True]
+    assert masked("top") == [True, False, False]
+
+    from sky_filter_ros.filter.fov import Circle, FieldOfView
+
+    whole = FieldOfView(1280, 966)
+    lens = FieldOfView(1280, 966, (Circle(640.0, 483.0, 470.0),))
+    with_file = FieldOfView(1280, 966, mask=np.ones((966, 1280), bool))
+    reach = dense_mask.sky_reach
+    assert reach("forward", lens) == reach("forward", whole) == "top"
+    assert reach("gravity", lens, upright=True) == "top"
+    assert reach("gravity", whole, upright=False) == reach("unknown", whole) == "edge"
+    assert reach("unknown", lens) == reach("up", whole) == reach("unknown", with_file) == \
+        "anywhere"
+
+
+def test_default_mask_leaves_a_bright_region_enclosed_by_ground_usable(sky_filter):
+    """At the defaults (camera.orientation unknown) a frame without a lens circle keeps a flat
+    bright region in its middle; declared an upward camera, the same cells are masked."""
+    from sky_filter_ros.filter.pipeline import CameraSettings
+
+    rng = np.random.default_rng(5)
+    image = rng.integers(40, 140, (480, 640, 3), dtype=np.uint8)  # textured ground
+    image = cv2.GaussianBlur(image, (3, 3), 0)
+    image[:96] = (235, 205, 180)  # a flat pale sky along the top
+    image[200:300, 250:400] = (235, 205, 180)  # the same, enclosed by the ground
+    up = sky_filter.reconfigure(camera=CameraSettings(orientation="up"))
+    upward = up.process(image, with_mask=True, with_keypoints=False)
+    assert upward.fov.kind == "whole frame"
+    assert (upward.usable[216:284, 266:384] == 0).mean() > 0.9  # the forest calls it sky
+    default = sky_filter.process(image, with_mask=True, with_keypoints=False).usable
+    assert (default[216:284, 266:384] == 255).all()
+    assert (default[:80] == 0).mean() > 0.9  # the sky along the top is still masked

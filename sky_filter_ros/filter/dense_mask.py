@@ -240,31 +240,58 @@ def cells_inside(fov_mask: np.ndarray | None) -> np.ndarray | None:
     return cv2.resize(m, (cols, rows), interpolation=cv2.INTER_AREA).ravel() > 0
 
 
-def _touching_top(sky: np.ndarray) -> np.ndarray:
-    """``sky`` (0/1 cells) with only the sky regions that reach the top row kept."""
+#: which sky regions of the cell map stay sky: ``anywhere`` (an upward camera: its sky is
+#: in the middle), those reaching the frame's ``top`` row (an upright camera), or those
+#: reaching any ``edge`` of the frame (a frame without a lens circle, its roll unknown)
+SKY_REACHES = ("anywhere", "top", "edge")
+
+
+def sky_reach(orientation: str, fov: FieldOfView, upright: bool = False) -> str:
+    """Where a plausible sky region reaches, for a camera of ``orientation``
+    (``camera.orientation``; ``upright``: a gravity camera within 45 degrees of upright).
+
+    Sky is one or a few large regions on the upper or outer side of the frame: a bright
+    region enclosed by others (a sunlit wall between roofs and windows, a window indoors) is
+    not sky. An upright camera's sky reaches the top row. A frame without a lens circle or a
+    field-of-view mask, held at any roll, has its sky reach some edge of the frame; inside a
+    lens circle sky may lie in the middle (an upward fisheye), so there, unless the camera is
+    known upright, no rule.
+    """
+    if orientation == "forward" or (orientation == "gravity" and upright):
+        return "top"
+    if orientation != "up" and not fov.is_circle and fov.mask is None:
+        return "edge"
+    return "anywhere"
+
+
+def _reaching(sky: np.ndarray, reach: str) -> np.ndarray:
+    """``sky`` (0/1 cells) with only the sky regions that reach the top row (``top``) or any
+    edge of the frame (``edge``)."""
     n, labels = cv2.connectedComponents(sky, connectivity=8)
     if n <= 1:
         return sky
     keep = np.zeros(n, bool)
-    keep[np.unique(labels[0])] = True
+    edges = [labels[0]] if reach == "top" else [labels[0], labels[-1], labels[:, 0],
+                                                 labels[:, -1]]
+    for edge in edges:
+        keep[np.unique(edge)] = True
     keep[0] = False
     return keep[labels].astype(np.uint8)
 
 
 def usable_mask(cell_p: np.ndarray, shape: tuple[int, int], settings: MaskSettings,
-                fov_mask: np.ndarray | None, top_connected: bool = False) -> np.ndarray:
+                fov_mask: np.ndarray | None, reach: str = "anywhere") -> np.ndarray:
     """The mono8 mask (255 = usable, 0 = sky or outside the field of view) at ``shape``.
 
     ``fov_mask``: uint8 255 inside the field of view at ``shape`` (None: the whole frame).
-    ``top_connected``: an upright camera's sky reaches the top of the frame; a bright region
-    enclosed below the skyline (a sunlit wall between roofs and windows) is not sky.
+    ``reach``: which sky regions are plausible (:func:`sky_reach`); the others stay usable.
     """
     height, width = shape
     rows, cols = cell_p.shape
     raw = (cell_p >= settings.threshold).astype(np.uint8)
     cleaned = _clean(raw)
-    if top_connected:
-        cleaned = _touching_top(cleaned)
+    if reach != "anywhere":
+        cleaned = _reaching(cleaned, reach)
     # the probability is interpolated, not the decision, so the edge falls between cell centres
     # where P(sky) crosses the threshold; cells the cleaning flipped are pinned to their side
     p = np.where(cleaned == raw, cell_p, cleaned.astype(np.float32))

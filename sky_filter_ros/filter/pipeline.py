@@ -140,7 +140,9 @@ class CameraSettings:
     asphalt and sunlit walls there are as bright and smooth as a grey sky, and the model alone
     takes some of them for sky. With ``orientation: forward`` no keypoint or mask cell further
     than ``below_horizon`` of the frame height below the horizon row is ever sky. ``up`` and
-    ``unknown`` apply no such rule (an upward fisheye sees sky everywhere inside its circle).
+    ``unknown`` apply no such rule (an upward fisheye sees sky everywhere inside its circle);
+    the mask's sky regions must reach the frame's top (forward) or, in a frame without a lens
+    circle, any edge of it (unknown): :func:`dense_mask.sky_reach`.
     ``gravity``: a camera at any tilt, with an IMU beside it and its calibration; the rule is
     by elevation angle (:mod:`sky_filter_ros.filter.elevation`), and until both are there, none.
     """
@@ -148,8 +150,10 @@ class CameraSettings:
     orientation: str = setting("unknown", "where the camera looks: forward (the ground is below "
                                "camera.horizon_row: never sky there), gravity (a camera at any "
                                "tilt: never sky more than camera.below_horizon_deg below the "
-                               "horizontal, from the imu topic and camera_info), up or unknown "
-                               "(no rule)", choices=CAMERA_ORIENTATIONS)
+                               "horizontal, from the imu topic and camera_info), up (no rule) "
+                               "or unknown (no horizon rule; in a frame without a lens circle "
+                               "only sky regions reaching the frame's edge are masked)",
+                               choices=CAMERA_ORIENTATIONS)
     horizon_row: float = setting(0.5, "forward: the horizon's row as a share of the frame height "
                                  "from the top (0.5: optical axis level, principal point at the "
                                  "centre)", low=0.0, high=1.0)
@@ -300,13 +304,12 @@ class SkyFilter:
                              gravity, cells=True)
         if ground is not None:  # cells whose centre lies below the horizon: never sky
             cell_p = np.where(ground.reshape(cell_p.shape), np.float32(0), cell_p)
-        # an upright camera's sky reaches the top of the frame (a bright wall enclosed below
-        # the skyline is not sky); a camera tilted or rolled far from upright need not
-        orientation = self.settings.camera.orientation
-        top_connected = orientation == "forward" or (
-            orientation == "gravity" and gravity is not None and elevation.upright(gravity.up))
+        # sky reaches the top of an upright camera's frame, an edge of a frame without a lens
+        # circle: a bright wall enclosed below the skyline is not sky
+        reach = dense_mask.sky_reach(self.settings.camera.orientation, fov,
+                                     gravity is not None and elevation.upright(gravity.up))
         return dense_mask.usable_mask(cell_p, (height, width), self.settings.mask, inside,
-                                      top_connected=top_connected)
+                                      reach=reach)
 
     def ground(self, points: np.ndarray, height: int, width: int,
                principal_row: float | None = None,

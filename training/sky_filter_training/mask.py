@@ -196,10 +196,11 @@ def judge(frames: list[Frame], forest: model.TreeEnsemble, orb_settings: OrbSett
             keypoints = features.detect(orb, bgr, fov)
             cell_p = dense_mask.keypoint_votes(cell_p, keypoints.points, keypoint_judge.is_sky(
                 bgr, keypoints, fov), settings)
-        masks = [dense_mask.usable_mask(cell_p, (h, w), replace(settings, dilate_px=d), inside)
-                 for d in dilations]
+        reach = dense_mask.sky_reach("unknown", fov)  # the node's default camera.orientation
+        masks = [dense_mask.usable_mask(cell_p, (h, w), replace(settings, dilate_px=d), inside,
+                                        reach) for d in dilations]
         masks += [dense_mask.usable_mask(cell_p, (h, w), replace(settings, threshold=t,
-                                                                  dilate_px=0), inside)
+                                                                  dilate_px=0), inside, reach)
                   for t in thresholds]
         scored = mask_scoring.score_masks(orb, bgr, sky, void, inside, masks)
         for d, usable, counts in zip(keys, masks, scored, strict=True):
