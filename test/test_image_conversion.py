@@ -203,3 +203,16 @@ def test_message_data_is_an_array_the_message_keeps_as_it_is():
     np.testing.assert_array_equal(image_to_array(checked), BGR)
     sixteen = array_to_image_fields((BGR[:, :, 0].astype(np.uint16) * 257), "mono16")["data"]
     assert sixteen.tobytes() == (BGR[:, :, 0].astype("<u2") * 257).tobytes()
+
+
+def test_a_bgr8_frame_is_the_pipelines_array_itself():
+    """The masked image reuses the pipeline's quarter-size copy only when its source is the
+    very array the pipeline read (frame_outputs.image_masked): a bgr8 frame must not be
+    copied on the way in, nor an rgb8 one pass as its own BGR conversion."""
+    from sky_filter_ros.ros.messages.image_conversion import decode_message
+
+    image, pixels, encoding = decode_message(msg(**array_to_image_fields(BGR)), False, 10**6)
+    assert encoding == "bgr8" and image is pixels and np.array_equal(image, BGR)
+    rgb = np.ascontiguousarray(BGR[:, :, ::-1])
+    image, pixels, _ = decode_message(msg(**array_to_image_fields(rgb, "rgb8")), False, 10**6)
+    assert image is not pixels and np.array_equal(image, BGR)
