@@ -187,3 +187,14 @@ def study_store(inverted: tuple[str, ...] = ()):
     return samples.Samples(np.concatenate(features).astype(np.float32)[:, None], label,
                            np.zeros(n, np.float32), np.zeros(n, np.float32),
                            np.concatenate(images), ids, sources, groups, ["" for _ in ids])
+
+
+def enclosed_bright_region_frame() -> np.ndarray:
+    """A 640x480 frame without a lens circle: textured ground, a flat pale sky along the top,
+    and the same flat pale colour in a region enclosed by the ground (what a sunlit wall or a
+    window is to the cell forest), which the mask's reach rule leaves usable by default."""
+    rng = np.random.default_rng(5)
+    image = cv2.GaussianBlur(rng.integers(40, 140, (480, 640, 3), dtype=np.uint8), (3, 3), 0)
+    image[:96] = (235, 205, 180)
+    image[200:300, 250:400] = (235, 205, 180)
+    return image

@@ -7,6 +7,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
+from helpers import enclosed_bright_region_frame
 
 from sky_filter_ros.errors import IncompatibleModel, ModelError
 from sky_filter_ros.filter import dense_mask, masked_image, model
@@ -331,6 +332,9 @@ def test_sky_regions_must_reach_the_top_or_an_edge_as_the_camera_allows():
     assert masked("anywhere") == [True, True, True]
     assert masked("edge") == [True, False, True]
     assert masked("top") == [True, False, False]
+    # what the rule gave back to the ground is counted (the node's /diagnostics)
+    assert [dense_mask.cell_decisions(p, settings, r).unreached
+            for r in ("anywhere", "edge", "top")] == [0, 4 * 6, 4 * 6 + 6 * 3]
 
     from sky_filter_ros.filter.fov import Circle, FieldOfView
 
@@ -350,15 +354,13 @@ def test_default_mask_leaves_a_bright_region_enclosed_by_ground_usable(sky_filte
     bright region in its middle; declared an upward camera, the same cells are masked."""
     from sky_filter_ros.filter.pipeline import CameraSettings
 
-    rng = np.random.default_rng(5)
-    image = rng.integers(40, 140, (480, 640, 3), dtype=np.uint8)  # textured ground
-    image = cv2.GaussianBlur(image, (3, 3), 0)
-    image[:96] = (235, 205, 180)  # a flat pale sky along the top
-    image[200:300, 250:400] = (235, 205, 180)  # the same, enclosed by the ground
+    image = enclosed_bright_region_frame()
     up = sky_filter.reconfigure(camera=CameraSettings(orientation="up"))
     upward = up.process(image, with_mask=True, with_keypoints=False)
-    assert upward.fov.kind == "whole frame"
+    assert upward.fov.kind == "whole frame" and upward.mask_cells_unreached == 0
     assert (upward.usable[216:284, 266:384] == 0).mean() > 0.9  # the forest calls it sky
-    default = sky_filter.process(image, with_mask=True, with_keypoints=False).usable
-    assert (default[216:284, 266:384] == 255).all()
-    assert (default[:80] == 0).mean() > 0.9  # the sky along the top is still masked
+    for with_keypoints in (False, True):
+        default = sky_filter.process(image, with_mask=True, with_keypoints=with_keypoints)
+        assert (default.usable[216:284, 266:384] == 255).all()
+        assert (default.usable[:80] == 0).mean() > 0.9  # the sky along the top stays masked
+        assert default.mask_cells_unreached > 0

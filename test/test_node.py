@@ -10,7 +10,14 @@ import cv2
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from helpers import ROOT, as_learnt, load_sample, sample_rows, yuv_layout
+from helpers import (
+    ROOT,
+    as_learnt,
+    enclosed_bright_region_frame,
+    load_sample,
+    sample_rows,
+    yuv_layout,
+)
 from rcl_interfaces.msg import ParameterType
 from ros_helpers import NODE, Collector, FrameSender, get_parameters, image_msg, set_parameters
 from sensor_msgs.msg import Image
@@ -596,6 +603,32 @@ def test_only_mask_readers_get_the_mask_route_and_the_camera_info_horizon(ros, s
     cores = str(cv2.getNumberOfCPUs())
     assert diagnostics.wait(lambda m: values(m).get("opencv_threads") == cores, 5.0), \
         node.output()
+
+
+def test_enclosed_sky_given_back_to_the_ground_is_counted_in_diagnostics(ros, start_node):
+    """At the defaults a frame without a lens circle keeps a bright region enclosed by the
+    ground usable (the frame-level check overriding the cell forest), and /diagnostics counts
+    the masks where it did (masks_enclosed_regions_usable)."""
+    node = start_node(["-p", "model:=default"])
+    pub = ros.create_publisher(Image, "/test/image", 5)
+    masks = Collector(ros, Image, f"{NODE}/mask")
+    diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
+    image = enclosed_bright_region_frame()
+    got = None
+    for sec in range(6000, 6100):
+        pub.publish(image_msg(image, sec))
+        got = masks.wait(lambda m: m.header.stamp.sec >= 6000, timeout=0.3)
+        if got is not None:
+            break
+    assert got is not None, node.output()
+    usable = image_conversion.image_to_array(got)
+    assert (usable[216:284, 266:384] == 255).all() and (usable[:80] == 0).mean() > 0.9
+
+    def enclosed(m) -> int:
+        return int({kv.key: kv.value for st in m.status for kv in st.values}.get(
+            "masks_enclosed_regions_usable", 0))
+
+    assert diagnostics.wait(lambda m: enclosed(m) >= 1, 10.0) is not None, node.output()
 
 
 def test_mask_asked_of_a_model_without_mask_forest_is_counted(ros, start_node, fisheye_frames,

@@ -279,6 +279,35 @@ def _reaching(sky: np.ndarray, reach: str) -> np.ndarray:
     return keep[labels].astype(np.uint8)
 
 
+@dataclass(frozen=True)
+class CellDecisions:
+    """The cell map as the mask takes it: ``p`` is P(sky) per cell with the cells that the
+    cleaning or the reach rule flipped pinned to 0 or 1; ``unreached`` counts the sky cells the
+    reach rule gave back to the ground (the frame-level check overriding the cell forest,
+    which the node counts in /diagnostics)."""
+
+    p: np.ndarray
+    unreached: int
+
+
+def cell_decisions(cell_p: np.ndarray, settings: MaskSettings,
+                   reach: str = "anywhere") -> CellDecisions:
+    """Threshold, clean and check the plausibility of one frame's cell map.
+
+    ``reach``: which sky regions are plausible (:func:`sky_reach`); the others stay usable.
+    """
+    raw = (cell_p >= settings.threshold).astype(np.uint8)
+    cleaned = _clean(raw)
+    unreached = 0
+    if reach != "anywhere":
+        reaching = _reaching(cleaned, reach)
+        unreached = int(np.count_nonzero(cleaned)) - int(np.count_nonzero(reaching))
+        cleaned = reaching
+    # the probability is interpolated, not the decision, so the edge falls between cell centres
+    # where P(sky) crosses the threshold; cells the cleaning flipped are pinned to their side
+    return CellDecisions(np.where(cleaned == raw, cell_p, cleaned.astype(np.float32)), unreached)
+
+
 def usable_mask(cell_p: np.ndarray, shape: tuple[int, int], settings: MaskSettings,
                 fov_mask: np.ndarray | None, reach: str = "anywhere") -> np.ndarray:
     """The mono8 mask (255 = usable, 0 = sky or outside the field of view) at ``shape``.
@@ -286,17 +315,15 @@ def usable_mask(cell_p: np.ndarray, shape: tuple[int, int], settings: MaskSettin
     ``fov_mask``: uint8 255 inside the field of view at ``shape`` (None: the whole frame).
     ``reach``: which sky regions are plausible (:func:`sky_reach`); the others stay usable.
     """
+    return mask_from_cells(cell_decisions(cell_p, settings, reach), shape, settings, fov_mask)
+
+
+def mask_from_cells(decisions: CellDecisions, shape: tuple[int, int], settings: MaskSettings,
+                    fov_mask: np.ndarray | None) -> np.ndarray:
+    """The mono8 mask at ``shape`` of a frame's :func:`cell_decisions`."""
     height, width = shape
-    rows, cols = cell_p.shape
-    raw = (cell_p >= settings.threshold).astype(np.uint8)
-    cleaned = _clean(raw)
-    if reach != "anywhere":
-        cleaned = _reaching(cleaned, reach)
-    # the probability is interpolated, not the decision, so the edge falls between cell centres
-    # where P(sky) crosses the threshold; cells the cleaning flipped are pinned to their side
-    p = np.where(cleaned == raw, cell_p, cleaned.astype(np.float32))
     # 8-bit probabilities: OpenCV's uint8 resize and threshold are several times faster
-    p8 = np.clip(np.rint(p * 254.0), 0, 254).astype(np.uint8)
+    p8 = np.clip(np.rint(decisions.p * 254.0), 0, 254).astype(np.uint8)
     level = float(np.ceil(settings.threshold * 254.0)) - 1.0  # up > level <=> p >= threshold
     # a bilinear upsample stays within its neighbours' range, so a frame whose cells all lie
     # on one side of the threshold (no sky at all: most frames of a forward camera, indoors)

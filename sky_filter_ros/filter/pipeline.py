@@ -95,6 +95,9 @@ class FilterResult:
     #: made one and the pipeline read the input unconverted (a BGR frame): the masked image
     #: reuses it instead of making its own (about 1 ms a frame)
     quarter: np.ndarray | None = None
+    #: sky cells of the mask that the reach rule gave back to the ground (a bright region
+    #: enclosed by others: ``dense_mask.sky_reach``); 0 without a mask
+    mask_cells_unreached: int = 0
 
     @property
     def points(self) -> np.ndarray:
@@ -281,8 +284,10 @@ class SkyFilter:
     def usable_mask(self, bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
                     is_sky: np.ndarray, quarter: np.ndarray | None = None,
                     principal_row: float | None = None,
-                    gravity: elevation.Gravity | None = None) -> np.ndarray:
-        """The dense mask of one frame: 255 = usable, 0 = sky or outside the field of view.
+                    gravity: elevation.Gravity | None = None
+                    ) -> tuple[np.ndarray, dense_mask.CellDecisions]:
+        """The dense mask of one frame (255 = usable, 0 = sky or outside the field of view)
+        and the cell decisions it was made from.
 
         ``is_sky``: the keypoint decisions (they vote on their cells); ``quarter``: the
         frame's quarter-size copy, when the keypoint features made it."""
@@ -308,8 +313,9 @@ class SkyFilter:
         # circle: a bright wall enclosed below the skyline is not sky
         reach = dense_mask.sky_reach(self.settings.camera.orientation, fov,
                                      gravity is not None and elevation.upright(gravity.up))
-        return dense_mask.usable_mask(cell_p, (height, width), self.settings.mask, inside,
-                                      reach=reach)
+        decisions = dense_mask.cell_decisions(cell_p, self.settings.mask, reach)
+        return dense_mask.mask_from_cells(decisions, (height, width), self.settings.mask,
+                                          inside), decisions
 
     def ground(self, points: np.ndarray, height: int, width: int,
                principal_row: float | None = None,
@@ -440,19 +446,21 @@ class SkyFilter:
         if ground is not None:  # below the horizon: never sky
             is_sky &= ~ground
         usable = None
+        unreached = 0
         quarter = kept.get("quarter")
         if with_mask:
             t3 = time.perf_counter()
             if quarter is None:
                 quarter = dense_mask.quarter_of(bgr)
-            usable = self.usable_mask(bgr, keypoints, fov, is_sky, quarter, principal_row,
-                                      gravity)
+            usable, decisions = self.usable_mask(bgr, keypoints, fov, is_sky, quarter,
+                                                 principal_row, gravity)
+            unreached = decisions.unreached
             timings["mask"] = (time.perf_counter() - t3) * 1e3
         timings["fov"] = (t1 - t0) * 1e3
         timings["orb"] = (t2 - t1) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return FilterResult(keypoints, p, is_sky, fov, timings, usable,
-                            quarter if bgr is image else None)
+                            quarter if bgr is image else None, unreached)
 
     def _mask_only(self, bgr: np.ndarray, fov: FieldOfView, timings: dict[str, float],
                    t0: float, t1: float, principal_row: float | None,
@@ -460,10 +468,10 @@ class SkyFilter:
         """The mask route: the cell forest on the quarter-size copy, nothing of ORB."""
         none = features.Keypoints.empty()
         quarter = dense_mask.quarter_of(bgr)
-        usable = self.usable_mask(bgr, none, fov, np.zeros(0, bool), quarter,
-                                  principal_row=principal_row, gravity=gravity)
+        usable, decisions = self.usable_mask(bgr, none, fov, np.zeros(0, bool), quarter,
+                                             principal_row=principal_row, gravity=gravity)
         timings["fov"] = (t1 - t0) * 1e3
         timings["mask"] = (time.perf_counter() - t1) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return FilterResult(none, np.zeros(0, np.float32), np.zeros(0, bool), fov, timings,
-                            usable, quarter if bgr is image else None)
+                            usable, quarter if bgr is image else None, decisions.unreached)

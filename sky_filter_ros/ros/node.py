@@ -506,6 +506,8 @@ class SkyFilterNode(Node):
                 if out is not None:
                     pub.publish(out)
             self.stats.add("masks")
+            if result.mask_cells_unreached:  # the frame-level check overrode the cell forest
+                self.stats.add("masks_enclosed_regions_usable")
             if want_masked:
                 self.pub_masked.publish(frame_outputs.image_masked(
                     MESSAGE_TYPES, msg.header, pixels, encoding, image, result))
