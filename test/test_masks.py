@@ -335,6 +335,8 @@ def test_sky_regions_must_reach_the_top_or_an_edge_as_the_camera_allows():
     # what the rule gave back to the ground is counted (the node's /diagnostics)
     assert [dense_mask.cell_decisions(p, settings, r).unreached
             for r in ("anywhere", "edge", "top")] == [0, 4 * 6, 4 * 6 + 6 * 3]
+    with pytest.raises(ValueError, match="reach 'bottom'"):
+        dense_mask.cell_decisions(p, settings, "bottom")
 
     from sky_filter_ros.filter.fov import Circle, FieldOfView
 

@@ -296,6 +296,8 @@ def cell_decisions(cell_p: np.ndarray, settings: MaskSettings,
 
     ``reach``: which sky regions are plausible (:func:`sky_reach`); the others stay usable.
     """
+    if reach not in SKY_REACHES:
+        raise ValueError(f"reach {reach!r}: one of {', '.join(SKY_REACHES)}")
     raw = (cell_p >= settings.threshold).astype(np.uint8)
     cleaned = _clean(raw)
     unreached = 0
