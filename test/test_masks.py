@@ -337,6 +337,12 @@ def test_sky_regions_must_reach_the_top_or_an_edge_as_the_camera_allows():
             for r in ("anywhere", "edge", "top")] == [0, 4 * 6, 4 * 6 + 6 * 3]
     with pytest.raises(ValueError, match="reach 'bottom'"):
         dense_mask.cell_decisions(p, settings, "bottom")
+    # a large enclosed region is sky wherever it lies (an all-sky imager whose circle was not
+    # found), under the edge rule; an upright camera's sky must still reach the top
+    big = np.zeros((20, 30), np.float32)
+    big[3:17, 4:26] = 0.95  # 308 of 600 cells, reaching no edge
+    assert dense_mask.cell_decisions(big, settings, "edge").unreached == 0
+    assert dense_mask.cell_decisions(big, settings, "top").unreached == 14 * 22
 
     from sky_filter_ros.filter.fov import Circle, FieldOfView
 

@@ -244,6 +244,12 @@ def cells_inside(fov_mask: np.ndarray | None) -> np.ndarray | None:
 #: in the middle), those reaching the frame's ``top`` row (an upright camera), or those
 #: reaching any ``edge`` of the frame (a frame without a lens circle, its roll unknown)
 SKY_REACHES = ("anywhere", "top", "edge")
+#: under ``edge``, a region reaching no edge is still sky when it covers at least this share of
+#: the frame's cells: sky is one or a few large regions, and a large one is plausible wherever
+#: it lies (an upward camera whose lens circle was not found, a courtyard seen from below).
+#: Measured: the enclosed regions the forest calls sky on the KITTI drive's walls cover at most
+#: 7.7% of a frame, an all-sky imager's sky without its circle 54-63%
+ENCLOSED_SKY_MIN_SHARE = 0.2
 
 
 def sky_reach(orientation: str, fov: FieldOfView, upright: bool = False) -> str:
@@ -265,16 +271,18 @@ def sky_reach(orientation: str, fov: FieldOfView, upright: bool = False) -> str:
 
 
 def _reaching(sky: np.ndarray, reach: str) -> np.ndarray:
-    """``sky`` (0/1 cells) with only the sky regions that reach the top row (``top``) or any
-    edge of the frame (``edge``)."""
-    n, labels = cv2.connectedComponents(sky, connectivity=8)
+    """``sky`` (0/1 cells) with only the sky regions that reach the top row (``top``), or any
+    edge of the frame or ENCLOSED_SKY_MIN_SHARE of its cells (``edge``)."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(sky, connectivity=8)
     if n <= 1:
         return sky
-    keep = np.zeros(n, bool)
-    edges = [labels[0]] if reach == "top" else [labels[0], labels[-1], labels[:, 0],
-                                                 labels[:, -1]]
-    for edge in edges:
-        keep[np.unique(edge)] = True
+    if reach == "top":
+        keep = np.zeros(n, bool)
+        keep[np.unique(labels[0])] = True
+    else:
+        keep = stats[:, cv2.CC_STAT_AREA] >= ENCLOSED_SKY_MIN_SHARE * sky.size
+        for edge in (labels[0], labels[-1], labels[:, 0], labels[:, -1]):
+            keep[np.unique(edge)] = True
     keep[0] = False
     return keep[labels].astype(np.uint8)
 
