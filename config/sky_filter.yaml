@@ -36,7 +36,7 @@
       orientation: unknown    # forward: the ground below camera.horizon_row is never sky;
                               # gravity: never sky below the horizontal (imu + camera_info);
                               # up: no rule; unknown: without a lens circle, the mask's sky
-                              # regions must reach an edge of the frame
+                              # regions must reach an edge of the frame or cover a fifth of it
       horizon_row: 0.5        # forward: the horizon's row, share of the frame height from the top
       below_horizon: 0.05     # forward: never sky further than this share below the horizon
       horizon_from_camera_info: true  # forward: the horizon at camera_info's cy when it arrives

@@ -155,7 +155,8 @@ class CameraSettings:
                                "tilt: never sky more than camera.below_horizon_deg below the "
                                "horizontal, from the imu topic and camera_info), up (no rule) "
                                "or unknown (no horizon rule; in a frame without a lens circle "
-                               "only sky regions reaching the frame's edge are masked)",
+                               "only sky regions reaching the frame's edge or covering a fifth "
+                               "of it are masked)",
                                choices=CAMERA_ORIENTATIONS)
     horizon_row: float = setting(0.5, "forward: the horizon's row as a share of the frame height "
                                  "from the top (0.5: optical axis level, principal point at the "
