@@ -34,9 +34,7 @@ def enclosed_shares(f: SkyFilter, bgr: np.ndarray) -> list[float]:
     decisions = dense_mask.cell_decisions(cell_p, f.settings.mask)  # cleaned, no reach rule
     sky = (decisions.p >= f.settings.mask.threshold).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(sky, connectivity=8)
-    touching = set()
-    for edge in (labels[0], labels[-1], labels[:, 0], labels[:, -1]):
-        touching.update(np.unique(edge).tolist())
+    touching = set(dense_mask.edge_labels(labels).tolist())
     return [stats[i, cv2.CC_STAT_AREA] / sky.size for i in range(1, n) if i not in touching]
 
 

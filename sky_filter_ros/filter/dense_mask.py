@@ -270,6 +270,14 @@ def sky_reach(orientation: str, fov: FieldOfView, upright: bool = False) -> str:
     return "anywhere"
 
 
+def edge_labels(labels: np.ndarray, reach: str = "edge") -> np.ndarray:
+    """The region labels of a label map found on its top row (``top``) or on any of its edges
+    (``edge``)."""
+    rows = [labels[0]] if reach == "top" else [labels[0], labels[-1], labels[:, 0],
+                                                labels[:, -1]]
+    return np.unique(np.concatenate(rows))
+
+
 def _reaching(sky: np.ndarray, reach: str) -> np.ndarray:
     """``sky`` (0/1 cells) with only the sky regions that reach the top row (``top``), or any
     edge of the frame or ENCLOSED_SKY_MIN_SHARE of its cells (``edge``)."""
@@ -278,11 +286,9 @@ def _reaching(sky: np.ndarray, reach: str) -> np.ndarray:
         return sky
     if reach == "top":
         keep = np.zeros(n, bool)
-        keep[np.unique(labels[0])] = True
     else:
         keep = stats[:, cv2.CC_STAT_AREA] >= ENCLOSED_SKY_MIN_SHARE * sky.size
-        for edge in (labels[0], labels[-1], labels[:, 0], labels[:, -1]):
-            keep[np.unique(edge)] = True
+    keep[edge_labels(labels, reach)] = True
     keep[0] = False
     return keep[labels].astype(np.uint8)
 

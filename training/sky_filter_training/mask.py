@@ -197,8 +197,9 @@ def judge(frames: list[Frame], forest: model.TreeEnsemble, orb_settings: OrbSett
             cell_p = dense_mask.keypoint_votes(cell_p, keypoints.points, keypoint_judge.is_sky(
                 bgr, keypoints, fov), settings)
         reach = dense_mask.sky_reach("unknown", fov)  # the node's default camera.orientation
-        masks = [dense_mask.usable_mask(cell_p, (h, w), replace(settings, dilate_px=d), inside,
-                                        reach) for d in dilations]
+        decisions = dense_mask.cell_decisions(cell_p, settings, reach)  # one for all dilations
+        masks = [dense_mask.mask_from_cells(decisions, (h, w), replace(settings, dilate_px=d),
+                                            inside) for d in dilations]
         masks += [dense_mask.usable_mask(cell_p, (h, w), replace(settings, threshold=t,
                                                                   dilate_px=0), inside, reach)
                   for t in thresholds]
