@@ -41,7 +41,7 @@ process_memory.reuse_frame_buffers()
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from bench_pipeline import SOURCES, load_frames, settle_fov  # noqa: E402
-from sensor_msgs.msg import Image, PointCloud2, PointField  # noqa: E402
+from std_msgs.msg import Header  # noqa: E402
 
 from sky_filter_ros.filter import dense_mask, masked_image  # noqa: E402
 from sky_filter_ros.filter.pipeline import SkyFilter  # noqa: E402
@@ -49,7 +49,7 @@ from sky_filter_ros.ros.messages import frame_outputs  # noqa: E402
 from sky_filter_training.evaluation import datasets, mask_scoring  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
+HEADER = Header(frame_id="camera")
 
 
 def cost(frames: list[np.ndarray], repeats: int) -> dict[str, float]:
@@ -73,7 +73,7 @@ def cost(frames: list[np.ndarray], repeats: int) -> dict[str, float]:
             result = f.process(image, with_mask=True)
             times["mask"].append(result.timings_ms["mask"])
             t1 = time.perf_counter()
-            frame_outputs.mask_images(TYPES, None, result.usable, True, True)
+            frame_outputs.mask_images(HEADER, result.usable, True, True)
             times["mask_messages"].append((time.perf_counter() - t1) * 1e3)
             t2 = time.perf_counter()
             masked_image.apply(image, result.usable, result.quarter)  # as the node does

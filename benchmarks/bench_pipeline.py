@@ -42,7 +42,7 @@ from sky_filter_ros.ros.messages import frame_outputs, image_conversion  # noqa:
 from sky_filter_ros.settings import parameters  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
+TYPES = frame_outputs.MessageTypes(PointCloud2, PointField)
 
 
 SOURCES = ("fisheye_gnss_sky", "wsiseg_allsky", "camvid", "sea_sky", "ade20k")
@@ -112,8 +112,7 @@ def bench(frames: list[np.ndarray], n_features: int, repeats: int,
             result = f.process(array)
             _, msg_ms = timed(frame_outputs.keypoint_clouds, TYPES, msg.header, result, False)
             whole = (time.perf_counter() - t0) * 1e3
-            _, overlay_ms = timed(frame_outputs.debug_image, TYPES, msg.header, array, result,
-                                  whole)
+            _, overlay_ms = timed(frame_outputs.debug_image, msg.header, array, result, whole)
             t = result.timings_ms
             for key, value in (("image_conversion", conv_ms), ("fov_mask", t["fov"]),
                                ("orb_detect", t["orb"]), ("features", t["features"]),

@@ -162,23 +162,26 @@ def test_masked_image_reuses_the_pipelines_quarter_copy_only_of_the_same_array(s
                                                                              fisheye_frames):
     """The fill reads the quarter-size copy the mask made: the same bytes as making its own,
     and never a copy of another array (an rgb8 frame's pipeline image is its BGR conversion)."""
-    from sensor_msgs.msg import Image, PointCloud2, PointField
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Image
+    from std_msgs.msg import Header
 
     from sky_filter_ros.ros.messages import frame_outputs
 
-    types = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
+    def pixels(data: bytes) -> np.ndarray:
+        return np.frombuffer(deserialize_message(data, Image).data, np.uint8).reshape(image.shape)
+
     image, _ = fisheye_frames[0]
     for with_keypoints in (False, True):
         result = sky_filter.process(image, with_mask=True, with_keypoints=with_keypoints)
         assert result.quarter is not None and result.usable is not None
         own = masked_image.apply(image, result.usable)
         assert np.array_equal(masked_image.apply(image, result.usable, result.quarter), own)
-        msg = frame_outputs.image_masked(types, None, image, "bgr8", image, result)
-        assert np.array_equal(np.frombuffer(msg.data, np.uint8).reshape(image.shape), own)
+        msg = frame_outputs.image_masked(Header(), image, "bgr8", image, result)
+        assert np.array_equal(pixels(msg), own)
     rgb = np.ascontiguousarray(image[:, :, ::-1])
-    msg = frame_outputs.image_masked(types, None, rgb, "rgb8", image, result)
-    assert np.array_equal(np.frombuffer(msg.data, np.uint8).reshape(image.shape),
-                          masked_image.apply(rgb, result.usable))
+    msg = frame_outputs.image_masked(Header(), rgb, "rgb8", image, result)
+    assert np.array_equal(pixels(msg), masked_image.apply(rgb, result.usable))
     grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)  # a mono frame: the pipeline made BGR of it
     assert sky_filter.process(grey, with_mask=True, with_keypoints=False).quarter is None
     with pytest.raises(ValueError, match="quarter copy"):

@@ -48,7 +48,7 @@ def _rclpy_types() -> tuple[Any, Any, dict[str, type], frame_outputs.MessageType
 
     return (deserialize_message, serialize_message,
             {"sensor_msgs/msg/Image": Image, "sensor_msgs/msg/CompressedImage": CompressedImage},
-            frame_outputs.MessageTypes(Image, PointCloud2, PointField))
+            frame_outputs.MessageTypes(PointCloud2, PointField))
 
 
 @contextmanager
@@ -171,17 +171,17 @@ class _FrameProcessor:
         if sky is not None:
             out.append(("sky_keypoints", self._serialize(sky)))
         if result.usable is not None:
-            mask, ignore = frame_outputs.mask_images(self._types, msg.header, result.usable,
-                                                     opts.masks, opts.masks)
-            out += [(k, self._serialize(m)) for k, m in (("mask", mask), ("ignore_mask", ignore))
+            # the image outputs come serialized, as the node publishes them
+            mask, ignore = frame_outputs.mask_images(msg.header, result.usable, opts.masks,
+                                                     opts.masks)
+            out += [(k, m) for k, m in (("mask", mask), ("ignore_mask", ignore))
                     if m is not None]
             if opts.image_masked:
-                out.append(("image_masked", self._serialize(frame_outputs.image_masked(
-                    self._types, msg.header, pixels, encoding, image, result))))
+                out.append(("image_masked", frame_outputs.image_masked(
+                    msg.header, pixels, encoding, image, result)))
         ms = (time.perf_counter() - t0) * 1e3
         if opts.debug_image:
-            out.append(("debug_image", self._serialize(frame_outputs.debug_image(
-                self._types, msg.header, image, result, ms))))
+            out.append(("debug_image", frame_outputs.debug_image(msg.header, image, result, ms)))
         return _Frame(out, result, ms)
 
 

@@ -48,7 +48,7 @@ from sky_filter_ros.settings.spec import Spec, coerced
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
-MESSAGE_TYPES = frame_outputs.MessageTypes(Image, PointCloud2, PointField)
+MESSAGE_TYPES = frame_outputs.MessageTypes(PointCloud2, PointField)
 WARN_EVERY_S = 5.0
 #: /diagnostics warns when more of the camera's recent frames than this never arrived
 MISSED_WARN_SHARE = 0.2
@@ -500,8 +500,9 @@ class SkyFilterNode(Node):
             if sky is not None:
                 self.pub_sky.publish(sky)
         if result.usable is not None:
-            mask, ignore = frame_outputs.mask_images(MESSAGE_TYPES, msg.header, result.usable,
-                                                     want_mask, want_ignore)
+            # serialized Images: published as they are (publish_raw), one copy of the pixels
+            mask, ignore = frame_outputs.mask_images(msg.header, result.usable, want_mask,
+                                                     want_ignore)
             for pub, out in ((self.pub_mask, mask), (self.pub_ignore, ignore)):
                 if out is not None:
                     pub.publish(out)
@@ -510,12 +511,11 @@ class SkyFilterNode(Node):
                 self.stats.add("masks_enclosed_regions_usable")
             if want_masked:
                 self.pub_masked.publish(frame_outputs.image_masked(
-                    MESSAGE_TYPES, msg.header, pixels, encoding, image, result))
+                    msg.header, pixels, encoding, image, result))
                 self.stats.add("masked_images")
         ms = (time.perf_counter() - t0) * 1e3
         if want_debug:  # drawn only when someone looks
-            self.pub_debug.publish(frame_outputs.debug_image(MESSAGE_TYPES, msg.header, image,
-                                                             result, ms))
+            self.pub_debug.publish(frame_outputs.debug_image(msg.header, image, result, ms))
             self.stats.add("debug_images")
         fov = result.fov.describe()
         mask_share = (None if result.usable is None

@@ -181,9 +181,10 @@ def message_to_array(msg: Any, compressed: bool, max_pixels: int) -> np.ndarray:
     return decode_message(msg, compressed, max_pixels)[0]
 
 
-def array_to_image_fields(image: np.ndarray, encoding: str | None = None) -> dict[str, Any]:
-    """The fields of a sensor_msgs/Image holding ``image`` (``data`` an ``array.array('B')``,
-    which the message keeps without a check per byte: :mod:`uint8_data`).
+def image_layout(image: np.ndarray, encoding: str | None = None) -> tuple[dict[str, Any],
+                                                                           np.ndarray]:
+    """The fields of a sensor_msgs/Image holding ``image`` but its data, and the C-contiguous
+    array whose bytes are that data (``image`` itself when it is contiguous 8-bit).
 
     ``encoding`` defaults to mono8 / bgr8 by shape; any encoding of ENCODINGS can be asked for
     (e.g. to build test messages), the array being given in that encoding's own layout (HxWx2
@@ -200,7 +201,14 @@ def array_to_image_fields(image: np.ndarray, encoding: str | None = None) -> dic
     if depth == 2:
         image = image.astype("<u2")
     return {"height": height, "width": width, "encoding": encoding, "is_bigendian": 0,
-            "step": width * channels * depth, "data": uint8_array(image)}
+            "step": width * channels * depth}, image
+
+
+def array_to_image_fields(image: np.ndarray, encoding: str | None = None) -> dict[str, Any]:
+    """The fields of a sensor_msgs/Image holding ``image`` (:func:`image_layout`; ``data`` an
+    ``array.array('B')``, which the message keeps without a check per byte: :mod:`uint8_data`)."""
+    fields, data = image_layout(image, encoding)
+    return {**fields, "data": uint8_array(data)}
 
 
 def fill_image(msg: Any, image: np.ndarray, encoding: str | None = None) -> Any:
