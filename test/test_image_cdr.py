@@ -29,7 +29,7 @@ def typed(h: Header, image: np.ndarray, encoding: str | None) -> Image:
 
 # frame ids of every length mod 4 (the string's padding), one not ASCII; odd sizes leave the
 # data's length off any alignment
-@pytest.mark.parametrize("frame_id", ["", "c", "cam", "camera", "fisheye_optical_frame", "kamera_ü"])
+@pytest.mark.parametrize("frame_id", ["", "c", "cam", "camera", "fisheye_optical", "kamera_ü"])
 @pytest.mark.parametrize("shape,encoding", [
     ((966, 1280), "mono8"), ((7, 5), "mono8"), ((6, 9, 3), "bgr8"), ((5, 3, 3), "rgb8"),
     ((4, 6, 4), "bgra8"), ((3, 7), "mono16"), ((2, 3, 3), "bgr16"), ((6, 4), "nv21"),
