@@ -136,9 +136,50 @@ def test_opencv_threads_are_set_at_start_and_at_run_time(ros, start_node, fishey
     expected = reference.process(image)  # this process: OpenCV's default pool
     np.testing.assert_array_equal(one["x"], expected.points[~expected.is_sky, 0])
     assert set_parameters(ros, {"opencv_threads": 0})[0].successful
-    assert in_effect(cv2.getNumberOfCPUs()) is not None, node.output()
     assert not set_parameters(ros, {"opencv_threads": 257})[0].successful
-    assert in_effect(cv2.getNumberOfCPUs()) is not None
+    # auto: one thread on the keypoint route too, while it keeps up with these slow frames
+    with diagnostics._lock:
+        diagnostics.messages.clear()
+    sender.send(image_msg(image, 2501))
+    assert in_effect(1) is not None, node.output()
+
+
+def test_auto_threads_turn_to_the_pool_when_one_thread_falls_behind(ros, start_node,
+                                                                    fisheye_frames):
+    """At auto the keypoint route starts on one OpenCV thread; frames arriving faster than it
+    processes them (dropped as backlog) turn it to OpenCV's pool, said in the log and in
+    /diagnostics."""
+    cores = cv2.getNumberOfCPUs()
+    if cores < 2:
+        pytest.skip("OpenCV's pool is one thread on this machine")
+    node = start_node()
+    sender = FrameSender(ros)
+    diagnostics = Collector(ros, DiagnosticArray, "/diagnostics")
+    assert sender.wait_connected(), node.output()
+    image, _ = fisheye_frames[0]
+    sender.send(image_msg(image, 2600))  # keypoints read: the keypoint route
+
+    def values(m):
+        return {kv.key: kv.value for st in m.status for kv in st.values}
+
+    first = diagnostics.wait(lambda m: int(values(m).get("processed", 0)) >= 1, 5.0)
+    assert first is not None, node.output()
+    assert values(first)["opencv_threads"] == "1", values(first)
+    assert values(first)["opencv_threads_choice"] == "auto: one thread"
+    pub = ros.create_publisher(Image, "/test/image", 5)
+    msg = image_msg(image, 2601)
+    end = time.monotonic() + 20
+    pooled = None
+    while pooled is None and time.monotonic() < end:
+        for _ in range(20):  # far faster than one thread classifies a frame
+            msg.header.stamp.sec += 1
+            pub.publish(msg)
+        pooled = diagnostics.wait(lambda m: values(m).get("opencv_threads_choice", "")
+                                  .startswith("auto: one OpenCV thread fell behind the camera")
+                                  and values(m)["opencv_threads"] == str(cores), 0.05)
+    assert pooled is not None, node.output()
+    assert int(values(pooled)["dropped_backlog"]) >= 6
+    assert "opencv_threads auto: one OpenCV thread fell behind" in node.output()
 
 
 def test_frames_lost_before_the_node_are_told_by_their_stamps(ros, start_node, fisheye_frames):
@@ -600,9 +641,11 @@ def test_only_mask_readers_get_the_mask_route_and_the_camera_info_horizon(ros, s
     assert clouds.find(lambda m: True) is not None, node.output()
     with diagnostics._lock:  # only reports sent after ORB ran again
         diagnostics.messages.clear()
-    cores = str(cv2.getNumberOfCPUs())
-    assert diagnostics.wait(lambda m: values(m).get("opencv_threads") == cores, 5.0), \
-        node.output()
+    # auto: one thread where ORB runs too, while it keeps up (these frames come slowly)
+    ran = diagnostics.wait(lambda m: values(m).get("keypoints_removed_share_recent")
+                           != "none yet", 5.0)
+    assert ran is not None, node.output()
+    assert values(ran)["opencv_threads"] == "1"
 
 
 def test_enclosed_sky_given_back_to_the_ground_is_counted_in_diagnostics(ros, start_node):

@@ -374,17 +374,6 @@ def test_build_filter_reuses_the_model_and_refuses_bad_values(sky_filter):
             parameters.build_filter(bad, sky_filter)
 
 
-def test_opencv_threads_auto_gives_the_mask_routes_one_thread():
-    """0 (auto): one thread where only masks are read, OpenCV's default (-1) where ORB runs;
-    a count set by hand holds on every route."""
-    from sky_filter_ros.settings import parameters
-
-    assert parameters.opencv_threads_for(0, with_keypoints=False) == 1
-    assert parameters.opencv_threads_for(0, with_keypoints=True) == -1
-    for route in (False, True):
-        assert parameters.opencv_threads_for(3, with_keypoints=route) == 3
-
-
 def test_opencv_threads_parameter_sets_the_process_pool():
     """The bag tools' ``--opencv_threads`` as the node's parameter: at most that many threads,
     0 (the default) for OpenCV's own default (one per core)."""

@@ -42,7 +42,8 @@ from sky_filter_ros.filter.pipeline import SkyFilter
 from sky_filter_ros.ros import rclpy_compat
 from sky_filter_ros.ros.imu_reader import ImuReader
 from sky_filter_ros.ros.messages import frame_outputs, image_conversion
-from sky_filter_ros.ros.node_stats import MISSED, NodeStats
+from sky_filter_ros.ros.node_stats import BACKLOG, MISSED, NodeStats
+from sky_filter_ros.ros.opencv_threads import OpenCvThreads
 from sky_filter_ros.settings import parameters
 from sky_filter_ros.settings.spec import Spec, coerced
 
@@ -133,9 +134,12 @@ class SkyFilterNode(Node):
                                    [spec.name], _descriptor(spec))
         if self._follows_model:  # the parameters show the thresholds in use
             self._set_own(self._model_values(self.config.filter.model))
-        self._opencv_setting = int(self.get_parameter("opencv_threads").value)
-        self._opencv_threads = parameters.apply_opencv_threads(self._values())
+        # the worker's thread count per frame: at auto one thread, OpenCV's pool on the
+        # keypoint route once one thread falls behind the camera (opencv_threads.py)
+        self._threads = OpenCvThreads(int(self.get_parameter("opencv_threads").value))
         self._threads_set: int | None = None  # what the worker last gave cv2.setNumThreads
+        self._opencv_threads = 0  # in effect: cv2.getNumThreads(), shown in /diagnostics
+        self._threads_for_route(with_keypoints=True)  # until the first frame says its route
         self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -311,9 +315,9 @@ class SkyFilterNode(Node):
                 f"{f.settings.sky_threshold:.2f}, {whose}; mask.threshold "
                 f"{f.settings.mask.threshold:.2f})")
         if "opencv_threads" in names:
-            self._opencv_setting = int(values["opencv_threads"])
-            self._threads_set = None  # the worker sets the route's count on its next frame
-            self._opencv_threads = parameters.apply_opencv_threads(values)
+            self._threads = OpenCvThreads(int(values["opencv_threads"]))  # auto starts afresh
+            self._threads_set = None
+            self._threads_for_route(with_keypoints=True)  # the next frame sets its route's
         if names & {"camera.orientation", "camera.imu_to_camera"}:
             self._follow_orientation()
         return SetParametersResult(successful=True)
@@ -521,14 +525,19 @@ class SkyFilterNode(Node):
         mask_share = (None if result.usable is None
                       else 1.0 - cv2.countNonZero(result.usable) / result.usable.size)
         self.stats.frame_done(ms, result.n_kept, result.n_sky, fov, with_keypoints, mask_share)
+        pool = self._threads.frame_done(with_keypoints, self.stats.count("received"),
+                                        self.stats.count(BACKLOG))
+        if pool:
+            self.get_logger().info(f"opencv_threads auto: {pool}; OpenCV's pool "
+                                   f"({cv2.getNumberOfCPUs()} threads) on that route from the "
+                                   f"next frame on (set opencv_threads to choose)")
         self._log_fov(f, image.shape[1], image.shape[0], fov)
         self._maybe_log()
 
     def _threads_for_route(self, with_keypoints: bool) -> None:
-        """``opencv_threads`` 0 (auto): one OpenCV thread on the mask routes, OpenCV's default
-        where ORB runs (parameters.opencv_threads_for); the pool is changed only when the
-        route changes."""
-        count = parameters.opencv_threads_for(self._opencv_setting, with_keypoints)
+        """The frame's OpenCV thread count (:class:`OpenCvThreads`); the pool is changed only
+        when the count does."""
+        count = self._threads.count(with_keypoints)
         if count != self._threads_set:
             cv2.setNumThreads(count)
             self._threads_set = count
@@ -625,6 +634,8 @@ class SkyFilterNode(Node):
             "mask_unusable_share_last": _share(snap.last_mask_share),
             "sky_threshold": f"{f.settings.sky_threshold:.3f}",
             "opencv_threads": str(self._opencv_threads),
+            "opencv_threads_choice": ("set" if self._threads.setting > 0 else
+                                      f"auto: {self._threads.pool_reason or 'one thread'}"),
             "model_id": f.model.model_id,
             "model": (f"auto: {self._auto_reason or 'default model for colour frames'}"
                       if self.get_parameter("model").value == "auto"

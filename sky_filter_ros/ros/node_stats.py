@@ -76,6 +76,11 @@ class NodeStats:
             self._counts[key] += n
             return self._counts[key]
 
+    def count(self, key: str) -> int:
+        """One counter's value now (0 before it was first added to)."""
+        with self._lock:
+            return self._counts[key]
+
     def arrived(self, stamp_ns: int) -> None:
         """Count a frame received, and the frames its stamp says went missing before it."""
         with self._lock:

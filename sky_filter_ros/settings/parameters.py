@@ -60,8 +60,9 @@ SPECS: tuple[Spec, ...] = (
          "out-of-view pixels smoothly filled) while it has subscribers"),
     _filter_specs["max_image_pixels"],
     Spec("opencv_threads", 0, int, "most threads OpenCV may use in this process (ORB, resizes, "
-         "colour conversions); 0 = auto: in the node one thread while only masks are read, "
-         "OpenCV's default (one per core) while ORB runs", 0, 256),
+         "colour conversions); 0 = auto: in the node one thread, and OpenCV's default (one "
+         "per core) for the keypoint route once one thread falls behind the camera; in the "
+         "bag tools OpenCV's default", 0, 256),
     Spec("qos.reliable", False, bool, "subscribe with reliable QoS instead of sensor data "
          "(best effort); read at start", read_only=True),
     Spec("qos.depth", 5, int, "subscription queue depth; read at start", 1, 100, read_only=True),
@@ -194,22 +195,6 @@ def build_filter(values: Mapping[str, Any], current: SkyFilter | None = None,
     if current is not None:
         return current.reconfigure(settings, model_file=model_file, model_path=path)
     return SkyFilter(model_file, settings, path)
-
-
-#: what 0 (auto) gives on the mask routes: their OpenCV calls work on quarter-size and cell
-#: maps, too small to gain from a pool (measured in the node, docs/speed.md: a fifth less CPU a
-#: frame on one thread, 2-3 ms more latency)
-MASK_ROUTE_THREADS = 1
-
-
-def opencv_threads_for(setting: int, with_keypoints: bool) -> int:
-    """The OpenCV thread count for one frame in the node (``cv2.setNumThreads``'s argument):
-    ``opencv_threads`` as set; for 0 (auto), OpenCV's default (-1, one per core) where ORB
-    runs, which keeps the keypoint route at 30 Hz on two cores, and MASK_ROUTE_THREADS where
-    only masks are read, which costs less CPU at the same frame rate."""
-    if setting > 0:
-        return setting
-    return -1 if with_keypoints else MASK_ROUTE_THREADS
 
 
 def apply_opencv_threads(values: Mapping[str, Any]) -> int:
