@@ -21,7 +21,9 @@ source of ``--data`` (four per source, resized to 1280x966, colour) and measures
   threads;
 - **ORB alone**: CPU time of ``ORB_create(2000).detectAndCompute`` on the same frames' grey
   planes, measured in this process just before and just after each node run, with the
-  node's OpenCV threading; the ratio is to their mean. Why both: on a shared machine ORB
+  node's OpenCV threading (at the node's auto, both on one thread and on OpenCV's pool, and
+  the ratio taken to the one the node ended the route on, from its /diagnostics); the ratio
+  is to the mean of before and after. Why both: on a shared machine ORB
   alone drifts by half from one second to the next, and one measurement before a 12 s run
   gave two runs of the same route ratios 1.5x apart; both are printed, so the drift is seen.
 
@@ -88,8 +90,17 @@ def frames_of(data: Path | None, per_source: int = 4) -> list[tuple[str, np.ndar
     return out
 
 
-def orb_cpu_ms(frames: list[tuple[str, np.ndarray]], repeats: int = 2) -> float:
-    """CPU ms per frame of ORB alone (2000 features) on the frames' grey planes."""
+def orb_cpu_ms(frames: list[tuple[str, np.ndarray]], repeats: int = 2,
+               threads: int | None = None) -> float:
+    """CPU ms per frame of ORB alone (2000 features) on the frames' grey planes; ``threads``:
+    OpenCV's thread count for it (None: as the process has it)."""
+    if threads is not None:
+        kept = cv2.getNumThreads()
+        cv2.setNumThreads(threads)
+        try:
+            return orb_cpu_ms(frames, repeats)
+        finally:
+            cv2.setNumThreads(kept)
     orb = cv2.ORB_create(2000)
     greys = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for _, im in frames]
     orb.detectAndCompute(greys[0], None)
@@ -167,9 +178,11 @@ def run_route(route: str, rate: float, seconds: float, frames: list,
         time.sleep(0.2)
     time.sleep(2.0)
 
+    def last_diagnostics() -> dict[str, str]:
+        return {kv.key: kv.value for m in diag[-1:] for s in m.status for kv in s.values}
+
     def processed() -> int:
-        values = {kv.key: kv.value for m in diag[-1:] for s in m.status for kv in s.values}
-        return int(values.get("processed", 0))
+        return int(last_diagnostics().get("processed", 0))
 
     before_frames = processed()
     cpu_start = cpu_seconds(proc.pid)
@@ -191,6 +204,8 @@ def run_route(route: str, rate: float, seconds: float, frames: list,
     # the bare receiver reports nothing: every frame sent counts as taken (shared memory on
     # one machine loses none at these rates)
     done = sent if route == "receive_only" else processed() - before_frames
+    # the OpenCV threads the node ended on (auto: one, or the pool once one fell behind)
+    final = last_diagnostics()
     latencies = []
     for key, t in sent_at.items():
         got = [r.arrived.get(key) for r in receivers]
@@ -209,7 +224,9 @@ def run_route(route: str, rate: float, seconds: float, frames: list,
                (threads_end[kind] - threads_start[kind]) * 1e3 / max(done, 1)
                for kind in threads_end},
             "latency_ms_p50": float(np.percentile(lat, 50)),
-            "latency_ms_p95": float(np.percentile(lat, 95)), "node_rss_mb": memory}
+            "latency_ms_p95": float(np.percentile(lat, 95)), "node_rss_mb": memory,
+            "node_opencv_threads": int(final.get("opencv_threads", 1)),
+            "node_opencv_threads_choice": final.get("opencv_threads_choice", "")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -226,7 +243,8 @@ def main(argv: list[str] | None = None) -> int:
                         "receiver (SKY_FILTER_ALLOCATOR=default), to measure what the node's "
                         "buffer reuse buys")
     parser.add_argument("--opencv-threads", type=int, help="the node's opencv_threads (and ORB "
-                        "alone's here); default: OpenCV's own, a thread per core")
+                        "alone's here); default: the node's auto, and ORB alone with the "
+                        "threads the node ended each route on (one, or OpenCV's pool)")
     args = parser.parse_args(argv)
     if args.opencv_threads is not None:
         cv2.setNumThreads(args.opencv_threads)
@@ -242,13 +260,20 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for rate in args.rates:
             for route in args.routes:
-                before = orb_cpu_ms(frames)
+                # at auto, ORB alone both ways, before and after: the ratio is taken to ORB
+                # with the threads the node ended on
+                counts = [None] if args.opencv_threads is not None else [1, -1]
+                before = {c: orb_cpu_ms(frames, threads=c) for c in counts}
                 r = run_route(route, rate, args.seconds, frames, node_bin,
                               args.opencv_threads)
-                after = orb_cpu_ms(frames)
-                orb = (before + after) / 2
+                after = {c: orb_cpu_ms(frames, threads=c) for c in counts}
+                pool = r["node_opencv_threads"] != 1  # the bare receiver: one, as auto starts
+                key = None if args.opencv_threads is not None else (-1 if pool else 1)
+                orb = (before[key] + after[key]) / 2
                 r.update(route=route, rate_hz=rate, orb_cpu_ms_per_frame=orb,
-                         orb_cpu_ms_before=before, orb_cpu_ms_after=after,
+                         orb_cpu_ms_before=before[key], orb_cpu_ms_after=after[key],
+                         orb_threads="as set" if key is None else
+                         ("OpenCV's pool" if key == -1 else "one"),
                          ratio_to_orb=r["node_cpu_ms_per_frame"] / orb)
                 rows.append(r)
                 print(f"{route:13s} {rate:4.0f} Hz: node {r['node_cpu_ms_per_frame']:6.1f} ms CPU "
@@ -259,7 +284,9 @@ def main(argv: list[str] | None = None) -> int:
                       f"{r['node_rss_mb']:.0f} MB resident; threads: main "
                       f"{r['main_thread_cpu_ms_per_frame']:.1f}, worker and OpenCV "
                       f"{r['other_thread_cpu_ms_per_frame']:.1f}, DDS "
-                      f"{r['dds_thread_cpu_ms_per_frame']:.1f} ms", flush=True)
+                      f"{r['dds_thread_cpu_ms_per_frame']:.1f} ms; ORB alone on "
+                      f"{r['orb_threads']} thread(s), the node "
+                      f"{r['node_opencv_threads_choice'] or 'as set'}", flush=True)
     finally:
         rclpy.try_shutdown()
     if args.out:
