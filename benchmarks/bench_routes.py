@@ -272,21 +272,22 @@ def main(argv: list[str] | None = None) -> int:
                 orb = (before[key] + after[key]) / 2
                 r.update(route=route, rate_hz=rate, orb_cpu_ms_per_frame=orb,
                          orb_cpu_ms_before=before[key], orb_cpu_ms_after=after[key],
-                         orb_threads="as set" if key is None else
-                         ("OpenCV's pool" if key == -1 else "one"),
+                         orb_threads="the threads set" if key is None else
+                         ("OpenCV's pool" if key == -1 else "one thread"),
                          ratio_to_orb=r["node_cpu_ms_per_frame"] / orb)
                 rows.append(r)
                 print(f"{route:13s} {rate:4.0f} Hz: node {r['node_cpu_ms_per_frame']:6.1f} ms CPU "
                       f"a frame = {r['ratio_to_orb']:.2f}x ORB alone ({orb:.1f} ms: "
-                      f"{before:.1f} before, {after:.1f} after); latency "
+                      f"{before[key]:.1f} before, {after[key]:.1f} after); latency "
                       f"p50 {r['latency_ms_p50']:.1f} / p95 {r['latency_ms_p95']:.1f} ms; "
                       f"processed {r['processed']} of {r['sent']}, answered {r['answered']}; "
                       f"{r['node_rss_mb']:.0f} MB resident; threads: main "
                       f"{r['main_thread_cpu_ms_per_frame']:.1f}, worker and OpenCV "
                       f"{r['other_thread_cpu_ms_per_frame']:.1f}, DDS "
                       f"{r['dds_thread_cpu_ms_per_frame']:.1f} ms; ORB alone on "
-                      f"{r['orb_threads']} thread(s), the node "
-                      f"{r['node_opencv_threads_choice'] or 'as set'}", flush=True)
+                      f"{r['orb_threads']}; the node's OpenCV threads: "
+                      f"{r['node_opencv_threads_choice'] or 'none (a bare receiver)'}",
+                      flush=True)
     finally:
         rclpy.try_shutdown()
     if args.out:
