@@ -45,9 +45,9 @@
     publish_sky_keypoints: false
     publish_image_masked: false   # ~/image_masked, computed only while subscribed
     max_image_pixels: 16000000
-    opencv_threads: 0         # 0 = auto: one thread while only masks are read, OpenCV's default
-                              # (a thread per core) while ORB runs; 1 = one thread on every
-                              # route: less CPU, a few ms more per frame (docs/speed.md)
+    opencv_threads: 0         # 0 = auto: one thread, OpenCV's pool (a thread per core) on the
+                              # keypoint route once one thread falls behind the camera; 1 = one
+                              # thread whatever is dropped (docs/speed.md)
     qos:
       reliable: false         # false = sensor-data QoS (best effort)
       depth: 5
