@@ -2,12 +2,15 @@
 
     .venv/bin/python benchmarks/bench_executor.py [--seconds 10] [--rate 30] [--rounds 2]
 
-The node's routes all pay this floor (docs/speed.md). rclpy's C++ ``EventsExecutor``
-(``rclpy.experimental``, in Jazzy's rclpy 7.1.6) might cut the Python wait-set work of the
-default ``SingleThreadedExecutor``. Each receiver runs in its own process on a private domain
-with the Fast DDS profile; this process publishes the frames of every source (as
-``benchmarks/bench_routes.py``) and reads the receiver's CPU time from /proc. Rounds
-alternate the executors. Also checked: whether the receiver stops on SIGTERM within 5 s.
+The node's routes all pay this floor (docs/speed.md). Two ways it might be cut: rclpy's C++
+``EventsExecutor`` (``rclpy.experimental``, in Jazzy's rclpy 7.1.6), which might cut the Python
+wait-set work of the default ``SingleThreadedExecutor``; and a subscription that takes the
+serialized bytes (``raw=True``, kind ``raw``), which skips building the Python message (the
+node would then read the pixels from the CDR bytes). Each receiver runs in its own process
+on a private domain with the Fast DDS profile; this process publishes the frames of every
+source (as ``benchmarks/bench_routes.py``) and reads the receiver's CPU time from /proc.
+Rounds alternate the kinds (``raw``: the SingleThreadedExecutor, bytes taken). Also checked:
+whether the receiver stops on SIGTERM within 5 s.
 """
 
 from __future__ import annotations
@@ -40,7 +43,8 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 rclpy.init()
 node = rclpy.create_node("receiver")
-node.create_subscription(Image, "image", lambda msg: None, qos_profile_sensor_data)
+node.create_subscription(Image, "image", lambda msg: None, qos_profile_sensor_data,
+                         raw=sys.argv[1] == "raw")
 if sys.argv[1] == "events":
     from rclpy.experimental.events_executor import EventsExecutor
     executor = EventsExecutor()
@@ -105,7 +109,7 @@ def main() -> int:
     rclpy.init()
     try:
         for r in range(args.rounds):
-            for kind in ("single", "events"):
+            for kind in ("single", "events", "raw"):
                 ms, stopped = measure(kind, msgs, args.seconds, args.rate)
                 print(f"round {r + 1} {kind:6s} executor: {ms:5.2f} ms CPU a frame at "
                       f"{args.rate:g} Hz; {'stopped' if stopped else 'did not stop'} on "
