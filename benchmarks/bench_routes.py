@@ -270,6 +270,9 @@ def main(argv: list[str] | None = None) -> int:
                 pool = r["node_opencv_threads"] != 1  # the bare receiver: one, as auto starts
                 key = None if args.opencv_threads is not None else (-1 if pool else 1)
                 orb = (before[key] + after[key]) / 2
+                if key is not None:  # both, for the ratio either way
+                    r.update(orb_one_thread_cpu_ms=(before[1] + after[1]) / 2,
+                             orb_pool_cpu_ms=(before[-1] + after[-1]) / 2)
                 r.update(route=route, rate_hz=rate, orb_cpu_ms_per_frame=orb,
                          orb_cpu_ms_before=before[key], orb_cpu_ms_after=after[key],
                          orb_threads="the threads set" if key is None else
@@ -286,7 +289,12 @@ def main(argv: list[str] | None = None) -> int:
                       f"{r['other_thread_cpu_ms_per_frame']:.1f}, DDS "
                       f"{r['dds_thread_cpu_ms_per_frame']:.1f} ms; ORB alone on "
                       f"{r['orb_threads']}; the node's OpenCV threads: "
-                      f"{r['node_opencv_threads_choice'] or 'none (a bare receiver)'}",
+                      f"{r['node_opencv_threads_choice'] or 'none (a bare receiver)'}"
+                      + ("" if key is None else
+                         f"; ORB alone {r['orb_one_thread_cpu_ms']:.1f} ms on one thread, "
+                         f"{r['orb_pool_cpu_ms']:.1f} ms on the pool: ratios "
+                         f"{r['node_cpu_ms_per_frame'] / r['orb_one_thread_cpu_ms']:.2f}x and "
+                         f"{r['node_cpu_ms_per_frame'] / r['orb_pool_cpu_ms']:.2f}x"),
                       flush=True)
     finally:
         rclpy.try_shutdown()
