@@ -28,25 +28,10 @@ import numpy as np
 
 from sky_filter_ros import process_memory
 from sky_filter_ros.filter import masked_image
-from sky_filter_ros.filter.features import downsample
 from sky_filter_ros.filter.pipeline import SkyFilter
 
 SIZE = (1280, 966)
 SOURCES = ("fisheye_gnss_sky", "wsiseg_allsky", "camvid", "sea_sky", "ade20k")
-
-
-def _small_fill(full_q: np.ndarray, quarter: np.ndarray) -> np.ndarray:
-    """The fill at 1/8 resolution, as ``masked_image._smooth_fill`` makes it (8-bit BGR)."""
-    only_masked = cv2.bitwise_and(quarter, quarter, mask=full_q)
-    small_w = downsample(full_q, 2).astype(np.float32)
-    small_i = downsample(only_masked, 2).astype(np.float32)
-    plain = downsample(quarter, 2).astype(np.float32)
-    blur = (0, 0)
-    small_w = cv2.GaussianBlur(small_w, blur, 2.0, borderType=cv2.BORDER_REFLECT)[:, :, None]
-    small_i = cv2.GaussianBlur(small_i, blur, 2.0, borderType=cv2.BORDER_REFLECT)
-    plain = cv2.GaussianBlur(plain, blur, 2.0, borderType=cv2.BORDER_REFLECT)
-    fill = np.where(small_w > 0.5, small_i * (255.0 / np.maximum(small_w, 0.5)), plain)
-    return np.clip(np.rint(fill), 0, 255).astype(np.uint8)
 
 
 def _band_rows(small: np.ndarray, scale: int, height: int, width: int, y0: int,
@@ -71,7 +56,7 @@ def apply_band(image: np.ndarray, usable: np.ndarray, quarter: np.ndarray) -> np
         return image.copy()
     y1 = y0 + rows
     full_q = masked_image._fully_masked_quarter(masked8)
-    fill = _band_rows(_small_fill(full_q, quarter), 8, height, width, y0, y1)
+    fill = _band_rows(masked_image.small_fill(full_q, quarter), 8, height, width, y0, y1)
     depth_q = np.minimum(cv2.distanceTransform(full_q, cv2.DIST_L2, 3), 256.0) * 4.0 + 2.0
     alpha = masked_image._ALPHA
     weight_q = alpha[np.minimum(depth_q, len(alpha) - 1).astype(np.intp)]

@@ -58,6 +58,13 @@ def _smooth_fill(image: np.ndarray, full_q: np.ndarray,
     height, width = image.shape[:2]
     if quarter is None:
         quarter = downsample(downsample(image, 2), 2)
+    fill = small_fill(full_q, quarter)
+    return cv2.resize(fill, (width, height), interpolation=cv2.INTER_LINEAR)
+
+
+def small_fill(full_q: np.ndarray, quarter: np.ndarray) -> np.ndarray:
+    """The fill at 1/_SCALE resolution, in the quarter copy's dtype: the normalized
+    convolution of the fully masked quarter pixels, the plain blur where none is near."""
     only_masked = cv2.bitwise_and(quarter, quarter, mask=full_q)
     scale = _SCALE // 4
     small_w = downsample(full_q, scale).astype(np.float32)
@@ -70,9 +77,8 @@ def _smooth_fill(image: np.ndarray, full_q: np.ndarray,
     if small_i.ndim == 3:
         small_w = small_w[:, :, None]
     fill = np.where(small_w > 0.5, small_i * (255.0 / np.maximum(small_w, 0.5)), plain)
-    info = np.iinfo(image.dtype)
-    fill = np.clip(np.rint(fill), info.min, info.max).astype(image.dtype)
-    return cv2.resize(fill, (width, height), interpolation=cv2.INTER_LINEAR)
+    info = np.iinfo(quarter.dtype)
+    return np.clip(np.rint(fill), info.min, info.max).astype(quarter.dtype)
 
 
 def _ramp_lut(feather: int) -> np.ndarray:

@@ -204,7 +204,9 @@ def apply_opencv_threads(values: Mapping[str, Any]) -> int:
     which shortens a frame but on a robot competes with the vSLAM stack beside the node for the
     same cores; which matters more is the robot's call (the trade-off measured through the live
     node: ``benchmarks/bench_node.py --opencv-threads``, docs/speed.md). A process-wide setting,
-    so the node and the bag tools apply it themselves, not the SkyFilter they build."""
+    so the bag tools apply it themselves, not the SkyFilter they build; the node sets its
+    count per frame instead (``sky_filter_ros/ros/opencv_threads.py``: at 0 one thread until
+    it falls behind), where this gives 0 OpenCV's default."""
     count = int(values.get("opencv_threads", SPEC_BY_NAME["opencv_threads"].default))
     cv2.setNumThreads(count if count > 0 else -1)  # OpenCV: below 0 is its default
     return cv2.getNumThreads()

@@ -63,9 +63,8 @@ def image_masked(header: Any, pixels: Any, encoding: str, pipeline_image: Any,
     """``~/image_masked``, serialized: the input with sky and out-of-view pixels smoothly
     filled, in the input's encoding; Bayer, YUV and compressed input come out as the bgr8 /
     mono8 the filter saw (filling a mosaic or shared chroma samples would mix colour
-    channels). ``result``:
-    the frame's, with its mask; its quarter-size copy of ``pipeline_image`` is reused when
-    the output is made from that same array."""
+    channels). ``result``: the frame's, with its mask; its quarter-size copy of
+    ``pipeline_image`` is reused when the output is made from that same array."""
     if image_conversion.keeps_own_encoding(encoding):
         source, out_encoding = pixels, encoding
     else:

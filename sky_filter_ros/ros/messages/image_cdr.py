@@ -3,8 +3,9 @@
 Why not a message: publishing an Image message copies its pixels three times (into the
 ``array.array`` of its ``data``, into rclpy's C message, into the serialized buffer), where
 these bytes take one copy, and rclpy publishes bytes as they are (``Publisher.publish`` of a
-``bytes`` object: ``publish_raw``). On a 1280x966 frame that is about 0.35 ms less a mask and
-1 ms less a BGR masked image, on the node's worker thread. The bag tools write the same bytes,
+``bytes`` object: ``publish_raw``). Published to another process, build included, that is
+0.13-0.21 ms less CPU a 1280x966 mask and 0.18-0.35 ms less a BGR frame
+(``benchmarks/bench_publish.py``), on the node's worker thread. The bag tools write the same bytes,
 so a bag holds what the live node publishes; ``test/test_image_cdr.py`` holds them equal to
 ``rclpy.serialization.serialize_message`` of the message with the same fields.
 
