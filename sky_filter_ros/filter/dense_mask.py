@@ -90,6 +90,39 @@ def corners(grey_quarter: np.ndarray) -> np.ndarray:
 _FAST = cv2.FastFeatureDetector_create(CORNER_THRESHOLD, True)
 
 
+@dataclass(frozen=True)
+class CellMaps:
+    """What the cell features are computed from, per cell of a frame's whole cells: the mean
+    colour (uint8, the area resize's rounding), the mean of grey, of grey squared and of the
+    grey gradient (|Sobel dx| + |Sobel dy|) on the quarter-size copy, and its FAST corners."""
+
+    cell: np.ndarray  # (rows, cols, 3) uint8 BGR
+    stats: np.ndarray  # (rows, cols, 3) float32: grey mean, grey squared mean, gradient mean
+    corners: np.ndarray  # (rows, cols) float32 FAST corners per cell
+    n_corners: int
+
+
+def cell_maps(quarter: np.ndarray, rows: int, cols: int) -> CellMaps:
+    """The :class:`CellMaps` of a quarter-size copy (:func:`quarter_of`) for ``rows`` x ``cols``
+    cells: the OpenCV passes at the quarter's resolution, apart from the arithmetic on the cell
+    grid (:func:`cell_features`). A compiled version of these passes was measured and is not
+    faster (``research/cells_kernel``)."""
+    qh, qw = rows * 4, cols * 4
+    quarter = quarter[:qh, :qw]  # whole cells only (a cropped copy costs less than a resize)
+    cell = cv2.resize(quarter, (cols, rows), interpolation=cv2.INTER_AREA)
+    grey8 = cv2.cvtColor(quarter, cv2.COLOR_BGR2GRAY)
+    grey = grey8.astype(np.float32)
+    grad_q = np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0)) + np.abs(cv2.Sobel(grey, cv2.CV_32F, 0, 1))
+    # one area resize for the three planes
+    stats = cv2.resize(cv2.merge([grey, grey * grey, grad_q]), (cols, rows),
+                       interpolation=cv2.INTER_AREA)
+    pts = corners(grey8)
+    xs = np.clip((pts[:, 0] / CELL_PX).astype(np.intp), 0, cols - 1)
+    ys = np.clip((pts[:, 1] / CELL_PX).astype(np.intp), 0, rows - 1)
+    counts = np.bincount(ys * cols + xs, minlength=rows * cols).reshape(rows, cols)
+    return CellMaps(cell, stats, counts.astype(np.float32), len(pts))
+
+
 def cell_features(bgr: np.ndarray, quarter: np.ndarray | None = None) -> np.ndarray:
     """The (rows * cols, len(CELL_FEATURE_NAMES)) float32 features of every cell, row-major.
 
@@ -99,18 +132,10 @@ def cell_features(bgr: np.ndarray, quarter: np.ndarray | None = None) -> np.ndar
     if quarter is None:
         quarter = quarter_of(bgr)
     rows, cols = grid_shape(*bgr.shape[:2])
-    qh, qw = rows * 4, cols * 4
-    quarter = quarter[:qh, :qw]  # whole cells only (a cropped copy costs less than a resize)
-    cell = cv2.resize(quarter, (cols, rows), interpolation=cv2.INTER_AREA)
-    cell_f = cell.astype(np.float32)
-    hsv = cv2.cvtColor(cell, cv2.COLOR_BGR2HSV).astype(np.float32)
-    grey8 = cv2.cvtColor(quarter, cv2.COLOR_BGR2GRAY)
-    grey = grey8.astype(np.float32)
-    grad_q = np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0)) + np.abs(cv2.Sobel(grey, cv2.CV_32F, 0, 1))
-    # one area resize for the three planes
-    stats = cv2.resize(cv2.merge([grey, grey * grey, grad_q]), (cols, rows),
-                       interpolation=cv2.INTER_AREA)
-    grey_mean, grey_sq, grad = stats[:, :, 0], stats[:, :, 1], stats[:, :, 2]
+    maps = cell_maps(quarter, rows, cols)
+    cell_f = maps.cell.astype(np.float32)
+    hsv = cv2.cvtColor(maps.cell, cv2.COLOR_BGR2HSV).astype(np.float32)
+    grey_mean, grey_sq, grad = maps.stats[:, :, 0], maps.stats[:, :, 1], maps.stats[:, :, 2]
     grey_std = np.sqrt(np.maximum(grey_sq - grey_mean * grey_mean, 0.0))
     colour = cv2.merge([cell_f, hsv])
     context = cv2.blur(colour, (3, 3), borderType=cv2.BORDER_REFLECT)
@@ -120,14 +145,9 @@ def cell_features(bgr: np.ndarray, quarter: np.ndarray | None = None) -> np.ndar
     context_grad = cv2.blur(grad, (3, 3), borderType=cv2.BORDER_REFLECT)
     wide_grad = cv2.blur(grad, (7, 7), borderType=cv2.BORDER_REFLECT)
     image_v = float(hsv[:, :, 2].mean()) + 1.0
-    pts = corners(grey8)
-    xs = np.clip((pts[:, 0] / CELL_PX).astype(np.intp), 0, cols - 1)
-    ys = np.clip((pts[:, 1] / CELL_PX).astype(np.intp), 0, rows - 1)
-    counts = np.bincount(ys * cols + xs, minlength=rows * cols).reshape(rows, cols)
-    counts = counts.astype(np.float32)
-    mean_density = max(len(pts), 1) / float(rows * cols)
-    near = cv2.blur(counts, (3, 3), borderType=cv2.BORDER_REFLECT) / mean_density
-    wide = cv2.blur(counts, (5, 5), borderType=cv2.BORDER_REFLECT) / mean_density
+    mean_density = max(maps.n_corners, 1) / float(rows * cols)
+    near = cv2.blur(maps.corners, (3, 3), borderType=cv2.BORDER_REFLECT) / mean_density
+    wide = cv2.blur(maps.corners, (5, 5), borderType=cv2.BORDER_REFLECT) / mean_density
     planes = [*np.moveaxis(colour, 2, 0), grey_std, grad, *np.moveaxis(context, 2, 0),
               context_std, context_grad, wide_grad, cell_f[:, :, 0] - cell_f[:, :, 2],
               context[:, :, 0] - context[:, :, 2], context[:, :, 5] / image_v, near, wide]
