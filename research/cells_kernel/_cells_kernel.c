@@ -311,7 +311,7 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_cells_kernel",
-    "The compiled cell maps of sky_filter_ros.filter.dense_mask (optional).", -1, methods,
+    "A study: dense_mask.cell_maps compiled (research/cells_kernel).", -1, methods,
 };
 
 PyMODINIT_FUNC PyInit__cells_kernel(void) {
