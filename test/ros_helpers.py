@@ -99,13 +99,26 @@ def _value(v) -> ParameterValue:
     return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(v))
 
 
-def _answer(future, timeout: float, service: str) -> Any:
-    """A service's response (the test's executor spins in its own thread)."""
+RESEND_AFTER = 2.0
+"""Seconds without an answer before a request goes again. A node just restarted under the same
+name is still in the graph as the old one, so ``wait_for_service`` passes at once, and a request
+sent before the new server has matched the client is lost, not queued (CI, stop 37). Getting and
+setting parameters are idempotent, so sending again is safe."""
+
+
+def call_service(client, request, timeout: float, service: str) -> Any:
+    """A service's response, the request sent again while none comes (the test's executor spins
+    in its own thread)."""
     end = time.monotonic() + timeout
-    while not future.done() and time.monotonic() < end:
-        time.sleep(0.002)
-    assert future.done(), f"{service} did not answer"
-    return future.result()
+    while True:
+        future = client.call_async(request)
+        resend = min(end, time.monotonic() + RESEND_AFTER)
+        while not future.done() and time.monotonic() < resend:
+            time.sleep(0.002)
+        if future.done():
+            return future.result()
+        client.remove_pending_request(future)
+        assert time.monotonic() < end, f"{service} did not answer"
 
 
 def get_parameters(node, names: list[str], timeout: float = 10.0) -> dict[str, tuple[int, Any]]:
@@ -114,8 +127,8 @@ def get_parameters(node, names: list[str], timeout: float = 10.0) -> dict[str, t
     client = node.create_client(GetParameters, f"{NODE}/get_parameters")
     try:
         assert client.wait_for_service(timeout_sec=timeout), "get_parameters not found"
-        values = _answer(client.call_async(GetParameters.Request(names=names)), timeout,
-                         "get_parameters").values
+        values = call_service(client, GetParameters.Request(names=names), timeout,
+                       "get_parameters").values
         return {n: (v.type, parameter_value_to_python(v))
                 for n, v in zip(names, values, strict=True)}
     finally:
@@ -134,7 +147,7 @@ class ParameterClient:
     def set(self, values: dict[str, Any], timeout: float = 10.0) -> list[Any]:
         request = SetParameters.Request(parameters=[Parameter(name=k, value=_value(v))
                                                     for k, v in values.items()])
-        return list(_answer(self.client.call_async(request), timeout, "set_parameters").results)
+        return list(call_service(self.client, request, timeout, "set_parameters").results)
 
     def close(self) -> None:
         self.node.destroy_client(self.client)

@@ -19,6 +19,7 @@ from ros_helpers import (
     FrameSender,
     ParameterClient,
     _value,
+    call_service,
     image_msg,
     set_parameters,
 )
@@ -196,13 +197,11 @@ def test_burst_of_atomic_parameter_changes_never_half_applies(ros, start_node, f
     try:
         for k in range(100):
             thr, n = configs[k % 2]
-            future = client.call_async(SetParametersAtomically.Request(parameters=[
+            answer = call_service(client, SetParametersAtomically.Request(parameters=[
                 ParameterMsg(name="sky_threshold", value=_value(thr)),
-                ParameterMsg(name="orb.n_features", value=_value(n))]))
-            end = time.monotonic() + 5
-            while not future.done() and time.monotonic() < end:
-                time.sleep(0.002)
-            assert future.done() and future.result().result.successful
+                ParameterMsg(name="orb.n_features", value=_value(n))]), 5.0,
+                "set_parameters_atomically")
+            assert answer.result.successful
             time.sleep(0.01)
     finally:
         stop.set()
