@@ -230,8 +230,8 @@ def test_fit_with_blurred_copies(tmp_path, tree_sample_store, blurred_stores):
     copy_rows = training["training_copy_rows"]
     assert 0 < copy_rows < training["balanced_training_rows"]
     assert f"(--copies, random-blur): {copy_rows} of the " in (report_dir / "report.md").read_text()
-    assert f"({copy_rows} of blurred copies)" in run.stderr
-    assert "training copies: 8 of the store's 8 images, blurred random-blur" in run.stderr
+    assert f"({copy_rows} of degraded copies)" in run.stderr
+    assert "training copies: 8 of the store's 8 images, degraded random-blur" in run.stderr
     # a store of a few of the images takes the copies of those images only (run
     # --limit-per-source), whatever else the copies' store holds
     from argparse import Namespace

@@ -368,6 +368,33 @@ def test_an_exposure_copy_scales_light_and_clips_as_a_camera_does():
             Degradation.parse(bad)
 
 
+def test_a_colour_copy_renders_the_frame_as_another_camera_would():
+    """random-colour: each image its own white balance and saturation, the same every run;
+    grey pixels stay grey under saturation alone, a red gain warms them, grey frames pass."""
+    from sky_filter_training.evaluation.degrade import Degradation, colour
+
+    levels = np.arange(256, dtype=np.uint8).reshape(16, 16)
+    grey = cv2.merge([levels, levels, levels])
+    np.testing.assert_array_equal(colour(grey, 1.0, 1.0, 1.0), grey)
+    np.testing.assert_array_equal(colour(grey, 1.0, 1.0, 1.4), grey)  # no colour to scale
+    warm = colour(grey, 1.2, 1.0, 1.0).astype(int)
+    assert (warm[..., 2] >= warm[..., 1]).all() and (warm[..., 2] > warm[..., 1]).sum() > 100
+    np.testing.assert_array_equal(warm[..., 0], warm[..., 1])  # blue and green untouched
+    sky = np.full((4, 4, 3), (200, 150, 100), np.uint8)  # BGR: a blue sky
+    paler, bluer = colour(sky, 1.0, 1.0, 0.7), colour(sky, 1.0, 1.0, 1.4)
+    assert int(paler[0, 0, 0]) - int(paler[0, 0, 2]) < 100 < int(bluer[0, 0, 0]) - int(
+        bluer[0, 0, 2])
+    np.testing.assert_array_equal(colour(levels, 1.3, 0.8, 1.4), levels)
+    d = Degradation.parse("random-colour")
+    assert d.spec == "random-colour"
+    photo = cv2.merge([levels, levels[::-1], levels.T])
+    copies = {d.apply(photo, f"img/{i}").tobytes() for i in range(6)}
+    assert len(copies) == 6
+    np.testing.assert_array_equal(d.apply(photo, "img/1"), d.apply(photo, "img/1"))
+    with pytest.raises(SettingsError, match="random-colour"):
+        Degradation.parse("random-colour:2")
+
+
 def test_mask_cells_of_augmented_copies_are_kept_apart_from_the_originals():
     """--augment adds a degraded copy of every image as training cells, flagged, on the
     original's field of view; only originals are judged (mask.run filters on the flag)."""

@@ -108,7 +108,7 @@ def cmd_fit(args, image_ids: list[str] | None = None, data: str = "") -> int:
     train_bal = balancing.rows(pool.samples, pool.rows(train), args.seed)
     copy_rows = int((train_bal >= len(store)).sum())
     print(f"{len(store)} keypoints, {len(train_bal)} balanced training rows"
-          f"{f' ({copy_rows} of blurred copies)' if copies else ''}, {len(val)} "
+          f"{f' ({copy_rows} of degraded copies)' if copies else ''}, {len(val)} "
           f"validation rows ({args.split} split)", file=sys.stderr)
     result = fit.search_and_fit(pool.samples, train_bal, columns, args.model, n_iter=args.n_iter,
                                 seed=args.seed, jobs=args.jobs, verbose=not args.quiet,
@@ -321,7 +321,7 @@ def _training_copies(args, store: samples.Samples) -> tuple[str, samples.Samples
     spec, copies = blurred_store(args, args.copies, None, store.image_ids)
     samples.check_copies(store, copies, args.copies)
     print(f"training copies: {len(copies.image_ids)} of the store's {len(store.image_ids)} "
-          f"images, blurred {spec}", file=sys.stderr)
+          f"images, degraded {spec}", file=sys.stderr)
     return spec, copies
 
 
@@ -433,8 +433,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("extract", help="step 1: keypoints, features, labels per image")
     data_args(p)
     common(p)
-    p.add_argument("--degrade", help="store a blurred copy of every image instead: "
-                   "gauss:SIGMA, motion:LENGTH or random-blur (for sky-filter-train blur)")
+    p.add_argument("--degrade", help="store a degraded copy of every image instead: "
+                   "gauss:SIGMA, motion:LENGTH, random-blur (for sky-filter-train blur), "
+                   "exposure:GAIN, random-exposure or random-colour (another camera's white "
+                   "balance and saturation)")
     p = sub.add_parser("fit", help="steps 2-5 on an existing sample store")
     common(p)
     fit_args(p)
@@ -463,8 +465,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mask.keypoint_votes to judge with (0: the cell forest alone)")
     p.add_argument("--keypoint-share", type=float, default=MaskSettings().keypoint_share)
     p.add_argument("--augment", help="also train on a degraded copy of every image (judged "
-                   "on the originals only): random-exposure, random-blur or any --degrade "
-                   "spec; the shipped masks use none")
+                   "on the originals only): random-exposure, random-colour, random-blur or any "
+                   "--degrade spec; the shipped masks use none")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--n-features", type=int, default=OrbSettings().n_features)

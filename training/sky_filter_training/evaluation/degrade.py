@@ -22,6 +22,12 @@ a camera clips is its exposure's choice, not the scene's. CamVid's car camera cl
 flat clipped region is sky; the KITTI car camera exposes for the road and clips its sunlit white
 house fronts (91% of a facade's pixels at 255) while its sky stays near 207. Copies at other
 exposures put clipped regions on both sides of the label.
+
+Colour: ``random-colour`` gives each image another camera's colour rendering: its own white
+balance (red and blue gains against green, each log-uniform over 1/1.3 to 1.3, in linear
+light) and its own saturation (log-uniform over 0.7 to 1.4, about the frame's grey), clipped
+at 255. Why: a camera left out of training differs first in how it renders colour, and the
+colour columns (a sky's blue against its red above all) carry the features' largest weight.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ import numpy as np
 
 from sky_filter_ros.errors import SettingsError
 
-KINDS = ("gauss", "motion", "random-blur", "exposure", "random-exposure")
+KINDS = ("gauss", "motion", "random-blur", "exposure", "random-exposure", "random-colour")
 #: the training copies' ranges (``random-blur``): about what a robot's frames hold, from a
 #: slightly soft lens to a turn during the exposure
 RANDOM_SIGMA = (0.6, 1.8)
@@ -46,6 +52,10 @@ MAX_LENGTH = 101
 RANDOM_GAIN = (1.0 / 3.0, 3.0)
 MAX_GAIN = 16.0
 GAMMA = 2.2
+#: ``random-colour``'s ranges: red and blue gains against green (a white balance), and the
+#: saturation's factor
+RANDOM_BALANCE = (1.0 / 1.3, 1.3)
+RANDOM_SATURATION = (0.7, 1.4)
 
 
 @dataclass(frozen=True)
@@ -61,7 +71,7 @@ class Degradation:
         """SettingsError naming the accepted forms for anything else."""
         kind, _, value = spec.strip().partition(":")
         try:
-            if kind in ("random-blur", "random-exposure") and not value:
+            if kind in ("random-blur", "random-exposure", "random-colour") and not value:
                 return cls(kind)
             if kind == "exposure" and 1.0 / MAX_GAIN <= float(value) <= MAX_GAIN:
                 return cls(kind, float(value))
@@ -74,7 +84,7 @@ class Degradation:
         raise SettingsError(f"--degrade: gauss:SIGMA (0 < SIGMA <= {MAX_SIGMA:g}), "
                             f"motion:LENGTH (2 <= LENGTH <= {MAX_LENGTH}), random-blur, "
                             f"exposure:GAIN ({1 / MAX_GAIN:g} <= GAIN <= {MAX_GAIN:g}) or "
-                            f"random-exposure, got {spec!r}")
+                            f"random-exposure or random-colour, got {spec!r}")
 
     @property
     def spec(self) -> str:
@@ -92,6 +102,10 @@ class Degradation:
         rng = np.random.default_rng(zlib.crc32(key.encode()))
         if self.kind == "random-exposure":
             return exposure(image, float(np.exp(rng.uniform(*np.log(RANDOM_GAIN)))))
+        if self.kind == "random-colour":
+            red, blue, saturation = np.exp(rng.uniform(*np.log([RANDOM_BALANCE, RANDOM_BALANCE,
+                                                                RANDOM_SATURATION]).T))
+            return colour(image, float(red), float(blue), float(saturation))
         if rng.random() < 0.5:
             return gaussian(image, float(rng.uniform(*RANDOM_SIGMA)))
         length = int(rng.integers(RANDOM_LENGTH[0], RANDOM_LENGTH[1] + 1))
@@ -126,3 +140,15 @@ def exposure(image: np.ndarray, gain: float) -> np.ndarray:
     levels = np.arange(256) / 255.0
     table = np.clip(gain * levels ** GAMMA, 0.0, 1.0) ** (1.0 / GAMMA)
     return cv2.LUT(image, np.round(255.0 * table).astype(np.uint8))
+
+
+def colour(image: np.ndarray, red: float, blue: float, saturation: float) -> np.ndarray:
+    """``image`` (BGR, or grey: returned as it is) rendered with red and blue gains against
+    green and its saturation scaled about each pixel's grey, in linear light, clipped at 255."""
+    if image.ndim != 3 or image.shape[2] != 3:
+        return image
+    linear = (image.astype(np.float32) / 255.0) ** GAMMA * np.array([blue, 1.0, red], np.float32)
+    grey = linear @ np.array([0.114, 0.587, 0.299], np.float32)
+    linear = grey[..., None] + saturation * (linear - grey[..., None])
+    out = np.clip(linear, 0.0, 1.0) ** (1.0 / GAMMA)
+    return np.round(255.0 * out).astype(np.uint8)
