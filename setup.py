@@ -26,13 +26,14 @@ setup(
         (f"share/{package_name}/config", glob("config/*.yaml") + glob("config/*.xml")),
         *tree("samples"),  # the demo's and make-sample-bag's frames (sky_filter_ros.package_files)
     ],
-    # the compiled forest walk and the masked image's blend (plain C, no numpy headers);
-    # optional: without a compiler the package installs and runs them in numpy, the same
-    # results 4-20x slower (docs/speed.md)
+    # the compiled forest walk, the keypoints' patch statistics and the masked image's blend
+    # (plain C, no numpy headers); optional: without a compiler the package installs and runs
+    # them in numpy, the same results 3-20x slower (docs/speed.md). No fused multiply-adds:
+    # the float arithmetic must round as numpy's does, on aarch64 too
     ext_modules=[Extension(f"{package_name}.filter.{kernel}",
                            [f"{package_name}/filter/{kernel}.c"],
-                           extra_compile_args=["-O3"], optional=True)
-                 for kernel in ("_forest_kernel", "_blend_kernel")],
+                           extra_compile_args=["-O3", "-ffp-contract=off"], optional=True)
+                 for kernel in ("_forest_kernel", "_patch_kernel", "_blend_kernel")],
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="sky_filter_ros maintainers",

@@ -7,8 +7,9 @@ the columns it uses, and :mod:`.pipeline` refuses a model whose schema it cannot
 reproduce.
 
 Colour statistics are computed on area-downsampled copies of the image (half size for the small
-patch, quarter size for the large one) with integral images: that keeps the per-frame cost to a few
-milliseconds on a 1280x966 frame, where full-resolution integral images alone cost more than 10 ms.
+patch, quarter size for the large one), each keypoint's pixels read in place
+(:mod:`.patch_stats`, compiled): that keeps the per-frame cost to a few milliseconds on a
+1280x966 frame, where full-resolution integral images alone cost more than 10 ms.
 Families that cost a map or a gather of their own (the downsampled copies and the large patch,
 the small patch, the structure columns) are computed only when a model asks for one of their
 columns: the frame's cost is that of the model's features, not of the schema
@@ -26,7 +27,7 @@ import cv2
 import numpy as np
 
 from sky_filter_ros.errors import InputError, SettingsError
-from sky_filter_ros.filter import sharpness, structure
+from sky_filter_ros.filter import patch_stats, sharpness, structure
 from sky_filter_ros.filter.fov import FieldOfView, detect_fov
 from sky_filter_ros.settings.spec import check_fields, setting
 
@@ -200,68 +201,6 @@ def detect(orb: cv2.ORB, bgr: np.ndarray, fov: FieldOfView,
     return found.subset(fov.inside(found.points))
 
 
-def _pixel_index(points: np.ndarray, scale: float, width: int,
-                 height: int) -> tuple[np.ndarray, np.ndarray]:
-    """Column and row of each point in an image ``scale`` times smaller, clamped to it."""
-    x = np.clip((points[:, 0] / scale).astype(np.intp), 0, width - 1)
-    y = np.clip((points[:, 1] / scale).astype(np.intp), 0, height - 1)
-    return x, y
-
-
-def _box_stats(images: tuple[np.ndarray, ...], points: np.ndarray, scale: float,
-               radius: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and std of every channel of ``images`` (3-channel, all of one size) in a
-    (2r+1)^2 box around each point, clipped at the border: (N, 3 * len(images)) float64 each.
-
-    Sums are exact integers (int32, and float64 for squares), so the statistics do not depend
-    on summation order. The boxes' corners are found once for all images.
-    """
-    height, width = images[0].shape[:2]
-    x, y = _pixel_index(points, scale, width, height)
-    x0, x1 = np.maximum(x - radius, 0), np.minimum(x + radius + 1, width)
-    y0, y1 = np.maximum(y - radius, 0), np.minimum(y + radius + 1, height)
-    count = ((x1 - x0) * (y1 - y0)).astype(np.float64)[:, None]
-    row = width + 1  # the integral images have one more column than the image
-    corners = np.stack([y1 * row + x1, y0 * row + x1, y1 * row + x0, y0 * row + x0]).ravel()
-
-    def box_sums(integral: np.ndarray) -> np.ndarray:
-        c = integral.reshape(-1, 3).take(corners, axis=0).reshape(4, len(points), 3)
-        return c[0] - c[1] - c[2] + c[3]
-
-    means, stds = [], []
-    for image in images:
-        sums, squares = cv2.integral2(image, sdepth=cv2.CV_32S, sqdepth=cv2.CV_64F)
-        mean = box_sums(sums).astype(np.float64) / count
-        means.append(mean)
-        stds.append(np.sqrt(np.maximum(box_sums(squares) / count - mean * mean, 0.0)))
-    return np.hstack(means), np.hstack(stds)
-
-
-def _gathered_stats(bgr: np.ndarray, points: np.ndarray, scale: float,
-                    radius: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and std of B, G, R, H, S, V in a small box around each point, (N, 6) float32 each,
-    by gathering the box pixels: for 3x3 boxes that is cheaper than any whole-image pass.
-
-    Border boxes are clamped (edge pixels repeat), which differs from the integral version's
-    clipping only within ``radius`` pixels of the border.
-    """
-    height, width = bgr.shape[:2]
-    offsets = np.arange(-radius, radius + 1)
-    xs = np.clip((points[:, 0] / scale).astype(np.intp)[:, None] + offsets, 0, width - 1)  # (N, k)
-    ys = np.clip((points[:, 1] / scale).astype(np.intp)[:, None] + offsets, 0, height - 1)
-    flat = (ys[:, :, None] * width + xs[:, None, :]).ravel()  # (N * k * k), row by row
-    patch = bgr.reshape(-1, 3).take(flat, axis=0).reshape(len(points), -1, 3)  # (N, k*k, 3)
-    k = patch.shape[1]
-    sums, square_sums = [], []
-    for colours in (patch, cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)):
-        # integer sums below 2^24 are exact in float32: OpenCV's row sums equal any other order
-        v = colours.astype(np.float32)
-        sums.append(cv2.reduce(v, 1, cv2.REDUCE_SUM)[:, 0, :])
-        square_sums.append(cv2.reduce(cv2.multiply(v, v), 1, cv2.REDUCE_SUM)[:, 0, :])
-    mean, square = np.hstack(sums) / k, np.hstack(square_sums) / k
-    return mean, np.sqrt(np.maximum(square - mean * mean, 0.0))
-
-
 def downsample(bgr: np.ndarray, factor: int) -> np.ndarray:
     """Area-average by an integer factor; the last rows / columns that do not fill a block are
     dropped, which keeps OpenCV on its fast integer-ratio path (a 966-row frame's quarter would
@@ -303,7 +242,7 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
     if n:
         height, width = bgr.shape[:2]
         pts = keypoints.points
-        xs, ys = _pixel_index(pts, 1.0, width, height)
+        xs, ys = patch_stats.pixel_index(pts, 1.0, width, height)
         centre_bgr = bgr.reshape(-1, 3).take(ys * width + xs, axis=0)[:, None, :]
         centre_hsv = cv2.cvtColor(centre_bgr, cv2.COLOR_BGR2HSV)
         centre = np.hstack([centre_bgr[:, 0, :], centre_hsv[:, 0, :]]).astype(np.float32)
@@ -336,15 +275,16 @@ def feature_matrix(bgr: np.ndarray, keypoints: Keypoints, fov: FieldOfView,
         large_mean = np.zeros((n, len(CHANNELS)))  # read only by the region columns
         if quarter is not None and needs_large:
             quarter_hsv = cv2.cvtColor(quarter, cv2.COLOR_BGR2HSV)
-            large_mean, large_std = _box_stats((quarter, quarter_hsv), pts, 4.0,
-                                               LARGE_PATCH_RADIUS)
+            large_mean, large_std = patch_stats.box_stats((quarter, quarter_hsv), pts, 4.0,
+                                                          LARGE_PATCH_RADIUS)
             image_v = float(structure.channel_means(quarter_hsv)[2]) + 1.0
             columns_by_name.update({
                 **_named("large_mean", large_mean), **_named("large_std", large_std),
                 "large_blue_minus_red": large_mean[:, 0] - large_mean[:, 2],
                 "large_v_over_image_v": large_mean[:, 5] / image_v})
         if half is not None and needs_small:  # 0.5-0.7 ms a frame
-            small_mean, small_std = _gathered_stats(half, pts, 2.0, SMALL_PATCH_RADIUS)
+            small_mean, small_std = patch_stats.gathered_stats(half, pts, 2.0,
+                                                                SMALL_PATCH_RADIUS)
             columns_by_name.update(_named("small_mean", small_mean))
             columns_by_name.update(_named("small_std", small_std))
         if needs_structure:  # maps that cost: only the families asked for

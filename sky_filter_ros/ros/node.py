@@ -37,7 +37,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2
 
 from sky_filter_ros import process_memory
 from sky_filter_ros.errors import InputError, ModelError, SettingsError
-from sky_filter_ros.filter import elevation, masked_image, model
+from sky_filter_ros.filter import elevation, masked_image, model, patch_stats
 from sky_filter_ros.filter.pipeline import SkyFilter
 from sky_filter_ros.ros import rclpy_compat
 from sky_filter_ros.ros.imu_reader import ImuReader
@@ -200,7 +200,9 @@ class SkyFilterNode(Node):
             f"model {f.model.model_id} loaded from {f.model_path} in "
             f"{load_ms:.0f} ms (threshold {f.settings.sky_threshold:.2f}); forests walked "
             f"{'in C' if model.WALK == 'compiled' else 'in numpy (the C walk is not built)'}, "
-            f"masked image blended "
+            f"patch statistics "
+            f"{'in C' if patch_stats.IMPLEMENTATION == 'compiled' else 'in numpy (not built in C)'}"
+            f", masked image blended "
             f"{'in C' if masked_image.BLEND == 'compiled' else 'in numpy (not built in C)'}; "
             f"ready in {(time.perf_counter() - started) * 1e3:.0f} ms")
 
