@@ -8,8 +8,9 @@
   <maintainer email="maintainers@sky-filter-ros.invalid">sky_filter_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- the compiled forest walk (sky_filter_ros/filter/_forest_kernel.c): Python's headers
-       and the C compiler colcon finds; without them the package builds and walks in numpy -->
+  <!-- the compiled kernels (sky_filter_ros/filter/_*_kernel.c: the forest walk, the patch
+       statistics, the blend): Python's headers and the C compiler colcon finds; without them
+       the package builds and runs them in numpy -->
   <build_depend>python3-dev</build_depend>
 
   <exec_depend>rclpy</exec_depend>

@@ -7,11 +7,11 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 out=research/results/fused_keypoints
 mkdir -p "$out"
-if [ ! -f work/train_tree/loso_probabilities.npz ]; then
-    .venv/bin/sky-filter-train run ../shared/data --out work/train_tree --label-convention tree \
-        --model-out work/tree.joblib --report-dir work/report_tree \
+if [ ! -f work/fused_store/loso_probabilities.npz ]; then
+    .venv/bin/sky-filter-train run ../shared/data --out work/fused_store --label-convention tree \
+        --model-out work/fused_store/model.joblib --report-dir work/fused_store/report \
         --n-iter 6 --small-source-rows 1000 --loso --name sky_filter_default --quiet --jobs 2
 fi
-.venv/bin/python research/fused_keypoints/study.py ../shared/data --store work/train_tree \
+.venv/bin/python research/fused_keypoints/study.py ../shared/data --store work/fused_store \
     > "$out/table.md"
 cat "$out/table.md"
