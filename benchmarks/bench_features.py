@@ -14,7 +14,9 @@ own pixel pays none of the copies: ``scripts/cost_frontier.sh``); the whole matr
 (the shipped one, or ``--model``'s) and its classification are timed too, and, in a run of its
 own, the part of that matrix spent inside OpenCV's calls (resizes, colour conversions, integral
 images, Canny, connected components): what a compiled glue around them (numba, C) could not
-save. It answers where the filter's cost beside ORB goes, and what a feature set would save.
+save; and the same matrix with the patch statistics in numpy (``patch_stats``), what their
+compiled kernel saves. It answers where the filter's cost beside ORB goes, and what a feature
+set would save.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from bench_pipeline import add_frame_options, load_frames, pin_opencv_threads  # noqa: E402
 
-from sky_filter_ros.filter import features, sharpness, structure  # noqa: E402
+from sky_filter_ros.filter import features, patch_stats, sharpness, structure  # noqa: E402
 from sky_filter_ros.filter.pipeline import SkyFilter  # noqa: E402
 
 #: the columns every shipped model reads, whatever else it asks for
@@ -61,6 +63,8 @@ FAMILIES = {
 WHOLE = "the model's whole matrix"
 #: the row of the model's matrix spent inside OpenCV's own calls
 IN_OPENCV = "of which inside OpenCV calls"
+#: the model's matrix with the patch statistics in numpy (where the kernel is not built)
+IN_NUMPY = "the same, patch statistics in numpy"
 
 
 def _opencv_functions() -> list[str]:
@@ -100,7 +104,9 @@ def bench(sky_filter: SkyFilter, frames: list[np.ndarray],
     variants = {"base": features.column_indices(BASE)}
     variants.update({name: features.column_indices(BASE + cols) for name, cols in FAMILIES.items()})
     variants[WHOLE] = features.column_indices(sky_filter.model.feature_names)
+    compiled = patch_stats.IMPLEMENTATION == "compiled"
     times: dict[str, list[float]] = {k: [] for k in ("orb alone", *variants, IN_OPENCV,
+                                                     *([IN_NUMPY] if compiled else []),
                                                      "classification")}
     for image in frames:
         fov = sky_filter.field_of_view(image)
@@ -122,6 +128,13 @@ def bench(sky_filter: SkyFilter, frames: list[np.ndarray],
             with time_in_opencv(spent):
                 features.feature_matrix(image, keypoints, fov, variants[WHOLE], grey=grey)
             times[IN_OPENCV].append(spent[0] * 1e3)
+            if compiled:  # what the compiled patch statistics save
+                orb.detectAndCompute(grey, None)
+                patch_stats.IMPLEMENTATION = "numpy"
+                t = time.perf_counter()
+                features.feature_matrix(image, keypoints, fov, variants[WHOLE], grey=grey)
+                times[IN_NUMPY].append((time.perf_counter() - t) * 1e3)
+                patch_stats.IMPLEMENTATION = "compiled"
             t = time.perf_counter()
             sky_filter.model.ensemble.predict_proba(x)  # x: the model's matrix, timed last
             times["classification"].append((time.perf_counter() - t) * 1e3)
@@ -147,8 +160,8 @@ def main() -> int:
         print(f"  {'':48s} {'ms':>6s} {'of ORB alone':>13s}")
         for name, ms in median.items():
             cost = ms - base if name in FAMILIES else ms
-            label = f"+ {name}" if name in FAMILIES else f"  {name}" if name == IN_OPENCV \
-                else name
+            label = f"+ {name}" if name in FAMILIES else f"  {name}" if name in (
+                IN_OPENCV, IN_NUMPY) else name
             print(f"  {label:48s} {cost:6.2f} {cost / orb:12.1%}")
         report[source] = {"median_ms": median,
                           "family_ms": {n: median[n] - base for n in FAMILIES}}

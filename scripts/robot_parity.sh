@@ -19,7 +19,8 @@ echo "opencv-python-headless==4.6.0.66" >> "$venv/requirements-robot.txt"
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps \
   --no-build-isolation -e . -e training 2>&1 | { grep -v "^WARNING: Location" || true; }
 "$venv/bin/python" -m pytest -q -p no:cacheprovider test/test_pipeline.py test/test_model_file.py \
-  test/test_image_conversion.py test/test_masks.py test/test_fov_consensus.py
+  test/test_image_conversion.py test/test_masks.py test/test_fov_consensus.py \
+  test/test_patch_stats.py
 code='
 import hashlib, json, sys, cv2, numpy as np, sklearn
 from sky_filter_ros.filter import masked_image
