@@ -32,6 +32,7 @@ setup(
     # the float arithmetic must round as numpy's does, on aarch64 too
     ext_modules=[Extension(f"{package_name}.filter.{kernel}",
                            [f"{package_name}/filter/{kernel}.c"],
+                           depends=[f"{package_name}/filter/_kernel_buffers.h"],
                            extra_compile_args=["-O3", "-ffp-contract=off"], optional=True)
                  for kernel in ("_forest_kernel", "_patch_kernel", "_blend_kernel")],
     install_requires=["setuptools"],

@@ -18,31 +18,19 @@
  *     its score the largest threshold at which the pixel is still a corner (less one), as
  *     OpenCV's FAST scores it.
  *
- * Plain C and the CPython buffer protocol only (no numpy headers).
+ * Plain C and the CPython buffer protocol only (no numpy headers); its arrays checked as the
+ * package's kernels check theirs (sky_filter_ros/filter/_kernel_buffers.h, on the include path
+ * that study.py gives the build).
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "_kernel_buffers.h"
+
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
 static int take(PyObject *object, Py_buffer *view, int writable, Py_ssize_t itemsize,
                 const char *format, const char *name) {
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    if (PyObject_GetBuffer(object, view, flags) != 0) {
-        return -1;
-    }
-    const char *f = view->format ? view->format : "B";
-    if (f[0] == '<' || f[0] == '=' || f[0] == '@' || f[0] == '|') {
-        f++;
-    }
-    if (view->itemsize != itemsize || strcmp(f, format) != 0) {
-        PyBuffer_Release(view);
-        PyErr_Format(PyExc_TypeError, "cell_maps: %s must be a contiguous %s array", name,
-                     itemsize == 1 ? "uint8" : "float32");
-        return -1;
-    }
-    return 0;
+    return kernel_buffer(object, view, format, itemsize, writable, "cell_maps", name);
 }
 
 /* the 16 pixels of FAST's circle of radius 3, clockwise from the top, as (dx, dy) */

@@ -27,6 +27,8 @@ from sky_filter_ros import process_memory
 from sky_filter_ros.filter import dense_mask
 
 HERE = Path(__file__).resolve().parent
+#: the package's kernels, whose buffer check (_kernel_buffers.h) this one includes
+KERNELS = HERE.parents[1] / "sky_filter_ros" / "filter"
 SIZE = (1280, 966)
 #: a threshold above 255 makes the kernel skip FAST
 NO_FAST = 256
@@ -36,7 +38,8 @@ def build(out: Path):
     """The compiled kernel, built with -O3 into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     dist = Distribution({"ext_modules": [Extension(
-        "_cells_kernel", [str(HERE / "_cells_kernel.c")], extra_compile_args=["-O3"])]})
+        "_cells_kernel", [str(HERE / "_cells_kernel.c")], extra_compile_args=["-O3"],
+        include_dirs=[str(KERNELS)], depends=[str(KERNELS / "_kernel_buffers.h")])]})
     cmd = dist.get_command_obj("build_ext")
     cmd.build_lib, cmd.build_temp = str(out), str(out / "tmp")
     cmd.ensure_finalized()

@@ -12,28 +12,16 @@
  * masked_image.py computes the same formula in numpy where this module is not built, so both
  * give the same bytes (test/test_masks.py holds them equal).
  *
- * Plain C and the CPython buffer protocol only (no numpy headers), built like _forest_kernel.
+ * Plain C and the CPython buffer protocol only (no numpy headers), built like _forest_kernel;
+ * its arrays checked as every kernel's are (_kernel_buffers.h).
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "_kernel_buffers.h"
+
 #include <stdint.h>
 #include <string.h>
 
 static int take(PyObject *object, Py_buffer *view, int writable, const char *name) {
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    if (PyObject_GetBuffer(object, view, flags) != 0) {
-        return -1;
-    }
-    const char *f = view->format ? view->format : "B";
-    if (f[0] == '<' || f[0] == '=' || f[0] == '@' || f[0] == '|') {
-        f++;
-    }
-    if (view->itemsize != 1 || strcmp(f, "B") != 0) {
-        PyBuffer_Release(view);
-        PyErr_Format(PyExc_TypeError, "blend: %s must be a contiguous uint8 array", name);
-        return -1;
-    }
-    return 0;
+    return kernel_buffer(object, view, "B", 1, writable, "blend", name);
 }
 
 /* floor(t / 255) for t < 65536 without a division (exact over that range), in 16 bits so that

@@ -10,10 +10,11 @@
  *
  * Plain C and the CPython buffer protocol only (no numpy headers), so it builds with the
  * standard toolchain (colcon on a robot: python3-dev; pip here), and the package works without
- * it: model.py falls back to the numpy walk when this module is not built.
+ * it: model.py falls back to the numpy walk when this module is not built. Its arrays are checked
+ * as every kernel's are (_kernel_buffers.h).
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "_kernel_buffers.h"
+
 #include <stdint.h>
 
 /* samples walked together through one tree: enough independent chains to hide the latency of
@@ -27,20 +28,10 @@ typedef struct {
 
 static int take(PyObject *object, Buffer *b, const char *format, Py_ssize_t item, int writable,
                 const char *name) {
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    if (PyObject_GetBuffer(object, &b->view, flags) != 0) {
+    if (kernel_buffer(object, &b->view, format, item, writable, "leaf_sums", name)) {
         return -1;
     }
     b->held = 1;
-    const char *f = b->view.format ? b->view.format : "B";
-    if (f[0] == '<' || f[0] == '=' || f[0] == '@') {
-        f++;
-    }
-    if (b->view.itemsize != item || strcmp(f, format) != 0) {
-        PyErr_Format(PyExc_TypeError, "leaf_sums: %s must be a contiguous array of '%s'", name,
-                     format);
-        return -1;
-    }
     return 0;
 }
 

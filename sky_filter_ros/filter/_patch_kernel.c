@@ -13,39 +13,20 @@
  *     precision (float64 for the box statistics, float32 for the gathered ones), built with
  *     -ffp-contract=off so that no compiler fuses a multiply and an add (as aarch64's would).
  *
- * Plain C and the CPython buffer protocol only (no numpy headers), built like _forest_kernel.
+ * Plain C and the CPython buffer protocol only (no numpy headers), built like _forest_kernel;
+ * its arrays checked as every kernel's are (_kernel_buffers.h).
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "_kernel_buffers.h"
+
 #include <math.h>
 #include <stdint.h>
-#include <string.h>
 
-/* a C-contiguous buffer of ``kind``: 'B' uint8, 'q' int64, 'd' float64, 'f' float32 */
-static int take(PyObject *object, Py_buffer *view, char kind, int writable, const char *name) {
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    if (PyObject_GetBuffer(object, view, flags) != 0) {
-        return -1;
-    }
-    const char *f = view->format ? view->format : "B";
-    if (f[0] == '<' || f[0] == '=' || f[0] == '@' || f[0] == '|') {
-        f++;
-    }
-    int ok;
-    switch (kind) {
-    case 'B': ok = view->itemsize == 1 && strcmp(f, "B") == 0; break;
-    case 'q': ok = view->itemsize == 8 && (strcmp(f, "q") == 0 || strcmp(f, "l") == 0); break;
-    case 'd': ok = view->itemsize == 8 && strcmp(f, "d") == 0; break;
-    default: ok = view->itemsize == 4 && strcmp(f, "f") == 0; break;
-    }
-    if (!ok) {
-        PyBuffer_Release(view);
-        PyErr_Format(PyExc_TypeError, "_patch_kernel: %s must be a contiguous %s array", name,
-                     kind == 'B' ? "uint8" : kind == 'q' ? "int64" : kind == 'd' ? "float64"
-                                                                           : "float32");
-        return -1;
-    }
-    return 0;
+/* a buffer of ``kind``: 'B' uint8, 'q' int64, 'd' float64, 'f' float32 */
+static int take(PyObject *object, Py_buffer *view, char kind, int writable, const char *function,
+                const char *name) {
+    const char format[2] = {kind, 0};
+    const Py_ssize_t itemsize = kind == 'B' ? 1 : kind == 'f' ? 4 : 8;
+    return kernel_buffer(object, view, format, itemsize, writable, function, name);
 }
 
 static void release(Py_buffer *views, int n) {
@@ -56,9 +37,9 @@ static void release(Py_buffer *views, int n) {
 
 /* the buffers of one call, taken in order; on failure those taken are released */
 static int take_all(PyObject **objects, Py_buffer *views, const char *kinds,
-                    const char *writable, const char **names, int n) {
+                    const char *writable, const char *function, const char **names, int n) {
     for (int i = 0; i < n; i++) {
-        if (take(objects[i], &views[i], kinds[i], writable[i] == 'w', names[i])) {
+        if (take(objects[i], &views[i], kinds[i], writable[i] == 'w', function, names[i])) {
             release(views, i);
             return -1;
         }
@@ -84,7 +65,7 @@ static PyObject *box_stats(PyObject *self, PyObject *args) {
     }
     static const char *names[] = {"image", "xs", "ys", "mean", "std"};
     Py_buffer v[5];
-    if (take_all(o, v, "Bqqdd", "rrrww", names, 5)) {
+    if (take_all(o, v, "Bqqdd", "rrrww", "box_stats", names, 5)) {
         return NULL;
     }
     const Py_ssize_t n = v[1].len / 8;
@@ -144,7 +125,7 @@ static PyObject *gather(PyObject *self, PyObject *args) {
     }
     static const char *names[] = {"image", "xs", "ys", "patch"};
     Py_buffer v[4];
-    if (take_all(o, v, "BqqB", "rrrw", names, 4)) {
+    if (take_all(o, v, "BqqB", "rrrw", "gather", names, 4)) {
         return NULL;
     }
     const Py_ssize_t n = v[1].len / 8, side = 2 * radius + 1;
@@ -187,7 +168,7 @@ static PyObject *patch_stats(PyObject *self, PyObject *args) {
     }
     static const char *names[] = {"patch", "mean", "std"};
     Py_buffer v[3];
-    if (take_all(o, v, "Bff", "rww", names, 3)) {
+    if (take_all(o, v, "Bff", "rww", "patch_stats", names, 3)) {
         return NULL;
     }
     const Py_ssize_t n = pixels > 0 ? v[0].len / (pixels * 3) : 0;
@@ -239,7 +220,7 @@ static PyObject *edge_sums(PyObject *self, PyObject *args) {
     static const char *names[] = {"grey", "xs", "ys", "gradient_sum", "gradient_max",
                                   "laplacian_sum"};
     Py_buffer v[6];
-    if (take_all(o, v, "Bqqqqq", "rrrwww", names, 6)) {
+    if (take_all(o, v, "Bqqqqq", "rrrwww", "edge_sums", names, 6)) {
         return NULL;
     }
     const Py_ssize_t n = v[1].len / 8;
