@@ -27,7 +27,8 @@ Colour: ``random-colour`` gives each image another camera's colour rendering: it
 balance (red and blue gains against green, each log-uniform over 1/1.3 to 1.3, in linear
 light) and its own saturation (log-uniform over 0.7 to 1.4, about the frame's grey), clipped
 at 255. Why: a camera left out of training differs first in how it renders colour, and the
-colour columns (a sky's blue against its red above all) carry the features' largest weight.
+colour and brightness columns (a keypoint's brightness against the frame's, its blue channel)
+hold most of the shipped forest's importance (the training report).
 """
 
 from __future__ import annotations
