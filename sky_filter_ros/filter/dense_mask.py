@@ -25,6 +25,7 @@ from sky_filter_ros.errors import IncompatibleModel
 from sky_filter_ros.filter.features import CHANNELS, downsample
 from sky_filter_ros.filter.fov import FieldOfView
 from sky_filter_ros.filter.model import ModelFile, TreeEnsemble
+from sky_filter_ros.filter.patch_stats import pixel_index
 from sky_filter_ros.settings.spec import check_fields, setting
 
 CELL_PX = 16
@@ -117,8 +118,7 @@ def cell_maps(quarter: np.ndarray, rows: int, cols: int) -> CellMaps:
     stats = cv2.resize(cv2.merge([grey, grey * grey, grad_q]), (cols, rows),
                        interpolation=cv2.INTER_AREA)
     pts = corners(grey8)
-    xs = np.clip((pts[:, 0] / CELL_PX).astype(np.intp), 0, cols - 1)
-    ys = np.clip((pts[:, 1] / CELL_PX).astype(np.intp), 0, rows - 1)
+    xs, ys = pixel_index(pts, CELL_PX, cols, rows)
     counts = np.bincount(ys * cols + xs, minlength=rows * cols).reshape(rows, cols)
     return CellMaps(cell, stats, counts.astype(np.float32), len(pts))
 
@@ -238,8 +238,7 @@ def keypoint_votes(cell_p: np.ndarray, points: np.ndarray, is_sky: np.ndarray,
     if settings.keypoint_votes <= 0 or len(points) == 0:
         return cell_p
     rows, cols = cell_p.shape
-    xs = np.clip((points[:, 0] / CELL_PX).astype(np.intp), 0, cols - 1)
-    ys = np.clip((points[:, 1] / CELL_PX).astype(np.intp), 0, rows - 1)
+    xs, ys = pixel_index(points, CELL_PX, cols, rows)
     cell = ys * cols + xs
     total = np.bincount(cell, minlength=rows * cols)
     sky = np.bincount(cell, weights=np.asarray(is_sky, np.float64), minlength=rows * cols)

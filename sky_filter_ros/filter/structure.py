@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from sky_filter_ros.filter.patch_stats import pixel_index
+
 #: box half-widths in pixels of the quarter-size copy (x4 in the full frame: 8 to 96 px)
 TEXTURE_RADII = (2, 6, 12, 24)
 DENSITY_RADII = (6, 24)
@@ -148,8 +150,7 @@ def columns(size: tuple[int, int], quarter: np.ndarray | None, points: np.ndarra
     H, S, V (the colour statistics), compared with the frame's own sky colour.
     """
     height, width = size
-    x = np.clip((points[:, 0] / 4.0).astype(np.intp), 0, width - 1)
-    y = np.clip((points[:, 1] / 4.0).astype(np.intp), 0, height - 1)
+    x, y = pixel_index(points, 4.0, width, height)
     out: dict[str, np.ndarray] = {}
     if wanted & set(DENSITY):
         out.update(_density(x, y, width, height))
