@@ -74,9 +74,13 @@ def small_fill(full_q: np.ndarray, quarter: np.ndarray) -> np.ndarray:
     small_w = cv2.GaussianBlur(small_w, blur, _SIGMA_CELLS, borderType=cv2.BORDER_REFLECT)
     small_i = cv2.GaussianBlur(small_i, blur, _SIGMA_CELLS, borderType=cv2.BORDER_REFLECT)
     plain = cv2.GaussianBlur(plain, blur, _SIGMA_CELLS, borderType=cv2.BORDER_REFLECT)
-    if small_i.ndim == 3:
-        small_w = small_w[:, :, None]
-    fill = np.where(small_w > 0.5, small_i * (255.0 / np.maximum(small_w, 0.5)), plain)
+    scale_w = np.float32(255.0) / np.maximum(small_w, np.float32(0.5))
+    near = small_w > 0.5
+    if small_i.ndim == 3:  # the weight per channel as a plane of its own: numpy's broadcast
+        # over a last axis of length 1 cost 0.2 ms a product on a 160x120 fill
+        scale_w = cv2.merge([scale_w] * small_i.shape[2])
+        near = cv2.merge([near.view(np.uint8)] * small_i.shape[2]).view(bool)
+    fill = np.where(near, small_i * scale_w, plain)
     info = np.iinfo(quarter.dtype)
     return np.clip(np.rint(fill), info.min, info.max).astype(quarter.dtype)
 
@@ -100,7 +104,9 @@ def _fill_weight(masked8: np.ndarray, full_q: np.ndarray) -> np.ndarray:
     # full-size pixels from the kept region: a quarter pixel's centre lies 2 px inside it
     # (a frame masked whole has no kept pixel: its distances are huge, the weight full)
     depth_q = np.minimum(cv2.distanceTransform(full_q, cv2.DIST_L2, 3), 256.0) * 4.0 + 2.0
-    weight_q = _ALPHA[np.minimum(depth_q, len(_ALPHA) - 1).astype(np.intp)]
+    # the ramp is flat from FEATHER_PX on, so depths past 255 px read its last entry: a
+    # table of 256 on uint8 depths (cv2.LUT) where an index array cost three times as much
+    weight_q = cv2.LUT(np.minimum(depth_q, 255.0).astype(np.uint8), _ALPHA[:256])
     # the rows / columns past the last whole quarter take the last one's weights: one more
     # quarter row / column repeated before the 4x resize, which is then cut to the frame
     pad_y, pad_x = -(-height // 4) - full_q.shape[0], -(-width // 4) - full_q.shape[1]
