@@ -148,13 +148,18 @@ def cell_features(bgr: np.ndarray, quarter: np.ndarray | None = None) -> np.ndar
     mean_density = max(maps.n_corners, 1) / float(rows * cols)
     near = cv2.blur(maps.corners, (3, 3), borderType=cv2.BORDER_REFLECT) / mean_density
     wide = cv2.blur(maps.corners, (5, 5), borderType=cv2.BORDER_REFLECT) / mean_density
-    planes = [*np.moveaxis(colour, 2, 0), grey_std, grad, *np.moveaxis(context, 2, 0),
-              context_std, context_grad, wide_grad, cell_f[:, :, 0] - cell_f[:, :, 2],
-              context[:, :, 0] - context[:, :, 2], context[:, :, 5] / image_v, near, wide]
-    out = np.empty((rows * cols, len(planes)), np.float32, order="F")
-    for i, plane in enumerate(planes):
-        out[:, i] = plane.ravel()
-    return out
+    # feature-major, as the forest walk reads them (the transpose is then no copy): each
+    # group of planes written in one assignment from its (rows, cols, channels) map
+    out = np.empty((len(CELL_FEATURE_NAMES), rows, cols), np.float32)
+    out[0:6] = np.moveaxis(colour, 2, 0)
+    out[6], out[7] = grey_std, grad
+    out[8:14] = np.moveaxis(context, 2, 0)
+    out[14], out[15], out[16] = context_std, context_grad, wide_grad
+    np.subtract(cell_f[:, :, 0], cell_f[:, :, 2], out=out[17])
+    np.subtract(context[:, :, 0], context[:, :, 2], out=out[18])
+    np.divide(context[:, :, 5], image_v, out=out[19])
+    out[20], out[21] = near, wide
+    return out.reshape(len(CELL_FEATURE_NAMES), rows * cols).T
 
 
 def cell_centres(height: int, width: int) -> np.ndarray:
