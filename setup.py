@@ -26,7 +26,8 @@ setup(
         (f"share/{package_name}/config", glob("config/*.yaml") + glob("config/*.xml")),
         *tree("samples"),  # the demo's and make-sample-bag's frames (sky_filter_ros.package_files)
     ],
-    # the compiled forest walk, the keypoints' patch statistics and the masked image's blend
+    # the compiled forest walk, the keypoints' patch statistics, the mask's full-size pass
+    # and the masked image's blend
     # (plain C, no numpy headers); optional: without a compiler the package installs and runs
     # them in numpy, the same results 3-20x slower (docs/speed.md). No fused multiply-adds:
     # the float arithmetic must round as numpy's does, on aarch64 too
@@ -34,7 +35,8 @@ setup(
                            [f"{package_name}/filter/{kernel}.c"],
                            depends=[f"{package_name}/filter/_kernel_buffers.h"],
                            extra_compile_args=["-O3", "-ffp-contract=off"], optional=True)
-                 for kernel in ("_forest_kernel", "_patch_kernel", "_blend_kernel")],
+                 for kernel in ("_forest_kernel", "_patch_kernel", "_blend_kernel",
+                                "_mask_kernel")],
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="sky_filter_ros maintainers",

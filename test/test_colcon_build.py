@@ -49,8 +49,8 @@ def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
                      "sky_filter_mono.joblib"]
     default = models[names.index("sky_filter_default.joblib")]
     site = default.parents[2]
-    # colcon compiled the three kernels (the build has a compiler here, as a robot's has)
-    for kernel in ("_forest_kernel", "_patch_kernel", "_blend_kernel"):
+    # colcon compiled the four kernels (the build has a compiler here, as a robot's has)
+    for kernel in ("_forest_kernel", "_patch_kernel", "_blend_kernel", "_mask_kernel"):
         assert list((site / "sky_filter_ros" / "filter").glob(f"{kernel}*.so")), kernel
     run_env = local_dds.environment(DOMAIN_ID, {**env, "PYTHONPATH": str(site)})
     proc = subprocess.Popen([str(node), "--ros-args", "-r", "__ns:=/colcon", "--params-file",
@@ -65,7 +65,8 @@ def test_colcon_build_installs_node_launch_config_and_model(tmp_path):
         text = "".join(lines)
         assert "ready in" in text, text
         assert str(default) in text  # the installed model, not the source tree's
-        assert ("forests walked in C, patch statistics in C, masked image blended in C"
+        assert ("forests walked in C, patch statistics in C, mask's full-size pass in C, "
+                "masked image blended in C"
                 in text), text
     finally:
         proc.terminate()

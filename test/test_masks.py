@@ -75,7 +75,8 @@ def _usable_by_full_upsample(cell_p: np.ndarray, shape: tuple[int, int],
     cleaned = dense_mask._clean(raw)
     p = np.where(cleaned == raw, cell_p, cleaned.astype(np.float32))
     p8 = np.clip(np.rint(p * 254.0), 0, 254).astype(np.uint8)
-    up = cv2.resize(p8, (cols * 16, rows * 16), interpolation=cv2.INTER_LINEAR)[:height, :width]
+    up = cv2.resize(p8, (cols * 16, rows * 16),
+                    interpolation=cv2.INTER_LINEAR_EXACT)[:height, :width]
     up = cv2.copyMakeBorder(up, 0, height - up.shape[0], 0, width - up.shape[1],
                             cv2.BORDER_REPLICATE)
     level = float(np.ceil(settings.threshold * 254.0)) - 1.0
@@ -88,10 +89,18 @@ def _usable_by_full_upsample(cell_p: np.ndarray, shape: tuple[int, int],
     return usable if fov is None else usable & fov
 
 
-@pytest.mark.parametrize("shape", [(966, 1280), (375, 1241), (101, 131), (10, 12)])
-def test_usable_mask_shortcuts_give_the_full_upsample_bytes(shape):
-    """A frame with no sky cell (or only sky) skips the full-size pass, and frame rows past the
-    last whole cell are written in place: the bytes must be those of the long way."""
+FULL_SIZE_PASSES = ["numpy"] + (["compiled"] if dense_mask.FULL_SIZE_PASS == "compiled" else [])
+
+
+@pytest.mark.parametrize("full_size_pass", FULL_SIZE_PASSES)
+@pytest.mark.parametrize("shape", [(966, 1280), (375, 1241), (101, 131), (10, 12), (1, 1),
+                                   (31, 16)])
+def test_usable_mask_shortcuts_give_the_full_upsample_bytes(shape, full_size_pass, monkeypatch):
+    """A frame with no sky cell (or only sky) skips the full-size pass, frame rows past the
+    last whole cell are written in place, and the compiled pass writes the runs between cells
+    on one side of the threshold as constants: the bytes must be those of the long way, on
+    either pass (a robot without a compiler gets the same mask)."""
+    monkeypatch.setattr(dense_mask, "FULL_SIZE_PASS", full_size_pass)
     rng = np.random.default_rng(3)
     rows, cols = dense_mask.grid_shape(*shape)
     fov = np.zeros(shape, np.uint8)
@@ -100,7 +109,9 @@ def test_usable_mask_shortcuts_give_the_full_upsample_bytes(shape):
     maps = {"mixed": smooth, "no sky": smooth * 0.5, "all sky": 0.96 + smooth * 0.04,
             "noise": rng.random((rows, cols)).astype(np.float32)}
     for name, cell_p in maps.items():
-        for settings in (MaskSettings(threshold=0.9), MaskSettings(threshold=0.5, dilate_px=3)):
+        for settings in (MaskSettings(threshold=0.9), MaskSettings(threshold=0.5, dilate_px=3),
+                         MaskSettings(threshold=0.5), MaskSettings(threshold=0.0),
+                         MaskSettings(threshold=1.0)):
             for inside in (None, fov):
                 got = dense_mask.usable_mask(cell_p, shape, settings, inside)
                 want = _usable_by_full_upsample(cell_p, shape, settings, inside)
@@ -241,6 +252,34 @@ def test_the_compiled_blend_is_built_where_a_compiler_is_and_refuses_bad_arrays(
             ((image, image, weight, bytes(72), 3), BufferError, "writable")):
         with pytest.raises(error, match=message):
             _blend_kernel.blend(*args)
+
+
+def test_the_compiled_mask_pass_is_built_where_a_compiler_is_and_refuses_bad_arrays():
+    """Built wherever a C compiler exists, like the blend; its checks keep a cell map or a
+    field of view of the wrong size from being read past its end."""
+    import shutil
+
+    if not (shutil.which("cc") or shutil.which("gcc")):
+        pytest.skip("no C compiler here: OpenCV's passes serve")
+    assert dense_mask.FULL_SIZE_PASS == "compiled"
+    from sky_filter_ros.filter import _mask_kernel
+
+    p8 = np.zeros((3, 4), np.uint8)
+    out = np.zeros((48, 64), np.uint8)
+    for args, error, message in (
+            ((p8, 4, 4, 16, 127, None, out, 48, 64), ValueError, "rows \\* cols"),
+            ((p8, 3, 4, 16, 127, out[:40], out, 48, 64), ValueError, "height \\* width"),
+            ((p8, 3, 4, 16, 127, None, out, 47, 64), ValueError, "height \\* width"),
+            ((p8, 3, 4, 12, 127, None, out, 48, 64), ValueError, "divisor of 256"),
+            ((p8, 0, 4, 16, 127, None, out, 48, 64), ValueError, "positive"),
+            ((p8.astype(np.float32), 3, 4, 16, 127, None, out, 48, 64), TypeError, "p8 must"),
+            ((p8, 3, 4, 16, 127, out.astype(np.uint16), out, 48, 64), TypeError, "fov must"),
+            ((p8, 3, 4, 16, 127, None, bytes(48 * 64), 48, 64), BufferError, "writable")):
+        with pytest.raises(error, match=message):
+            _mask_kernel.usable(*args)
+    with pytest.raises(ValueError, match="not one of"):
+        dense_mask.mask_from_cells(dense_mask.CellDecisions(np.zeros((3, 4), np.float32), 0),
+                                   (48, 64), MaskSettings(), None, "fortran")
 
 
 def _band_keypoints(orb, grey: np.ndarray, edge_band: np.ndarray) -> int:

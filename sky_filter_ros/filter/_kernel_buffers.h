@@ -1,7 +1,7 @@
 /* The one check every compiled kernel of the package (_forest_kernel.c, _patch_kernel.c,
- * _blend_kernel.c) makes of its array arguments: a C-contiguous buffer of the item type the
- * kernel reads, writable where it writes, so that no kernel reads a byte outside an array or
- * takes one type for another. Included, not linked: each kernel is its own extension module.
+ * _blend_kernel.c, _mask_kernel.c) makes of its array arguments: a C-contiguous buffer of the
+ * item type the kernel reads, writable where it writes, so that no kernel reads a byte outside
+ * an array or takes one type for another. Included, not linked: each kernel is its own extension module.
  *
  * Plain C and the CPython buffer protocol only (no numpy headers).
  */

@@ -28,6 +28,16 @@ from sky_filter_ros.filter.model import ModelFile, TreeEnsemble
 from sky_filter_ros.filter.patch_stats import pixel_index
 from sky_filter_ros.settings.spec import check_fields, setting
 
+try:  # the compiled full-size pass; absent when the package was installed without a compiler
+    from sky_filter_ros.filter import _mask_kernel
+except ImportError:  # pragma: no cover - exercised where the extension is not built
+    _mask_kernel = None  # type: ignore[assignment]
+
+#: how the mask's full-size pass runs (:func:`mask_from_cells`): "compiled" when the kernel is
+#: built, else "numpy" (OpenCV's passes): the same bytes
+FULL_SIZE_PASSES = ("compiled", "numpy")
+FULL_SIZE_PASS = "compiled" if _mask_kernel is not None else "numpy"
+
 CELL_PX = 16
 CELL_SCHEMA = "sky-cells-2"
 #: the corners the density columns count: FAST on the quarter-size grey copy, the mask's own,
@@ -359,8 +369,16 @@ def usable_mask(cell_p: np.ndarray, shape: tuple[int, int], settings: MaskSettin
 
 
 def mask_from_cells(decisions: CellDecisions, shape: tuple[int, int], settings: MaskSettings,
-                    fov_mask: np.ndarray | None) -> np.ndarray:
-    """The mono8 mask at ``shape`` of a frame's :func:`cell_decisions`."""
+                    fov_mask: np.ndarray | None, full_size_pass: str | None = None) -> np.ndarray:
+    """The mono8 mask at ``shape`` of a frame's :func:`cell_decisions`.
+
+    ``full_size_pass``: "compiled" or "numpy" (default :data:`FULL_SIZE_PASS`, read at call
+    time): the kernel writes the interpolated, thresholded, cut mask in one pass, copying the
+    runs between cells all on one side of the threshold; OpenCV makes it in three. The same
+    bytes (test/test_masks.py)."""
+    chosen = FULL_SIZE_PASS if full_size_pass is None else full_size_pass
+    if chosen not in FULL_SIZE_PASSES:
+        raise ValueError(f"mask_from_cells: {chosen!r} is not one of {FULL_SIZE_PASSES}")
     height, width = shape
     # 8-bit probabilities: OpenCV's uint8 resize and threshold are several times faster
     p8 = np.clip(np.rint(decisions.p * 254.0), 0, 254).astype(np.uint8)
@@ -373,6 +391,12 @@ def mask_from_cells(decisions: CellDecisions, shape: tuple[int, int], settings: 
                 else fov_mask.copy())
     if float(p8.min()) > level:
         return np.zeros((height, width), np.uint8)
+    if chosen == "compiled" and _mask_kernel is not None and settings.dilate_px == 0:
+        usable = np.empty((height, width), np.uint8)
+        inside = None if fov_mask is None else np.ascontiguousarray(fov_mask, np.uint8)
+        _mask_kernel.usable(np.ascontiguousarray(p8), p8.shape[0], p8.shape[1], CELL_PX,
+                            int(level), inside, usable, height, width)
+        return usable
     up = _upsample(p8, height, width)
     if settings.dilate_px > 0:
         _, sky_px = cv2.threshold(up, level, 255, cv2.THRESH_BINARY)
@@ -389,18 +413,23 @@ def mask_from_cells(decisions: CellDecisions, shape: tuple[int, int], settings: 
 def _upsample(p8: np.ndarray, height: int, width: int) -> np.ndarray:
     """The cell map interpolated to ``height`` x ``width``: bilinear over the whole cells, the
     last partial cell repeating the border (rows are written in place: a frame of 966 rows has
-    six past the last whole cell, and padding a copy cost 0.3 ms)."""
+    six past the last whole cell, and padding a copy cost 0.3 ms).
+
+    Why INTER_LINEAR_EXACT: at an integer scale it is the exact bilinear value rounded half up,
+    bit-exact on every platform and OpenCV version, where INTER_LINEAR's fixed point differs
+    between its vectorised and plain code (and so between machines); it is what the compiled
+    pass computes (``_mask_kernel.c``). The two differ on 6 pixels in 100,000 of real masks."""
     rows, cols = p8.shape
     grid_h, grid_w = rows * CELL_PX, cols * CELL_PX
     if grid_w != width or grid_h > height:  # columns past the last cell, or a tiny frame
-        up = cv2.resize(p8, (grid_w, grid_h), interpolation=cv2.INTER_LINEAR)
+        up = cv2.resize(p8, (grid_w, grid_h), interpolation=cv2.INTER_LINEAR_EXACT)
         up = up[:height, :width]
         if up.shape != (height, width):
             up = cv2.copyMakeBorder(up, 0, height - up.shape[0], 0, width - up.shape[1],
                                     cv2.BORDER_REPLICATE)
         return np.ascontiguousarray(up)
     out = np.empty((height, width), np.uint8)
-    cv2.resize(p8, (grid_w, grid_h), dst=out[:grid_h], interpolation=cv2.INTER_LINEAR)
+    cv2.resize(p8, (grid_w, grid_h), dst=out[:grid_h], interpolation=cv2.INTER_LINEAR_EXACT)
     out[grid_h:] = out[grid_h - 1]
     return out
 

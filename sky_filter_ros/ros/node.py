@@ -37,7 +37,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2
 
 from sky_filter_ros import process_memory
 from sky_filter_ros.errors import InputError, ModelError, SettingsError
-from sky_filter_ros.filter import elevation, masked_image, model, patch_stats
+from sky_filter_ros.filter import dense_mask, elevation, masked_image, model, patch_stats
 from sky_filter_ros.filter.pipeline import SkyFilter
 from sky_filter_ros.ros import rclpy_compat
 from sky_filter_ros.ros.imu_reader import ImuReader
@@ -202,6 +202,8 @@ class SkyFilterNode(Node):
             f"{'in C' if model.WALK == 'compiled' else 'in numpy (the C walk is not built)'}, "
             f"patch statistics "
             f"{'in C' if patch_stats.IMPLEMENTATION == 'compiled' else 'in numpy (not built in C)'}"
+            f", mask's full-size pass "
+            f"{'in C' if dense_mask.FULL_SIZE_PASS == 'compiled' else 'in OpenCV (not built in C)'}"
             f", masked image blended "
             f"{'in C' if masked_image.BLEND == 'compiled' else 'in numpy (not built in C)'}; "
             f"ready in {(time.perf_counter() - started) * 1e3:.0f} ms")
