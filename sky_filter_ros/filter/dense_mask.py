@@ -385,7 +385,7 @@ def mask_from_cells(decisions: CellDecisions, shape: tuple[int, int], settings: 
     level = float(np.ceil(settings.threshold * 254.0)) - 1.0  # up > level <=> p >= threshold
     # a bilinear upsample stays within its neighbours' range, so a frame whose cells all lie
     # on one side of the threshold (no sky at all: most frames of a forward camera, indoors)
-    # has that side everywhere: the same bytes without the full-size pass (about 1.5 ms)
+    # has that side everywhere: the same bytes without the full-size pass
     if float(p8.max()) <= level:
         return (np.full((height, width), 255, np.uint8) if fov_mask is None
                 else fov_mask.copy())
@@ -393,7 +393,7 @@ def mask_from_cells(decisions: CellDecisions, shape: tuple[int, int], settings: 
         return np.zeros((height, width), np.uint8)
     if chosen == "compiled" and _mask_kernel is not None and settings.dilate_px == 0:
         usable = np.empty((height, width), np.uint8)
-        inside = None if fov_mask is None else np.ascontiguousarray(fov_mask, np.uint8)
+        inside = None if fov_mask is None else np.ascontiguousarray(fov_mask)
         _mask_kernel.usable(np.ascontiguousarray(p8), p8.shape[0], p8.shape[1], CELL_PX,
                             int(level), inside, usable, height, width)
         return usable
