@@ -391,20 +391,30 @@ def mask_from_cells(decisions: CellDecisions, shape: tuple[int, int], settings: 
                 else fov_mask.copy())
     if float(p8.min()) > level:
         return np.zeros((height, width), np.uint8)
-    if chosen == "compiled" and _mask_kernel is not None and settings.dilate_px == 0:
+    if settings.dilate_px == 0:
+        return _thresholded(p8, level, height, width, fov_mask, chosen)
+    # the sky grown before the field of view is cut
+    sky_px = cv2.bitwise_not(_thresholded(p8, level, height, width, None, chosen))
+    k = 2 * settings.dilate_px + 1
+    sky_px = cv2.dilate(sky_px, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    usable = cv2.bitwise_not(sky_px)
+    if fov_mask is not None:
+        cv2.bitwise_and(usable, fov_mask, dst=usable)
+    return usable
+
+
+def _thresholded(p8: np.ndarray, level: float, height: int, width: int,
+                 fov_mask: np.ndarray | None, full_size_pass: str) -> np.ndarray:
+    """255 where the cell map interpolated to the frame (:func:`_upsample`) is at most
+    ``level``, cut to ``fov_mask`` when one is given: one compiled pass, or three of OpenCV's."""
+    if full_size_pass == "compiled" and _mask_kernel is not None:
         usable = np.empty((height, width), np.uint8)
         inside = None if fov_mask is None else np.ascontiguousarray(fov_mask)
         _mask_kernel.usable(np.ascontiguousarray(p8), p8.shape[0], p8.shape[1], CELL_PX,
                             int(level), inside, usable, height, width)
         return usable
     up = _upsample(p8, height, width)
-    if settings.dilate_px > 0:
-        _, sky_px = cv2.threshold(up, level, 255, cv2.THRESH_BINARY)
-        k = 2 * settings.dilate_px + 1
-        sky_px = cv2.dilate(sky_px, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-        usable = cv2.bitwise_not(sky_px)
-    else:
-        _, usable = cv2.threshold(up, level, 255, cv2.THRESH_BINARY_INV, dst=up)
+    _, usable = cv2.threshold(up, level, 255, cv2.THRESH_BINARY_INV, dst=up)
     if fov_mask is not None:
         cv2.bitwise_and(usable, fov_mask, dst=usable)
     return usable
