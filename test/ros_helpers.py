@@ -128,7 +128,7 @@ def get_parameters(node, names: list[str], timeout: float = 10.0) -> dict[str, t
     try:
         assert client.wait_for_service(timeout_sec=timeout), "get_parameters not found"
         values = call_service(client, GetParameters.Request(names=names), timeout,
-                       "get_parameters").values
+                              "get_parameters").values
         return {n: (v.type, parameter_value_to_python(v))
                 for n, v in zip(names, values, strict=True)}
     finally:
