@@ -22,6 +22,7 @@ from sky_filter_ros.filter.pipeline import (
     SkyFilter,
 )
 from sky_filter_training.convert import to_ensemble
+from sky_filter_training.paired_forest import PairedForest
 
 
 def data(n=3000, seed=0):
@@ -36,6 +37,7 @@ def data(n=3000, seed=0):
     RandomForestClassifier(n_estimators=15, max_depth=9, random_state=0),
     RandomForestClassifier(n_estimators=5, random_state=0),  # unlimited depth
     ExtraTreesClassifier(n_estimators=10, max_depth=8, random_state=0),
+    PairedForest(n_estimators=11, max_depth=7, random_state=0),  # 6 + 5 trees
     HistGradientBoostingClassifier(max_iter=30, max_depth=5, random_state=0),
 ])
 def test_numpy_traversal_equals_scikit_learn(estimator):
@@ -279,3 +281,25 @@ def test_the_compiled_walk_refuses_arrays_it_would_read_past():
         broken[i] = bad
         with pytest.raises((TypeError, ValueError), match=message):
             _forest_kernel.leaf_sums(*broken)
+
+
+def test_a_paired_forest_is_both_forests_averaged_tree_by_tree():
+    """The pair's probability is the mean of its RandomForest's and its ExtraTrees forest's
+    trees (weighted by their counts), and the file stores all of them, the RandomForest's
+    first: what the node walks is what training scored."""
+    x, y = data()
+    pair = PairedForest(n_estimators=9, max_depth=6, min_samples_leaf=3, random_state=1)
+    pair.fit(x[:2000], y[:2000])
+    forest, extra = pair.forests_
+    assert (len(forest.estimators_), len(extra.estimators_)) == (5, 4)
+    assert isinstance(forest, RandomForestClassifier) and isinstance(extra, ExtraTreesClassifier)
+    assert forest.max_depth == extra.max_depth == 6 and extra.min_samples_leaf == 3
+    expected = (forest.predict_proba(x[2000:]) * 5 + extra.predict_proba(x[2000:]) * 4) / 9
+    np.testing.assert_allclose(pair.predict_proba(x[2000:]), expected, atol=1e-12, rtol=0)
+    assert pair.estimators_[:5] == forest.estimators_
+    ensemble = to_ensemble(pair)
+    assert ensemble.kind == "mean_probability" and ensemble.n_trees == 9
+    # the two kinds differ: the pair is not either forest alone
+    assert not np.allclose(forest.predict_proba(x[2000:]), extra.predict_proba(x[2000:]))
+    with pytest.raises(ValueError, match="at least 2 trees"):
+        PairedForest(n_estimators=1).fit(x[:100], y[:100])

@@ -200,8 +200,10 @@ def test_readers_name_what_they_skip(tmp_path):
     assert sem.items[0].load()[1].all() and len(sem.skipped) == 1
 
 
-def test_every_forest_the_search_proposes_is_at_least_the_floor_and_walks_the_fast_layout():
-    _, space = fit.estimator_and_space("rf", 0)
+@pytest.mark.parametrize("kind", ["rf", "extratrees", "rf+extratrees"])
+def test_every_forest_the_search_proposes_is_at_least_the_floor_and_walks_the_fast_layout(kind):
+    estimator, space = fit.estimator_and_space(kind, 0)
+    assert set(space) <= set(estimator.get_params())  # the search can set what it draws
     assert space["n_estimators"].support() == (fit.MIN_TREES, fit.MAX_TREES)
     deepest = space["max_depth"].support()[1]
     assert deepest == fit.MAX_DEPTH

@@ -1,9 +1,10 @@
 """scikit-learn tree ensembles -> the version-independent node arrays of
 sky_filter_ros.filter.model.
 
-Only fitted estimators' public tree attributes (RandomForest / ExtraTrees ``tree_``) and the
-fitted predictors of HistGradientBoosting are read; what the node needs is copied into plain
-arrays, so a model file outlives the scikit-learn version that trained it.
+Only fitted estimators' public tree attributes (RandomForest / ExtraTrees ``tree_``, both
+forests' of a paired forest) and the fitted predictors of HistGradientBoosting are read;
+what the node needs is copied into plain arrays, so a model file outlives the scikit-learn
+version that trained it.
 """
 
 from __future__ import annotations
@@ -17,9 +18,11 @@ from sklearn.ensemble import (
 
 from sky_filter_ros.errors import ModelError
 from sky_filter_ros.filter.model import TreeEnsemble, from_trees
+from sky_filter_training.paired_forest import PairedForest
 
 
-def _forest_trees(forest: RandomForestClassifier | ExtraTreesClassifier) -> list[dict]:
+def _forest_trees(forest: RandomForestClassifier | ExtraTreesClassifier | PairedForest
+                  ) -> list[dict]:
     sky_column = list(forest.classes_).index(True) if True in list(forest.classes_) else 1
     trees = []
     for estimator in forest.estimators_:
@@ -49,9 +52,10 @@ def _boosting_trees(model: HistGradientBoostingClassifier) -> tuple[list[dict], 
 
 
 def to_ensemble(estimator) -> TreeEnsemble:
-    """The node-array form of a fitted RandomForest, ExtraTrees or HistGradientBoosting model."""
+    """The node-array form of a fitted RandomForest, ExtraTrees, paired forest or
+    HistGradientBoosting model."""
     n_features = int(estimator.n_features_in_)
-    if isinstance(estimator, (RandomForestClassifier, ExtraTreesClassifier)):
+    if isinstance(estimator, (RandomForestClassifier, ExtraTreesClassifier, PairedForest)):
         return from_trees("mean_probability", _forest_trees(estimator), n_features)
     if isinstance(estimator, HistGradientBoostingClassifier):
         trees, baseline = _boosting_trees(estimator)

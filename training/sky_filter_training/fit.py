@@ -33,6 +33,7 @@ from sky_filter_ros.filter import features, model, sharpness, structure
 from sky_filter_ros.filter.features import OrbSettings
 from sky_filter_training.convert import to_ensemble
 from sky_filter_training.evaluation import scoring as metrics
+from sky_filter_training.paired_forest import PairedForest
 from sky_filter_training.samples import Samples
 
 #: A forest of fewer trees scores within the search's tolerance of larger ones on its folds, so
@@ -99,9 +100,15 @@ def feature_names(spec: str | None) -> list[str]:
     return [n.strip() for n in spec.split(",") if n.strip()]
 
 
+#: the forests of ``--model``, each averaging its trees' probabilities
+FOREST_KINDS: dict[str, type] = {"rf": RandomForestClassifier, "extratrees": ExtraTreesClassifier,
+                                 "rf+extratrees": PairedForest}
+MODEL_KINDS: tuple[str, ...] = (*FOREST_KINDS, "hgb")
+
+
 def estimator_and_space(kind: str, seed: int):
-    if kind in ("rf", "extratrees"):
-        cls = RandomForestClassifier if kind == "rf" else ExtraTreesClassifier
+    if kind in FOREST_KINDS:
+        cls = FOREST_KINDS[kind]
         space = {"n_estimators": randint(MIN_TREES, MAX_TREES + 1),
                  "max_depth": randint(6, MAX_DEPTH + 1), "min_samples_leaf": randint(1, 40),
                  "max_features": ["sqrt", 0.3, 0.5]}
@@ -110,7 +117,7 @@ def estimator_and_space(kind: str, seed: int):
         space = {"max_iter": randint(20, 61), "max_depth": randint(3, 7),
                  "learning_rate": uniform(0.05, 0.25), "min_samples_leaf": randint(20, 200)}
         return HistGradientBoostingClassifier(random_state=seed, early_stopping=False), space
-    raise SettingsError(f"unknown model kind {kind!r} (rf, extratrees, hgb)")
+    raise SettingsError(f"unknown model kind {kind!r} ({', '.join(MODEL_KINDS)})")
 
 
 @dataclass(frozen=True)
@@ -263,8 +270,9 @@ def search_and_fit(samples: Samples, train_rows: np.ndarray, columns: np.ndarray
     t0 = time.perf_counter()
     results: list[dict] = []
     if forest is not None:
-        if kind not in ("rf", "extratrees"):
-            raise SettingsError(f"a fixed forest is for the rf and extratrees models, not {kind}")
+        if kind not in FOREST_KINDS:
+            raise SettingsError(f"a fixed forest is for the {', '.join(FOREST_KINDS)} models, "
+                                f"not {kind}")
         best = forest.hyperparameters()
     else:
         search = RandomizedSearchCV(estimator, space, n_iter=n_iter, cv=cv,
