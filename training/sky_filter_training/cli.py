@@ -389,8 +389,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--model-out", required=True, help="model file to write (.joblib)")
         p.add_argument("--report-dir", help="default OUT/report")
         p.add_argument("--model", choices=list(fit.MODEL_KINDS), default="rf",
-                       help="rf+extratrees: a RandomForest and an ExtraTrees forest averaged, "
-                       "the shipped models' kind")
+                       help="rf (the shipped models' kind), extratrees, rf+extratrees (a "
+                       "RandomForest and an ExtraTrees forest averaged tree by tree) or hgb "
+                       "(HistGradientBoosting): what each scores on a camera left out, "
+                       "research/results/keypoint_learners/")
         p.add_argument("--n-iter", type=int, default=8, help="random search candidates")
         p.add_argument("--forest", help="trees:depth:min_samples_leaf (depth none: unlimited): "
                        "fit this forest instead of searching, for a model of a camera whose "
