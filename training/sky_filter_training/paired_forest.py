@@ -1,13 +1,17 @@
 """A RandomForest and an ExtraTrees forest of one size, fitted on the same rows and averaged
 tree by tree: the model kind ``rf+extratrees``.
 
-Why two kinds of forest: on a camera left out of training the two rank differently (a
-RandomForest cuts at the best threshold of each feature it tries, ExtraTrees at a random one,
-which carries over more smoothly to a camera whose colours sit elsewhere), and their errors
-are far from the same; the mean of their trees ranks every one of the five sources left out
-better than either forest alone (``docs/accuracy.md``). The node needs nothing new: the pair
-is one forest whose probability is the mean of all its trees, as a RandomForest's is, so the
-model file stores it as ``mean_probability`` and the compiled walk serves it unchanged.
+Why two kinds of forest: a RandomForest cuts each split at the best threshold of the features
+it tries, ExtraTrees at a random one, so the two err on different keypoints and their mean
+might rank a camera left out of training better than either. Measured over two seeds
+(``research/keypoint_learners/run.sh``): the pair ranks the car camera and the upward fisheye
+left out better than the shipped RandomForest (ROC AUC 0.909-0.925 against 0.898-0.913, and
+0.959-0.963 against 0.950-0.953), but removes no more sky at each source's own 95%-kept
+threshold (a mean of 0.583-0.607, within the shipped forest's 0.564-0.633): an option, not
+the shipped kind. The
+node needs nothing new: the pair is one forest whose probability is the mean of all its
+trees, as a RandomForest's is, so the model file stores it as ``mean_probability`` and the
+compiled walk serves it unchanged.
 """
 
 from __future__ import annotations
