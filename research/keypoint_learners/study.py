@@ -43,10 +43,13 @@ import cv2
 import numpy as np
 from sklearn.metrics import roc_auc_score
 
-from sky_filter_ros.filter import features
-from sky_filter_ros.filter.fov import detect_fov
-from sky_filter_training import fit, loso, samples
-from sky_filter_training.samples import Samples, load_store
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from research.studies import no_harm  # noqa: E402
+from sky_filter_ros.filter import features  # noqa: E402
+from sky_filter_ros.filter.fov import detect_fov  # noqa: E402
+from sky_filter_training import fit, loso, samples  # noqa: E402
+from sky_filter_training.samples import Samples, load_store  # noqa: E402
 
 RANKED = ("large_mean_v", "large_mean_b", "large_blue_minus_red", "large_std_v", "grad_mean_24",
           "centre_v", "sharp_grad_mean_7", "kp_response")
@@ -56,7 +59,6 @@ CDF = (("large_mean_v", "v"), ("large_mean_b", "b"), ("large_blue_minus_red", "b
 VARIANTS = (("rf", "shipped"), ("extratrees", "shipped"), ("hgb", "shipped"),
             ("rf+extratrees", "shipped"), ("rf", "ranks"), ("hgb", "ranks"), ("rf", "cdf"),
             ("hgb", "cdf"))
-KEEP = 0.95
 
 
 def _by_image(store: Samples) -> list[np.ndarray]:
@@ -109,16 +111,16 @@ def cdf_columns(store: Samples) -> np.ndarray:
 
 
 def score(store: Samples, held: list[loso.HeldOut]) -> dict[str, dict[str, float]]:
+    """Per source left out: ROC AUC, kept / removed at the threshold chosen without it, and
+    the sky removed at its own 95%-kept threshold (the no-harm study's oracle)."""
     out = {}
     for h in held:
         label, p = store.label[h.rows], h.probability
-        non_sky = np.sort(p[~label])
-        oracle = non_sky[int(np.ceil(KEEP * len(non_sky))) - 1]
-        called = p >= h.threshold
+        kept, removed = no_harm.kept_removed(label, p >= h.threshold)
+        oracle = no_harm.kept_removed(label, p > no_harm.oracle_threshold(label, p))[1]
         out[h.source] = {"auc": float(roc_auc_score(label, p)), "threshold": h.threshold,
-                         "non_sky_kept": float(1 - called[~label].mean()),
-                         "sky_removed": float(called[label].mean()),
-                         "oracle_sky_removed": float((p > oracle)[label].mean())}
+                         "non_sky_kept": kept, "sky_removed": removed,
+                         "oracle_sky_removed": oracle}
     return out
 
 

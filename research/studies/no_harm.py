@@ -30,8 +30,16 @@ KEEP = 0.95
 RULE_KEPT = (0.95, 0.96, 0.97, 0.98, 0.99)
 
 
-def _kept_removed(label: np.ndarray, called: np.ndarray) -> tuple[float, float]:
+def kept_removed(label: np.ndarray, called: np.ndarray) -> tuple[float, float]:
+    """(non-sky kept, sky removed) of the keypoints ``called`` sky."""
     return float(1 - called[~label].mean()), float(called[label].mean())
+
+
+def oracle_threshold(label: np.ndarray, p: np.ndarray) -> float:
+    """The threshold above which a source keeps exactly KEEP of its non-sky keypoints
+    (``p > it`` is called sky): each source's own, an oracle no user has."""
+    non_sky = np.sort(p[~label])
+    return float(non_sky[int(np.ceil(KEEP * len(non_sky))) - 1]) if len(non_sky) else 1.0
 
 
 def trade_off(store: Samples, held: list[loso.HeldOut], shipped: float) -> dict[str, Any]:
@@ -42,16 +50,15 @@ def trade_off(store: Samples, held: list[loso.HeldOut], shipped: float) -> dict[
     out: dict[str, Any] = {}
     for h in held:
         label, p = store.label[h.rows], h.probability
-        non_sky = np.sort(p[~label])
-        oracle = float(non_sky[int(np.ceil(KEEP * len(non_sky))) - 1]) if len(non_sky) else 1.0
+        oracle = oracle_threshold(label, p)
         out[h.source] = {
             "threshold": h.threshold,
-            "at_threshold": _kept_removed(label, p >= h.threshold),
+            "at_threshold": kept_removed(label, p >= h.threshold),
             "shipped_threshold": shipped,
-            "at_shipped": _kept_removed(label, p >= shipped),
+            "at_shipped": kept_removed(label, p >= shipped),
             "oracle_threshold": oracle,
-            "at_oracle": _kept_removed(label, p > oracle),
-            "curve": {f"{t:.2f}": _kept_removed(label, p >= t) for t in THRESHOLDS},
+            "at_oracle": kept_removed(label, p > oracle),
+            "curve": {f"{t:.2f}": kept_removed(label, p >= t) for t in THRESHOLDS},
         }
     return out
 
@@ -69,7 +76,7 @@ def nested_rule(store: Samples, held: list[loso.HeldOut]) -> dict[str, Any]:
             t = scoring.no_harm_threshold(store.label[rows], h.oof_probability,
                                           store.source[rows], kept=k)
             label = store.label[h.rows]
-            per[h.source] = (t, *_kept_removed(label, h.probability >= t))
+            per[h.source] = (t, *kept_removed(label, h.probability >= t))
         out[f"{k:.2f}"] = per
     return out
 
@@ -95,7 +102,7 @@ def frame_rules(store: Samples, held: list[loso.HeldOut]) -> dict[str, Any]:
                 variants[f"call share {k}"] = called & (share >= k)[image]
         for name, c in variants.items():
             out.setdefault(f"{t:.2f}", {})[name] = {
-                s: _kept_removed(store.label[store.source == s], c[store.source == s])
+                s: kept_removed(store.label[store.source == s], c[store.source == s])
                 for s in sorted(set(store.sources))}
     return out
 
