@@ -676,6 +676,10 @@ def main(args: list[str] | None = None) -> int:
     # (process_memory; an application embedding SkyFilterNode decides for its own process)
     memory = process_memory.reuse_frame_buffers()
     rclpy.init(args=args)
+    # the executor rclpy.spin runs, made before the node says it is ready: made after, a
+    # SIGTERM between the two shut the context down inside the executor's constructor, whose
+    # half-made guard conditions then printed tracebacks as they were collected
+    rclpy.get_global_executor()
     node = None
     code = 0
     try:
